@@ -1,0 +1,227 @@
+//! CartPole-v1 sanity check for the dueling double DQN learner.
+//!
+//! Trains one learner per seed for a fixed budget of environment steps, then reports the
+//! mean return of the final greedy policy over fresh evaluation episodes (the task counts
+//! as solved at >= 475). Hyperparameters are tuned for CartPole here, not the search task.
+//!
+//! ```text
+//! cargo run --release -p xface-agent --example cartpole -- --seeds 5
+//! ```
+
+use std::time::Instant;
+
+use clap::Parser;
+use xface_agent::learner::cartpole::CartPole;
+use xface_agent::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
+use xface_protocol::params::DuelingSpec;
+
+#[derive(Parser, Debug)]
+#[command(about = "Train the DDQN on CartPole-v1 and evaluate the final greedy policy")]
+struct Args {
+    /// Number of seeds (0..N, offset by --first-seed).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Environment steps of training per seed.
+    #[arg(long, default_value_t = 100_000)]
+    steps: u64,
+    /// Greedy evaluation episodes after training.
+    #[arg(long, default_value_t = 100)]
+    eval_episodes: u32,
+    /// Gradient updates every N environment steps.
+    #[arg(long, default_value_t = 1)]
+    train_every: u64,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f32,
+    /// Final learning rate of the linear decay (lets the final policy settle).
+    #[arg(long, default_value_t = 5e-5)]
+    lr_end: f32,
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f32,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Gradient updates per training call.
+    #[arg(long, default_value_t = 1)]
+    grad_steps: u32,
+    /// Polyak tau of the target net (ignored when --target-every is set).
+    #[arg(long, default_value_t = 0.005)]
+    tau: f32,
+    /// Hard target sync every N updates instead of Polyak averaging.
+    #[arg(long)]
+    target_every: Option<u64>,
+    #[arg(long, default_value_t = 100_000)]
+    buffer: usize,
+    #[arg(long, default_value_t = 1_000)]
+    learning_starts: usize,
+    #[arg(long, default_value_t = 0.01)]
+    explore_end: f32,
+    /// Exploration decays linearly to --explore-end over this many steps.
+    #[arg(long, default_value_t = 20_000)]
+    explore_steps: u64,
+    /// Every N training steps, score the greedy policy on 5 episodes of a separate env and
+    /// keep the best parameters (extra env steps, not counted in --steps; reported apart).
+    #[arg(long, default_value_t = 5_000)]
+    snapshot_every: u64,
+    /// Trunk widths, comma separated.
+    #[arg(long, default_value = "128,128", value_delimiter = ',')]
+    trunk: Vec<u32>,
+}
+
+struct Outcome {
+    eval_mean: f64,
+    eval_min: f64,
+    best_eval_mean: f64,
+    train_episodes: u32,
+    last_train_mean: f64,
+    updates: u64,
+    secs: f64,
+}
+
+fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
+    let spec = DuelingSpec {
+        input: 4,
+        trunk: args.trunk.clone(),
+        value_hidden: vec![],
+        advantage_hidden: vec![],
+        actions: 2,
+    };
+    let mut cfg = DqnConfig::new(spec);
+    cfg.replay_capacity = args.buffer;
+    cfg.batch_size = args.batch;
+    cfg.lr = args.lr;
+    cfg.gamma = args.gamma;
+    cfg.target_update = match args.target_every {
+        Some(every) => TargetUpdate::Hard { every },
+        None => TargetUpdate::Polyak { tau: args.tau },
+    };
+    cfg.epsilon = EpsilonSchedule::Linear {
+        start: 1.0,
+        end: args.explore_end,
+        steps: args.explore_steps,
+    };
+    cfg.learning_starts = args.learning_starts;
+    cfg.seed = seed;
+    let mut dqn = Dqn::new(cfg)?;
+    let mut env = CartPole::new(seed);
+    let start = Instant::now();
+
+    let mut probe_env = CartPole::new(seed ^ 0xbe57);
+    let (mut best_score, mut best) = (f64::NEG_INFINITY, dqn.export_params());
+    let mut obs = env.reset();
+    let (mut ep_ret, mut returns) = (0.0f64, Vec::new());
+    for t in 0..args.steps {
+        let frac = t as f32 / args.steps as f32;
+        dqn.set_lr(args.lr + (args.lr_end - args.lr) * frac);
+        let a = dqn.act(&obs)?;
+        let st = env.step(a);
+        ep_ret += f64::from(st.reward);
+        // A time-limit cut is not terminal: the target still bootstraps from s'.
+        dqn.push(&obs, a, st.reward, &st.obs, st.terminated)?;
+        obs = st.obs;
+        if st.terminated || st.truncated {
+            returns.push(ep_ret);
+            ep_ret = 0.0;
+            obs = env.reset();
+        }
+        if t % args.train_every == 0 {
+            for _ in 0..args.grad_steps {
+                dqn.update();
+            }
+        }
+        if args.snapshot_every > 0 && (t + 1) % args.snapshot_every == 0 {
+            let score = evaluate(&mut dqn, &mut probe_env, 5)?.0;
+            if score >= best_score {
+                best_score = score;
+                best = dqn.export_params();
+            }
+        }
+    }
+    let secs = start.elapsed().as_secs_f64();
+
+    // Fresh environment stream for evaluation, greedy policy: the final one, then the
+    // best snapshot on the same episodes.
+    let (eval_mean, eval_min) = evaluate(
+        &mut dqn,
+        &mut CartPole::new(seed ^ 0x5eed),
+        args.eval_episodes,
+    )?;
+    dqn.import_params(&best)?;
+    let (best_eval_mean, _) = evaluate(
+        &mut dqn,
+        &mut CartPole::new(seed ^ 0x5eed),
+        args.eval_episodes,
+    )?;
+    let tail = &returns[returns.len().saturating_sub(20)..];
+    Ok(Outcome {
+        eval_mean,
+        eval_min,
+        best_eval_mean,
+        train_episodes: u32::try_from(returns.len()).unwrap_or(u32::MAX),
+        last_train_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
+        updates: dqn.updates(),
+        secs,
+    })
+}
+
+/// Mean and minimum return of the greedy policy over `episodes` episodes.
+fn evaluate(dqn: &mut Dqn, env: &mut CartPole, episodes: u32) -> anyhow::Result<(f64, f64)> {
+    let mut evals = Vec::new();
+    for _ in 0..episodes {
+        let mut o = env.reset();
+        let mut ret = 0.0;
+        loop {
+            let st = env.step(dqn.greedy_action(&o)?);
+            ret += f64::from(st.reward);
+            o = st.obs;
+            if st.terminated || st.truncated {
+                break;
+            }
+        }
+        evals.push(ret);
+    }
+    let mean = evals.iter().sum::<f64>() / evals.len().max(1) as f64;
+    Ok((mean, evals.iter().copied().fold(f64::INFINITY, f64::min)))
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    println!(
+        "CartPole-v1, dueling DDQN: {} env steps per seed, {} eval episodes, trunk {:?}",
+        args.steps, args.eval_episodes, args.trunk
+    );
+    let (mut solved, mut solved_best) = (0, 0);
+    let (mut means, mut best_means) = (Vec::new(), Vec::new());
+    for seed in args.first_seed..args.first_seed + args.seeds {
+        let o = run(&args, seed)?;
+        let ok = o.eval_mean >= 475.0;
+        solved += u32::from(ok);
+        means.push(o.eval_mean);
+        solved_best += u32::from(o.best_eval_mean >= 475.0);
+        best_means.push(o.best_eval_mean);
+        println!(
+            "seed {seed}: final policy eval mean {:.1} (min {:.0}) {} | best snapshot {:.1} | {} train episodes, last-20 train mean {:.1}, {} updates, {:.1} s ({:.0} updates/s)",
+            o.eval_mean,
+            o.eval_min,
+            if ok { "SOLVED" } else { "not solved" },
+            o.best_eval_mean,
+            o.train_episodes,
+            o.last_train_mean,
+            o.updates,
+            o.secs,
+            o.updates as f64 / o.secs
+        );
+    }
+    let r = |v: &[f64]| v.iter().map(|m| m.round()).collect::<Vec<_>>();
+    println!(
+        "final policy solved (eval mean >= 475): {solved}/{} seeds; eval means {:?}",
+        args.seeds,
+        r(&means)
+    );
+    println!(
+        "best snapshot solved: {solved_best}/{} seeds; eval means {:?}",
+        args.seeds,
+        r(&best_means)
+    );
+    Ok(())
+}

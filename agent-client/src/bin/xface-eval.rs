@@ -1,0 +1,91 @@
+//! `xface-eval`: evaluates search policies on scenario files over seeded runs.
+//!
+//! `xface-eval --scenario FILE --policy NAME --runs N [--seed S] [--json]`; `--scenario` and
+//! `--policy` also take comma-separated lists (or repeat) to print one comparison table.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+use xface_agent::eval::{self, PolicySpec};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "xface-eval",
+    version,
+    about = "Evaluate X-FACE search policies on scenario files"
+)]
+struct Args {
+    /// Scenario file(s) (TOML); comma-separated or repeated.
+    #[arg(long, required = true, value_delimiter = ',')]
+    scenario: Vec<PathBuf>,
+    /// Policy name(s): random-walk, sweep, greedy, ddqn:PATH; comma-separated or repeated.
+    #[arg(long, required = true, value_delimiter = ',')]
+    policy: Vec<String>,
+    /// Missions per scenario and policy.
+    #[arg(long, default_value_t = 30)]
+    runs: usize,
+    /// Base seed; run k uses a seed derived from it.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print JSON: one object for one scenario and policy, else one object per line.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("xface-eval: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args = Args::parse();
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let specs: Vec<PolicySpec> = args
+        .policy
+        .iter()
+        .map(|p| PolicySpec::parse(p))
+        .collect::<Result<_, _>>()?;
+    for s in &specs {
+        s.instantiate()?;
+    }
+    let total = (args.runs * specs.len() * args.scenario.len()) as u64;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs, eta {eta}")
+            .context("progress style")?
+            .progress_chars("=> "),
+    );
+    let mut reports = Vec::new();
+    for path in &args.scenario {
+        for spec in &specs {
+            let r = eval::evaluate(path, spec, args.runs, args.seed, &|| bar.inc(1))?;
+            reports.push(r);
+        }
+    }
+    bar.finish_and_clear();
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        if let [one] = reports.as_slice() {
+            writeln!(out, "{}", serde_json::to_string(one)?)?;
+        } else {
+            for r in &reports {
+                writeln!(out, "{}", serde_json::to_string(r)?)?;
+            }
+        }
+    } else {
+        write!(out, "{}", eval::table(&reports))?;
+        let wall: f64 = reports.iter().map(|r| r.wall_s).sum();
+        writeln!(
+            out,
+            "(mean ± 95 % CI half-width over runs; seed {}; {:.1} s)",
+            args.seed, wall
+        )?;
+    }
+    Ok(())
+}

@@ -1,0 +1,281 @@
+//! Offline evaluation of search policies over seeded missions (`xface-eval`).
+//!
+//! Runs are independent missions with seeds derived from one base seed, run in parallel on
+//! all cores; each run's result depends only on its seed, so a report is identical however
+//! many threads ran it (apart from `wall_s`).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+use statrs::distribution::{ContinuousCDF, StudentsT};
+use thiserror::Error;
+use xface_protocol::scenario::{ScenarioError, ScenarioFile};
+use xface_protocol::seed;
+use xface_scenarios::metrics::Metrics;
+use xface_scenarios::mission;
+use xface_scenarios::policy::{self, Policy};
+
+/// Why an evaluation could not run.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("unknown policy `{0}` (expected random-walk, sweep, greedy or ddqn:PATH)")]
+    UnknownPolicy(String),
+    #[error("policy `{0}`: the learned ddqn policy is not available in this build yet")]
+    PolicyUnavailable(String),
+    #[error("scenario {file}: run {run} (seed {seed}): {reason}")]
+    Run {
+        file: String,
+        run: usize,
+        seed: u64,
+        reason: String,
+    },
+    #[error("--runs must be at least 1")]
+    NoRuns,
+}
+
+/// A parsed `--policy` value.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PolicySpec {
+    Baseline(String),
+    Ddqn(PathBuf),
+}
+
+impl PolicySpec {
+    pub fn parse(s: &str) -> Result<Self, EvalError> {
+        if let Some(path) = s.strip_prefix("ddqn:") {
+            return Ok(PolicySpec::Ddqn(PathBuf::from(path)));
+        }
+        if policy::BASELINES.contains(&s) {
+            Ok(PolicySpec::Baseline(s.to_string()))
+        } else {
+            Err(EvalError::UnknownPolicy(s.to_string()))
+        }
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            PolicySpec::Baseline(n) => n.clone(),
+            PolicySpec::Ddqn(p) => format!("ddqn:{}", p.display()),
+        }
+    }
+
+    /// A fresh policy instance (one per run, so runs share nothing).
+    pub fn instantiate(&self) -> Result<Box<dyn Policy>, EvalError> {
+        match self {
+            PolicySpec::Baseline(n) => {
+                policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))
+            }
+            PolicySpec::Ddqn(_) => Err(EvalError::PolicyUnavailable(self.name())),
+        }
+    }
+}
+
+/// Mean and 95 % confidence half-width over runs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Stat {
+    pub mean: f64,
+    /// Half-width of the 95 % confidence interval of the mean (Student t); 0 for one run.
+    pub ci95: f64,
+}
+
+impl Stat {
+    pub fn of(values: &[f64]) -> Stat {
+        let n = values.len();
+        if n == 0 {
+            return Stat {
+                mean: 0.0,
+                ci95: 0.0,
+            };
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        if n < 2 {
+            return Stat { mean, ci95: 0.0 };
+        }
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+            .map(|d| d.inverse_cdf(0.975))
+            .unwrap_or(1.96);
+        Stat {
+            mean,
+            ci95: t * (var / n as f64).sqrt(),
+        }
+    }
+
+    /// The interval `[mean - ci95, mean + ci95]`.
+    pub fn interval(&self) -> (f64, f64) {
+        (self.mean - self.ci95, self.mean + self.ci95)
+    }
+}
+
+/// The `xface-eval --json` object (DESIGN.md contract, extended).
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub scenario: String,
+    pub scenario_file: String,
+    pub policy: String,
+    pub runs: usize,
+    pub seed: u64,
+    pub audc: Stat,
+    pub audc_2h: Stat,
+    pub ttfd_h: Stat,
+    /// Runs with no confirmation, whose `ttfd_h` counts the mission length.
+    pub ttfd_censored: usize,
+    pub t90_h: Stat,
+    pub survivors_found: Stat,
+    pub false_confirmations: Stat,
+    /// Mean survivors placed per run (constant for evaluation scenarios).
+    pub survivors_total: f64,
+    pub coverage: Stat,
+    /// Decisions taken by all agents over all runs.
+    pub agent_steps: u64,
+    pub wall_s: f64,
+}
+
+impl Report {
+    fn from_runs(
+        scenario: String,
+        scenario_file: String,
+        policy: String,
+        seed: u64,
+        runs: &[Metrics],
+        wall_s: f64,
+    ) -> Report {
+        let col = |f: fn(&Metrics) -> f64| Stat::of(&runs.iter().map(f).collect::<Vec<_>>());
+        Report {
+            scenario,
+            scenario_file,
+            policy,
+            runs: runs.len(),
+            seed,
+            audc: col(|m| m.audc),
+            audc_2h: col(|m| m.audc_2h),
+            ttfd_h: col(|m| m.ttfd_h),
+            ttfd_censored: runs.iter().filter(|m| m.ttfd_censored).count(),
+            t90_h: col(|m| m.t90_h),
+            survivors_found: col(|m| f64::from(m.survivors_found)),
+            false_confirmations: col(|m| f64::from(m.false_confirmations)),
+            survivors_total: col(|m| f64::from(m.survivors_total)).mean,
+            coverage: col(|m| m.coverage),
+            agent_steps: runs.iter().map(|m| m.agent_steps).sum(),
+            wall_s,
+        }
+    }
+}
+
+/// The mission seed of run `k` under base seed `seed`.
+pub fn run_seed(seed: u64, k: usize) -> u64 {
+    seed::derive(seed, k as u64)
+}
+
+/// Evaluates `spec` on the scenario file at `path` over `runs` seeded missions, calling
+/// `progress` after each finished run (from worker threads).
+pub fn evaluate(
+    path: &Path,
+    spec: &PolicySpec,
+    runs: usize,
+    seed: u64,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Report, EvalError> {
+    if runs == 0 {
+        return Err(EvalError::NoRuns);
+    }
+    let file = ScenarioFile::load(path)?;
+    // Fail on a bad policy before starting any work.
+    spec.instantiate()?;
+    let started = Instant::now();
+    let results: Result<Vec<Metrics>, EvalError> = (0..runs)
+        .into_par_iter()
+        .map(|k| {
+            let s = run_seed(seed, k);
+            let scenario = file.resolve_seeded(s);
+            let mut policy = spec.instantiate()?;
+            let m = mission::run(&scenario, s, policy.as_mut()).map_err(|e| EvalError::Run {
+                file: path.display().to_string(),
+                run: k,
+                seed: s,
+                reason: e.to_string(),
+            })?;
+            progress();
+            Ok(m)
+        })
+        .collect();
+    let results = results?;
+    Ok(Report::from_runs(
+        file.name.clone(),
+        path.display().to_string(),
+        spec.name(),
+        seed,
+        &results,
+        started.elapsed().as_secs_f64(),
+    ))
+}
+
+/// A readable comparison table of reports.
+pub fn table(reports: &[Report]) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<9} {:<12} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
+        "scenario", "policy", "runs", "audc", "audc_2h", "ttfd_h", "t90_h", "found", "coverage"
+    );
+    let cell = |s: &Stat, prec: usize| format!("{:.p$} ±{:.p$}", s.mean, s.ci95, p = prec);
+    for r in reports {
+        let found = format!(
+            "{:.1}/{:.0} ±{:.1}",
+            r.survivors_found.mean, r.survivors_total, r.survivors_found.ci95
+        );
+        let _ = writeln!(
+            out,
+            "{:<9} {:<12} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
+            r.scenario,
+            r.policy,
+            r.runs,
+            cell(&r.audc, 3),
+            cell(&r.audc_2h, 3),
+            cell(&r.ttfd_h, 2),
+            cell(&r.t90_h, 2),
+            found,
+            cell(&r.coverage, 3),
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ci95_matches_student_t() {
+        // n = 4, sd = 1.2910, t(0.975, 3) = 3.1824.
+        let s = Stat::of(&[1.0, 2.0, 3.0, 4.0]);
+        assert!((s.mean - 2.5).abs() < 1e-12);
+        assert!(
+            (s.ci95 - 3.182_446 * 1.290_994 / 2.0).abs() < 1e-4,
+            "{}",
+            s.ci95
+        );
+        assert_eq!(Stat::of(&[5.0]).ci95, 0.0);
+    }
+
+    #[test]
+    fn policy_names_parse() {
+        assert_eq!(
+            PolicySpec::parse("greedy").unwrap(),
+            PolicySpec::Baseline("greedy".into())
+        );
+        assert!(matches!(
+            PolicySpec::parse("ddqn:m.xfm").unwrap(),
+            PolicySpec::Ddqn(_)
+        ));
+        assert!(matches!(
+            PolicySpec::parse("magic"),
+            Err(EvalError::UnknownPolicy(_))
+        ));
+    }
+}

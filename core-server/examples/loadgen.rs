@@ -1,0 +1,352 @@
+//! Load benchmark of `xface-core`.
+//!
+//! `cargo run --release -p xface-core --example loadgen -- [--secs S] [--clients N]
+//! [--data-dir DIR] [--core-bin PATH]`
+//!
+//! 1. Report throughput: N concurrent clients (default 64, one agent id each) post reports to
+//!    a real core (journal on, durable acks) for S seconds; the same load loop then hits a bare
+//!    axum handler returning a small fixed JSON, in the same process and runtime. Prints
+//!    requests/s, p50, p99 of both and the ratio.
+//! 2. Round latency: 8 agents upload a ~100k-parameter model; time from sending the last
+//!    upload to `GET /v1/model` serving the new version (median of 5 rounds).
+//! 3. With `--core-bin`, resident memory of the real daemon on a 40x40 mission with 8 agents.
+
+#![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::routing::post;
+use axum::{Json, Router};
+use serde_json::json;
+use xface_core::settings::Settings;
+use xface_core::Application;
+use xface_protocol::aggregate::ReliabilityInputs;
+use xface_protocol::envelope::{idempotency_key, UploadEnvelope};
+use xface_protocol::model::{ModelMeta, QuantModel};
+use xface_protocol::params::{DuelingSpec, ParamSet};
+use xface_protocol::wire::MODEL_VERSION_HEADER;
+
+const SCENARIO: &str = r#"
+name = "bench40"
+width = 40
+height = 40
+hours = 6.0
+survivors = 30
+detection_prob = 0.7
+scan_requirement = 3
+scan_range = 2
+obstacle_ratio = 0.2
+base = [0, 0]
+[agents]
+responder = 8
+"#;
+
+struct Args {
+    secs: f64,
+    clients: u32,
+    data_dir: Option<std::path::PathBuf>,
+    core_bin: Option<std::path::PathBuf>,
+}
+
+fn args() -> Args {
+    let mut a = Args { secs: 5.0, clients: 64, data_dir: None, core_bin: None };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let v = it.next().unwrap_or_default();
+        match k.as_str() {
+            "--secs" => a.secs = v.parse().unwrap(),
+            "--clients" => a.clients = v.parse().unwrap(),
+            "--data-dir" => a.data_dir = Some(v.into()),
+            "--core-bin" => a.core_bin = Some(v.into()),
+            other => panic!("unknown flag {other}"),
+        }
+    }
+    a
+}
+
+fn pct(sorted: &[Duration], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i].as_secs_f64() * 1e3
+}
+
+struct Run {
+    rps: f64,
+    p50_ms: f64,
+    p99_ms: f64,
+    n: usize,
+}
+
+/// The load loop: `clients` tasks, each posting `body(id, seq)` to `url(id)` for `secs`.
+async fn load(
+    client: &reqwest::Client,
+    base: SocketAddr,
+    clients: u32,
+    secs: f64,
+    path: fn(u32) -> String,
+) -> Run {
+    let stop = Instant::now() + Duration::from_secs_f64(secs);
+    let mut tasks = Vec::new();
+    for id in 1..=clients {
+        let client = client.clone();
+        let url = format!("http://{base}{}", path(id));
+        tasks.push(tokio::spawn(async move {
+            let mut lat = Vec::with_capacity(20_000);
+            let mut seq = 1u64;
+            let cell = [(id % 40) as u16, (id / 40) as u16];
+            while Instant::now() < stop {
+                let body = json!({"seq": seq, "step": seq, "position": [0, 0], "battery": 0.9,
+                    "scans": [{"cell": cell, "detected": false}, {"cell": [cell[0], cell[1] + 1], "detected": false}]});
+                let t = Instant::now();
+                let r = client.post(&url).bearer_auth(format!("token-{id:04}")).json(&body).send().await.unwrap();
+                assert!(r.status().is_success(), "{}", r.status());
+                let _ = r.bytes().await.unwrap();
+                lat.push(t.elapsed());
+                seq += 1;
+            }
+            lat
+        }));
+    }
+    let start = Instant::now();
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    let wall = start.elapsed().as_secs_f64().max(secs);
+    all.sort();
+    Run { rps: all.len() as f64 / wall, p50_ms: pct(&all, 0.5), p99_ms: pct(&all, 0.99), n: all.len() }
+}
+
+fn report_path(id: u32) -> String {
+    format!("/v1/agents/{id}/report")
+}
+
+fn bare_path(_: u32) -> String {
+    "/bare".into()
+}
+
+fn model(value: f32) -> ParamSet {
+    let arch = DuelingSpec { input: 605, trunk: vec![150, 64], value_hidden: vec![], advantage_hidden: vec![], actions: 5 }
+        .architecture();
+    let values = arch.tensors.iter().map(|t| vec![value; t.len()]).collect();
+    ParamSet::new(arch, values).unwrap()
+}
+
+fn xfm(p: &ParamSet, v: u64) -> Vec<u8> {
+    QuantModel::f32(p, ModelMeta { model_version: v, ..ModelMeta::default() }).unwrap().to_bytes().unwrap()
+}
+
+fn setup(dir: &std::path::Path) -> Settings {
+    std::fs::write(dir.join("scenario.toml"), SCENARIO).unwrap();
+    let tokens: String = (1..=256).map(|i| format!("{i} token-{i:04}\n")).collect();
+    std::fs::write(dir.join("tokens.txt"), tokens).unwrap();
+    std::fs::write(dir.join("init.xfm"), xfm(&model(0.5), 0)).unwrap();
+    let mut s = Settings::new(dir.join("data"), dir.join("scenario.toml"));
+    s.bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    s.token_file = Some(dir.join("tokens.txt"));
+    s.model = Some(dir.join("init.xfm"));
+    s.rate_per_s = 0.0;
+    s.agent_timeout_s = 600.0;
+    s
+}
+
+#[tokio::main]
+async fn main() {
+    let a = args();
+    let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
+    let settings = setup(tmp.path());
+    let client = reqwest::Client::builder().pool_max_idle_per_host(256).build().unwrap();
+
+    // Bare axum reference.
+    let bare = Router::new().route(
+        "/bare",
+        post(|_b: axum::body::Bytes| async { Json(json!({"ok": true, "seq": 1})) }),
+    );
+    let bare_l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let bare_addr = bare_l.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(bare_l, bare).await.unwrap() });
+
+    // The core.
+    let app = Application::build(settings.clone()).await.unwrap();
+    let addr = app.addr();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let core = tokio::spawn(app.run_until(async {
+        let _ = stop_rx.await;
+    }));
+    for id in 1..=a.clients.max(8) {
+        let r = client
+            .post(format!("http://{addr}/v1/agents/{id}/join"))
+            .bearer_auth(format!("token-{id:04}"))
+            .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+            .send()
+            .await
+            .unwrap();
+        assert!(r.status().is_success());
+    }
+
+    println!("# report throughput, {} clients, {} s each, journal in {}", a.clients, a.secs, tmp.path().display());
+    let warm = load(&client, bare_addr, a.clients, 0.5, bare_path).await;
+    let _ = warm.n;
+    let b = load(&client, bare_addr, a.clients, a.secs, bare_path).await;
+    let c = load(&client, addr, a.clients, a.secs, report_path).await;
+    println!("bare axum : {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)", b.rps, b.p50_ms, b.p99_ms, b.n);
+    println!("core report: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)", c.rps, c.p50_ms, c.p99_ms, c.n);
+    println!("ratio      : {:.1} %", 100.0 * c.rps / b.rps);
+
+    // Round latency: 8 uploads of a ~100k-parameter model; quorum = every active agent, so mark
+    // the extra joiners lost first by using a fresh core with only 8 agents.
+    let _ = stop_tx.send(());
+    core.await.unwrap().unwrap();
+    let tmp2 = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
+    let mut s2 = setup(tmp2.path());
+    s2.quorum = Some(8);
+    let app = Application::build(s2).await.unwrap();
+    let addr = app.addr();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let core = tokio::spawn(app.run_until(async {
+        let _ = stop_rx.await;
+    }));
+    for id in 1..=8u32 {
+        client
+            .post(format!("http://{addr}/v1/agents/{id}/join"))
+            .bearer_auth(format!("token-{id:04}"))
+            .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+            .send()
+            .await
+            .unwrap();
+    }
+    let params = model(0.6);
+    println!("# round latency, 8 uploads of {} parameters (f32 envelope {} bytes)", params.param_count(), xfm(&params, 0).len());
+    let mut lat_answer = Vec::new();
+    let mut lat_served = Vec::new();
+    for round in 0..5u64 {
+        let bodies: Vec<Vec<u8>> = (1..=8u32)
+            .map(|id| {
+                UploadEnvelope {
+                    agent_id: id,
+                    round,
+                    base_model_version: round,
+                    steps_since_sync: 1000,
+                    reliability: ReliabilityInputs { comm_success_rate: 1.0, battery: 0.8, recent_return: id as f32 },
+                    idempotency_key: idempotency_key(id, round, round),
+                    model: xfm(&params, round),
+                }
+                .to_bytes()
+                .unwrap()
+            })
+            .collect();
+        let bodies = Arc::new(bodies);
+        let mut first = Vec::new();
+        for id in 1..=7u32 {
+            let (client, bodies) = (client.clone(), bodies.clone());
+            first.push(tokio::spawn(async move {
+                client
+                    .post(format!("http://{addr}/v1/model"))
+                    .bearer_auth(format!("token-{id:04}"))
+                    .body(bodies[id as usize - 1].clone())
+                    .send()
+                    .await
+                    .unwrap()
+                    .status()
+            }));
+        }
+        for t in first {
+            assert!(t.await.unwrap().is_success());
+        }
+        let last = bodies[7].clone();
+        let t0 = Instant::now();
+        let r = client.post(format!("http://{addr}/v1/model")).bearer_auth("token-0008").body(last).send().await.unwrap();
+        let v: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(v["round_closed"], true, "{v}");
+        lat_answer.push(t0.elapsed());
+        let g = client.get(format!("http://{addr}/v1/model")).bearer_auth("token-0001").send().await.unwrap();
+        let served: u64 = g.headers()[MODEL_VERSION_HEADER].to_str().unwrap().parse().unwrap();
+        let _ = g.bytes().await.unwrap();
+        lat_served.push(t0.elapsed());
+        assert_eq!(served, round + 1);
+    }
+    lat_answer.sort();
+    lat_served.sort();
+    println!(
+        "last upload -> answer (round closed, durable): median {:.2} ms, max {:.2} ms",
+        pct(&lat_answer, 0.5),
+        pct(&lat_answer, 1.0)
+    );
+    println!(
+        "last upload -> GET /v1/model serves new version: median {:.2} ms, max {:.2} ms",
+        pct(&lat_served, 0.5),
+        pct(&lat_served, 1.0)
+    );
+    let _ = stop_tx.send(());
+    core.await.unwrap().unwrap();
+
+    if let Some(bin) = a.core_bin {
+        rss(&client, &bin, a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).await;
+    }
+}
+
+/// Resident memory of the real daemon on a 40x40 mission with 8 agents after 8000 reports.
+async fn rss(client: &reqwest::Client, bin: &std::path::Path, parent: std::path::PathBuf) {
+    let tmp = tempfile::tempdir_in(parent).unwrap();
+    let s = setup(tmp.path());
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut child = std::process::Command::new(bin)
+        .args(["--bind", &format!("127.0.0.1:{port}")])
+        .arg("--data-dir")
+        .arg(&s.data_dir)
+        .arg("--scenario")
+        .arg(&s.scenario)
+        .arg("--token-file")
+        .arg(s.token_file.as_ref().unwrap())
+        .arg("--model")
+        .arg(s.model.as_ref().unwrap())
+        .args(["--rate-per-s", "0"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let base = format!("http://127.0.0.1:{port}");
+    for _ in 0..100 {
+        if client.get(format!("{base}/health")).send().await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut tasks = Vec::new();
+    for id in 1..=8u32 {
+        let (client, base) = (client.clone(), base.clone());
+        tasks.push(tokio::spawn(async move {
+            client
+                .post(format!("{base}/v1/agents/{id}/join"))
+                .bearer_auth(format!("token-{id:04}"))
+                .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+                .send()
+                .await
+                .unwrap();
+            for seq in 1..=1000u64 {
+                let c = [((seq * 7 + id as u64) % 40) as u16, ((seq * 3) % 40) as u16];
+                client
+                    .post(format!("{base}/v1/agents/{id}/report"))
+                    .bearer_auth(format!("token-{id:04}"))
+                    .json(&json!({"seq": seq, "step": seq, "position": c, "battery": 0.9,
+                        "scans": [{"cell": c, "detected": false}]}))
+                    .send()
+                    .await
+                    .unwrap();
+            }
+        }));
+    }
+    for t in tasks {
+        t.await.unwrap();
+    }
+    let _ = client.get(format!("{base}/coverage")).send().await.unwrap().bytes().await;
+    let status = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap_or_default();
+    let rss = status.lines().find(|l| l.starts_with("VmRSS")).unwrap_or("VmRSS: ?");
+    let hwm = status.lines().find(|l| l.starts_with("VmHWM")).unwrap_or("VmHWM: ?");
+    println!("# daemon memory, 40x40, 8 agents, 8000 reports: {rss}; peak {hwm}");
+    let _ = child.kill();
+    let _ = child.wait();
+}

@@ -1,0 +1,398 @@
+//! Federation rounds: admitting uploads, closing rounds, serving the global model.
+//!
+//! # Rules
+//!
+//! - **Numbering.** The open round carries the number of the current global model version
+//!   (0 without `--model`); closing it produces version `round + 1`, which opens round
+//!   `round + 1`. An agent names the round it believes open and its base model version.
+//! - **Idempotency.** Each `(agent, idempotency_key)` is accepted once, and an agent counts at
+//!   most once per round: a second upload from the same agent in the same open round, or a
+//!   retry of an already accepted key, is answered `200 {"duplicate": true}` and not applied.
+//! - **Staleness.** With `s = version - base_model_version`: `s > max_staleness` (default 2)
+//!   is refused (`409 stale`); otherwise the upload joins the *open* round whatever round it
+//!   names (an agent cannot know a round closed while it was training), its Eq. 3 weight
+//!   divided by `1 + s`. An upload naming a round, or a base version, above the open one is
+//!   refused (`409 future_round`).
+//! - **Closing.** A round closes at the first of: quorum (default: every active agent has
+//!   uploaded; `--quorum N`: N uploads) or the deadline (`--round-deadline-s`, default 30 s,
+//!   counted from the round's first upload). A lost agent drops out of "every active agent",
+//!   so it never stalls a round; the deadline covers agents silent for less than the timeout.
+//! - **Aggregation.** [`xface_protocol::aggregate::aggregate`] with the weighted mean (Eq. 3):
+//!   architecture, finiteness and update-norm validation, then `sum(w theta) / sum(w)`. Weights
+//!   come from [`xface_protocol::aggregate::reliability_weights`] over the envelope's battery and
+//!   recent return, with the communication success rate *as the core measured it*, not as the
+//!   agent claims. If nothing valid is left the previous model is kept, but the version is
+//!   still bumped so the round is closed.
+//! - **Retention.** The newest `keep_models` global models are kept (in memory, in the journal
+//!   and in snapshots); `GET /v1/model` serves the newest.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use xface_protocol::aggregate::{self, Outcome, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig};
+use xface_protocol::envelope::UploadEnvelope;
+use xface_protocol::model::{decode_params, ModelMeta, QuantModel};
+use xface_protocol::params::ParamSet;
+
+/// Round tunables.
+#[derive(Clone, Debug)]
+pub struct FedConfig {
+    /// `None`: every active agent; `Some(n)`: n uploads.
+    pub quorum: Option<usize>,
+    pub deadline_ms: u64,
+    pub max_staleness: u64,
+    pub keep_models: usize,
+}
+
+impl Default for FedConfig {
+    fn default() -> Self {
+        Self {
+            quorum: None,
+            deadline_ms: 30_000,
+            max_staleness: 2,
+            keep_models: 5,
+        }
+    }
+}
+
+/// A decoded upload, ready for admission.
+#[derive(Clone, Debug)]
+pub struct Decoded {
+    pub envelope: UploadEnvelope,
+    pub params: ParamSet,
+}
+
+/// Why an upload was refused; `label()` names the metrics reason.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum UploadError {
+    #[error("malformed envelope: {0}")]
+    Envelope(String),
+    #[error("malformed model: {0}")]
+    Model(String),
+    #[error("envelope names agent {named}, the token belongs to agent {caller}")]
+    WrongAgent { named: u32, caller: u32 },
+    #[error("non-finite parameter in `{0}`")]
+    NonFinite(String),
+    #[error("base model version {base} is {staleness} versions behind {current} (max {max})")]
+    Stale {
+        base: u64,
+        current: u64,
+        staleness: u64,
+        max: u64,
+    },
+    #[error("round {round} / base version {base} is ahead of the open round {open}")]
+    FutureRound { round: u64, base: u64, open: u64 },
+}
+
+impl UploadError {
+    pub fn label(&self) -> &'static str {
+        match self {
+            UploadError::Envelope(_) => "envelope",
+            UploadError::Model(_) => "model",
+            UploadError::WrongAgent { .. } => "wrong_agent",
+            UploadError::NonFinite(_) => "non_finite",
+            UploadError::Stale { .. } => "stale",
+            UploadError::FutureRound { .. } => "future_round",
+        }
+    }
+}
+
+/// Decodes an upload body (envelope, then model); no state needed, so it runs outside locks.
+pub fn decode(body: &[u8], expected: Option<&xface_protocol::params::Architecture>) -> Result<Decoded, UploadError> {
+    let envelope = UploadEnvelope::from_bytes(body).map_err(|e| UploadError::Envelope(e.to_string()))?;
+    let params = decode_params(&envelope.model, expected).map_err(|e| UploadError::Model(e.to_string()))?;
+    for (spec, v) in params.arch.tensors.iter().zip(&params.values) {
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(UploadError::NonFinite(spec.name.clone()));
+        }
+    }
+    Ok(Decoded { envelope, params })
+}
+
+/// One global model.
+#[derive(Clone, Debug)]
+pub struct GlobalModel {
+    pub version: u64,
+    /// The `.xfm` file served by `GET /v1/model`.
+    pub bytes: Arc<Vec<u8>>,
+    pub params: Arc<ParamSet>,
+}
+
+#[derive(Clone, Debug)]
+struct Pending {
+    agent: u32,
+    staleness: u64,
+    reliability: ReliabilityInputs,
+    params: ParamSet,
+    body: Vec<u8>,
+    at_ms: u64,
+}
+
+/// What admission decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Admission {
+    Accepted { round: u64 },
+    Duplicate { round: u64 },
+}
+
+/// A round ready to be made durable and published.
+#[derive(Debug)]
+pub struct Closed {
+    pub round: u64,
+    pub model: GlobalModel,
+    pub contributors: Vec<u32>,
+    pub rejected: Vec<(u32, String)>,
+    pub merged: bool,
+}
+
+/// The persisted part of the federation.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct FedSnapshot {
+    pub round: u64,
+    pub rounds_closed: u64,
+    /// `(version, .xfm bytes)`, oldest first.
+    pub models: Vec<(u64, Vec<u8>)>,
+    /// Envelope bodies of the open round's uploads, with agent and time.
+    pub uploads: Vec<(u32, u64, Vec<u8>)>,
+    pub seen: BTreeSet<(u32, u64)>,
+}
+
+/// Federation state.
+#[derive(Debug)]
+pub struct Federation {
+    pub config: FedConfig,
+    models: Vec<GlobalModel>,
+    round: u64,
+    rounds_closed: u64,
+    opened_at_ms: Option<u64>,
+    pending: BTreeMap<u32, Pending>,
+    seen: BTreeSet<(u32, u64)>,
+}
+
+impl Federation {
+    /// A fresh federation, optionally seeded with the `--model` file.
+    pub fn new(config: FedConfig, initial: Option<Vec<u8>>) -> Result<Self, UploadError> {
+        let mut f = Self {
+            config,
+            models: Vec::new(),
+            round: 0,
+            rounds_closed: 0,
+            opened_at_ms: None,
+            pending: BTreeMap::new(),
+            seen: BTreeSet::new(),
+        };
+        if let Some(bytes) = initial {
+            let model = QuantModel::from_bytes(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
+            let version = model.meta.model_version;
+            let params = model.dequantize().map_err(|e| UploadError::Model(e.to_string()))?;
+            f.round = version;
+            f.models.push(GlobalModel {
+                version,
+                bytes: Arc::new(bytes),
+                params: Arc::new(params),
+            });
+        }
+        Ok(f)
+    }
+
+    pub fn latest(&self) -> Option<&GlobalModel> {
+        self.models.last()
+    }
+
+    pub fn version(&self) -> Option<u64> {
+        self.latest().map(|m| m.version)
+    }
+
+    pub fn round(&self) -> u64 {
+        self.round
+    }
+
+    pub fn rounds_closed(&self) -> u64 {
+        self.rounds_closed
+    }
+
+    pub fn pending_agents(&self) -> Vec<u32> {
+        self.pending.keys().copied().collect()
+    }
+
+    /// The architecture uploads must have, once a global model exists.
+    pub fn architecture(&self) -> Option<xface_protocol::params::Architecture> {
+        self.latest().map(|m| m.params.arch.clone())
+    }
+
+    /// Decides on an upload from `caller`; on acceptance the upload joins the open round.
+    pub fn admit(&mut self, caller: u32, up: Decoded, body: Vec<u8>, comm_rate: f64, at_ms: u64) -> Result<Admission, UploadError> {
+        let env = &up.envelope;
+        if env.agent_id != caller {
+            return Err(UploadError::WrongAgent {
+                named: env.agent_id,
+                caller,
+            });
+        }
+        if self.seen.contains(&(caller, env.idempotency_key)) || self.pending.contains_key(&caller) {
+            return Ok(Admission::Duplicate { round: self.round });
+        }
+        let current = self.version().unwrap_or(0);
+        if env.round > self.round || env.base_model_version > current {
+            return Err(UploadError::FutureRound {
+                round: env.round,
+                base: env.base_model_version,
+                open: self.round,
+            });
+        }
+        let staleness = current - env.base_model_version;
+        if staleness > self.config.max_staleness {
+            return Err(UploadError::Stale {
+                base: env.base_model_version,
+                current,
+                staleness,
+                max: self.config.max_staleness,
+            });
+        }
+        if let Some(arch) = self.architecture() {
+            xface_protocol::model::check_arch(&arch, &up.params.arch).map_err(|e| UploadError::Model(e.to_string()))?;
+        } else if let Some(first) = self.pending.values().next() {
+            xface_protocol::model::check_arch(&first.params.arch, &up.params.arch)
+                .map_err(|e| UploadError::Model(e.to_string()))?;
+        }
+        let mut reliability = env.reliability;
+        reliability.comm_success_rate = comm_rate as f32;
+        self.seen.insert((caller, env.idempotency_key));
+        self.opened_at_ms.get_or_insert(at_ms);
+        self.pending.insert(
+            caller,
+            Pending {
+                agent: caller,
+                staleness,
+                reliability,
+                params: up.params,
+                body,
+                at_ms,
+            },
+        );
+        Ok(Admission::Accepted { round: self.round })
+    }
+
+    /// Whether the open round should close now, given the active agents.
+    pub fn due(&self, active: &[u32], now_ms: u64) -> bool {
+        let Some(opened) = self.opened_at_ms else {
+            return false;
+        };
+        if self.pending.is_empty() {
+            return false;
+        }
+        let quorum = match self.config.quorum {
+            Some(n) => self.pending.len() >= n.max(1),
+            None => active.iter().all(|a| self.pending.contains_key(a)),
+        };
+        quorum || now_ms.saturating_sub(opened) >= self.config.deadline_ms
+    }
+
+    /// Aggregates the open round into the next global model (state unchanged until
+    /// [`Self::commit`]).
+    pub fn prepare_close(&self) -> Result<Closed, UploadError> {
+        let inputs: Vec<ReliabilityInputs> = self.pending.values().map(|p| p.reliability).collect();
+        let weights = aggregate::reliability_weights(&inputs, &ReliabilityConfig::default());
+        let zeros;
+        let global: &ParamSet = match (self.latest(), self.pending.values().next()) {
+            (Some(m), _) => &m.params,
+            (None, Some(first)) => {
+                zeros = ParamSet::zeros(first.params.arch.clone());
+                &zeros
+            }
+            (None, None) => return Err(UploadError::Model("empty round".into())),
+        };
+        let uploads: Vec<Upload<'_>> = self
+            .pending
+            .values()
+            .zip(&weights)
+            .map(|(p, &w)| Upload {
+                agent_id: p.agent,
+                params: &p.params,
+                weight: w / (1.0 + p.staleness as f64),
+            })
+            .collect();
+        let agg = aggregate::aggregate(global, &uploads, Rule::WeightedMean, &ValidationConfig::default());
+        let version = self.version().map_or(self.round + 1, |v| v + 1);
+        let meta = ModelMeta {
+            model_version: version,
+            scheme: "f32".into(),
+            created_by: "xface-core".into(),
+            layer_sigmas: Vec::new(),
+        };
+        let bytes = QuantModel::f32(&agg.params, meta)
+            .map_err(|e| UploadError::Model(e.to_string()))?
+            .to_bytes()
+            .map_err(|e| UploadError::Model(e.to_string()))?;
+        Ok(Closed {
+            round: self.round,
+            contributors: agg.accepted.iter().map(|&(id, _)| id).collect(),
+            rejected: agg.rejected.iter().map(|r| (r.agent_id, r.reason.to_string())).collect(),
+            merged: agg.outcome == Outcome::Merged,
+            model: GlobalModel {
+                version,
+                bytes: Arc::new(bytes),
+                params: Arc::new(agg.params),
+            },
+        })
+    }
+
+    /// Publishes a closed round's model and opens the next round.
+    pub fn commit(&mut self, model: GlobalModel) {
+        self.round = model.version;
+        self.rounds_closed += 1;
+        self.models.push(model);
+        let excess = self.models.len().saturating_sub(self.config.keep_models.max(1));
+        self.models.drain(..excess);
+        self.pending.clear();
+        self.opened_at_ms = None;
+    }
+
+    /// Replays a closed round from its journal record.
+    pub fn replay_close(&mut self, version: u64, bytes: Vec<u8>) -> Result<(), UploadError> {
+        let params = decode_params(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
+        self.commit(GlobalModel {
+            version,
+            bytes: Arc::new(bytes),
+            params: Arc::new(params),
+        });
+        Ok(())
+    }
+
+    pub fn snapshot(&self) -> FedSnapshot {
+        FedSnapshot {
+            round: self.round,
+            rounds_closed: self.rounds_closed,
+            models: self.models.iter().map(|m| (m.version, m.bytes.to_vec())).collect(),
+            uploads: self.pending.values().map(|p| (p.agent, p.at_ms, p.body.clone())).collect(),
+            seen: self.seen.clone(),
+        }
+    }
+
+    /// Rebuilds the state from a snapshot; uploads are decoded and admitted again.
+    pub fn restore(&mut self, snap: FedSnapshot, comm_rate: impl Fn(u32) -> f64) -> Result<(), UploadError> {
+        self.models.clear();
+        for (version, bytes) in snap.models {
+            let params = decode_params(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
+            self.models.push(GlobalModel {
+                version,
+                bytes: Arc::new(bytes),
+                params: Arc::new(params),
+            });
+        }
+        self.round = snap.round;
+        self.rounds_closed = snap.rounds_closed;
+        self.pending.clear();
+        self.opened_at_ms = None;
+        self.seen = BTreeSet::new();
+        for (agent, at_ms, body) in snap.uploads {
+            let arch = self.architecture();
+            if let Ok(up) = decode(&body, arch.as_ref()) {
+                let _ = self.admit(agent, up, body, comm_rate(agent), at_ms);
+            }
+        }
+        self.seen = snap.seen;
+        Ok(())
+    }
+}

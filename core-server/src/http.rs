@@ -1,0 +1,341 @@
+//! The HTTP layer: router, middleware (auth, rate bound, body limits, timeout, trace, latency
+//! metrics) and handlers. Handlers validate input, then either read the state or hand a
+//! command to the writer and await its durable answer.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Path, Request, State};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Extension, Json, Router};
+use serde::de::DeserializeOwned;
+use tokio::sync::{mpsc, oneshot};
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::wire::{
+    CoverageResponse, HealthResponse, JoinRequest, JoinResponse, ReportRequest, ReportResponse,
+    StatusResponse, UploadResponse, MODEL_VERSION_HEADER,
+};
+
+use crate::auth::{RateLimiter, Tokens};
+use crate::error::AppError;
+use crate::federation;
+use crate::state::{now_ms, Shared};
+use crate::writer::Command;
+
+/// Most scans one report may carry.
+pub const MAX_SCANS_PER_REPORT: usize = 4096;
+
+/// What every handler reaches.
+#[derive(Clone)]
+pub struct AppState {
+    pub shared: Arc<Shared>,
+    pub tx: mpsc::Sender<Command>,
+    pub tokens: Arc<Tokens>,
+    /// No token file: writes are not authenticated.
+    pub open: bool,
+    pub protect_reads: bool,
+    pub limiter: Arc<RateLimiter>,
+    pub dims: Dims,
+    pub scenario_name: String,
+}
+
+/// The authenticated agent of a `/v1/` call (`None` when auth is off).
+#[derive(Clone, Copy, Debug)]
+pub struct Caller(pub Option<u32>);
+
+/// JSON body extractor whose rejections are [`AppError`]s (400 syntax, 422 shape, 413 size).
+pub struct AppJson<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for AppJson<T> {
+    type Rejection = AppError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let Json(v) = Json::<T>::from_request(req, state).await?;
+        Ok(Self(v))
+    }
+}
+
+/// Body limits.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    pub json_bytes: usize,
+    pub upload_bytes: usize,
+    pub timeout: Duration,
+}
+
+/// The whole router.
+pub fn app(state: AppState, limits: Limits) -> Router {
+    let writes = Router::new()
+        .route("/v1/agents/{id}/join", post(join))
+        .route("/v1/agents/{id}/report", post(report))
+        .layer(DefaultBodyLimit::max(limits.json_bytes))
+        .merge(
+            Router::new()
+                .route("/v1/model", post(upload).get(get_model))
+                .layer(DefaultBodyLimit::max(limits.upload_bytes))
+                .layer(RequestBodyLimitLayer::new(limits.upload_bytes)),
+        )
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    let reads = Router::new()
+        .route("/status", get(status))
+        .route("/coverage", get(coverage))
+        .route("/metrics", get(metrics))
+        .route_layer(middleware::from_fn_with_state(state.clone(), guard_reads));
+    Router::new()
+        .route("/health", get(health))
+        .route("/openapi.json", get(openapi))
+        .merge(reads)
+        .merge(writes)
+        .fallback(not_found)
+        .layer(middleware::from_fn_with_state(state.clone(), record_latency))
+        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, limits.timeout))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn not_found() -> AppError {
+    AppError::NotFound("no such route".into())
+}
+
+/// Authenticates every `/v1/` call and applies the per-agent rate bound.
+async fn require_token(State(st): State<AppState>, mut req: Request, next: Next) -> Response {
+    let caller = if st.open {
+        None
+    } else {
+        match st.tokens.check(req.headers()) {
+            Ok(id) => Some(id),
+            Err(e) => return e.into_response(),
+        }
+    };
+    if let Some(Err(e)) = caller.map(|id| st.limiter.take(id)) {
+        return e.into_response();
+    }
+    req.extensions_mut().insert(Caller(caller));
+    next.run(req).await
+}
+
+/// With `--protect-reads`, the read endpoints need any valid token.
+async fn guard_reads(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    if st.protect_reads && !st.open {
+        if let Err(e) = st.tokens.check(req.headers()) {
+            return e.into_response();
+        }
+    }
+    next.run(req).await
+}
+
+async fn record_latency(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    let start = Instant::now();
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or("unmatched", |p| p.as_str())
+        .to_owned();
+    let method = req.method().to_string();
+    let resp = next.run(req).await;
+    st.shared
+        .metrics
+        .requests
+        .get_or_create(&crate::metrics::RouteLabel {
+            method,
+            route,
+            status: resp.status().as_u16(),
+        })
+        .observe(start.elapsed().as_secs_f64());
+    resp
+}
+
+/// Only agent `id` itself may write as `id`.
+fn authorize(caller: Caller, id: u32) -> Result<(), AppError> {
+    match caller.0 {
+        Some(c) if c != id => Err(AppError::Forbidden(format!(
+            "token belongs to agent {c}, not agent {id}"
+        ))),
+        _ => Ok(()),
+    }
+}
+
+fn parse_id(raw: &str) -> Result<u32, AppError> {
+    raw.parse()
+        .map_err(|_| AppError::BadRequest(format!("agent id `{raw}` is not a non-negative integer")))
+}
+
+fn check_cell(dims: Dims, cell: Cell, what: &str) -> Result<(), AppError> {
+    if dims.contains(cell) {
+        Ok(())
+    } else {
+        Err(AppError::Invalid(format!(
+            "{what} {cell} is outside the {}x{} grid",
+            dims.width, dims.height
+        )))
+    }
+}
+
+fn check_battery(b: f64) -> Result<(), AppError> {
+    if b.is_finite() && (0.0..=1.0).contains(&b) {
+        Ok(())
+    } else {
+        Err(AppError::Invalid(format!("battery {b} is not in [0, 1]")))
+    }
+}
+
+async fn send<T>(st: &AppState, make: impl FnOnce(oneshot::Sender<Result<T, AppError>>) -> Command) -> Result<T, AppError> {
+    if st.shared.is_poisoned() {
+        return Err(AppError::Unavailable("store is poisoned; restart the core".into()));
+    }
+    let (tx, rx) = oneshot::channel();
+    st.tx
+        .send(make(tx))
+        .await
+        .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?;
+    rx.await
+        .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?
+}
+
+async fn join(
+    State(st): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    Path(raw): Path<String>,
+    AppJson(req): AppJson<JoinRequest>,
+) -> Result<Json<JoinResponse>, AppError> {
+    let id = parse_id(&raw)?;
+    authorize(caller, id)?;
+    check_cell(st.dims, req.position, "position")?;
+    check_battery(req.battery)?;
+    Ok(Json(send(&st, |reply| Command::Join { id, req, reply }).await?))
+}
+
+async fn report(
+    State(st): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    Path(raw): Path<String>,
+    AppJson(req): AppJson<ReportRequest>,
+) -> Result<Json<ReportResponse>, AppError> {
+    let id = parse_id(&raw)?;
+    authorize(caller, id)?;
+    if req.seq == 0 {
+        return Err(AppError::Invalid("seq starts at 1".into()));
+    }
+    check_cell(st.dims, req.position, "position")?;
+    check_battery(req.battery)?;
+    if req.scans.len() > MAX_SCANS_PER_REPORT {
+        return Err(AppError::Invalid(format!(
+            "{} scans in one report, at most {MAX_SCANS_PER_REPORT}",
+            req.scans.len()
+        )));
+    }
+    for s in &req.scans {
+        check_cell(st.dims, s.cell, "scanned cell")?;
+    }
+    Ok(Json(send(&st, |reply| Command::Report { id, req, reply }).await?))
+}
+
+async fn upload(
+    State(st): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    body: Bytes,
+) -> Result<Response, AppError> {
+    let arch = st.shared.lock().fed.architecture();
+    let body = body.to_vec();
+    let decoded = tokio::task::spawn_blocking(move || federation::decode(&body, arch.as_ref()).map(|d| (d, body)))
+        .await
+        .map_err(|e| AppError::Internal(format!("decoder task failed: {e}")))?;
+    let (decoded, body) = match decoded {
+        Ok(d) => d,
+        Err(e) => {
+            st.shared.metrics.reject(e.label());
+            return Err(AppError::Invalid(e.to_string()));
+        }
+    };
+    let id = decoded.envelope.agent_id;
+    if let Err(e) = authorize(caller, id) {
+        st.shared.metrics.reject("wrong_agent");
+        return Err(e);
+    }
+    let ans: UploadResponse = send(&st, |reply| Command::Upload {
+        id,
+        decoded: Box::new(decoded),
+        body,
+        reply,
+    })
+    .await?;
+    let mut resp = Json(&ans).into_response();
+    if let Some(v) = ans.model_version.and_then(|v| HeaderValue::from_str(&v.to_string()).ok()) {
+        resp.headers_mut().insert(MODEL_VERSION_HEADER, v);
+    }
+    Ok(resp)
+}
+
+async fn get_model(State(st): State<AppState>) -> Result<Response, AppError> {
+    let Some((version, bytes)) = st
+        .shared
+        .lock()
+        .fed
+        .latest()
+        .map(|m| (m.version, Arc::clone(&m.bytes)))
+    else {
+        return Err(AppError::NotFound("no global model yet".into()));
+    };
+    let mut resp = (StatusCode::OK, bytes.as_ref().clone()).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    if let Ok(v) = HeaderValue::from_str(&version.to_string()) {
+        h.insert(MODEL_VERSION_HEADER, v);
+    }
+    Ok(resp)
+}
+
+async fn health(State(st): State<AppState>) -> (StatusCode, Json<HealthResponse>) {
+    if st.shared.is_poisoned() {
+        (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(HealthResponse {
+                status: "degraded".into(),
+            }),
+        )
+    } else {
+        (StatusCode::OK, Json(HealthResponse { status: "ok".into() }))
+    }
+}
+
+async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
+    let now = now_ms();
+    let core = st.shared.lock();
+    let m = &core.mission;
+    Json(StatusResponse {
+        agents: m.agent_statuses(now),
+        agents_active: m.active_count(),
+        confirmed_survivors: m.picture().confirmed_count(),
+        coverage_ratio: m.picture().coverage(),
+        model_version: core.fed.version(),
+        rounds: core.fed.rounds_closed(),
+        sim_time_s: m.sim_time_s(),
+        map_version: m.version(),
+        reports: m.reports_total(),
+        scenario: st.scenario_name.clone(),
+    })
+}
+
+async fn coverage(State(st): State<AppState>) -> Json<CoverageResponse> {
+    let body = st.shared.lock().mission.coverage();
+    Json(body)
+}
+
+async fn metrics(State(st): State<AppState>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+        st.shared.metrics.encode(),
+    )
+        .into_response()
+}
+
+async fn openapi() -> Json<serde_json::Value> {
+    Json(crate::openapi::document())
+}

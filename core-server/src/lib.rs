@@ -1,0 +1,266 @@
+//! `xface-core`: the X-FACE mission daemon on the team leader's mini-PC.
+//!
+//! It keeps the team's shared picture (map, per-agent scans, the Bayesian heatmap,
+//! confirmations), shares the area into one sector per active agent, runs the federation rounds
+//! that merge the agents' models, and makes every acknowledged write durable.
+//!
+//! # Layout
+//!
+//! - [`settings`]: flags, `XFACE_*` environment variables and the optional TOML file.
+//! - [`http`]: router, middleware and handlers; [`error`]: the one JSON error type;
+//!   [`auth`]: bearer tokens and the per-agent rate bound; [`openapi`]: `/openapi.json`.
+//! - [`writer`]: the single writer thread, group commit, "an answer means durable".
+//! - [`store`]: the append-only journal, snapshots and torn-tail recovery.
+//! - [`state`]: mission plus federation behind one std `Mutex`, and replay.
+//! - [`mission`]: agents, heatmap (via [`xface_protocol::picture`]), confirmations, sectors;
+//!   [`sectors`]: the allocation algorithm and the next-target choice.
+//! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
+//! - [`metrics`]: the Prometheus registry.
+//!
+//! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
+//! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and
+//! synced ([`store`]), and answered with the agent's sector and next target
+//! ([`mission::Mission::answer`]).
+
+pub mod auth;
+pub mod error;
+pub mod federation;
+pub mod http;
+pub mod metrics;
+pub mod mission;
+pub mod openapi;
+pub mod sectors;
+pub mod settings;
+pub mod state;
+pub mod store;
+pub mod writer;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, oneshot};
+use xface_protocol::map::Map;
+use xface_protocol::scenario::ScenarioFile;
+
+use crate::auth::{RateLimiter, Tokens};
+use crate::federation::{FedConfig, Federation};
+use crate::http::{AppState, Limits};
+use crate::metrics::Metrics;
+use crate::mission::{Mission, MissionConfig};
+use crate::settings::Settings;
+use crate::state::{Core, Shared};
+use crate::store::Journal;
+use crate::writer::{Command, WriterConfig};
+
+/// Why the core could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum CoreError {
+    #[error("scenario: {0}")]
+    Scenario(#[from] xface_protocol::scenario::ScenarioError),
+    #[error("map: {0}")]
+    Map(#[from] xface_protocol::map::MapError),
+    #[error("token file: {0}")]
+    Tokens(#[from] auth::TokenFileError),
+    #[error("initial model {path}: {reason}")]
+    Model { path: String, reason: String },
+    #[error("data dir: {0}")]
+    Store(#[from] store::StoreError),
+    #[error("recovery: {0}")]
+    Recover(#[from] state::RecoverError),
+    #[error("settings: {0}")]
+    Settings(#[from] settings::SettingsError),
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// A built core: state recovered, writer running, listener bound.
+pub struct Application {
+    listener: TcpListener,
+    router: axum::Router,
+    shared: Arc<Shared>,
+    tx: mpsc::Sender<Command>,
+    writer: std::thread::JoinHandle<()>,
+    addr: SocketAddr,
+}
+
+impl Application {
+    /// Loads the scenario and map, recovers the data dir, starts the writer, binds.
+    pub async fn build(settings: Settings) -> Result<Self, CoreError> {
+        settings.validate()?;
+        let scenario = ScenarioFile::load(&settings.scenario)?.resolve_seeded(settings.seed);
+        let map = Map::generate(&scenario, settings.seed)?;
+        let tokens = match &settings.token_file {
+            Some(p) => Tokens::load(p)?,
+            None => {
+                tracing::warn!("no --token-file: writes are NOT authenticated");
+                Tokens::default()
+            }
+        };
+        let initial = match &settings.model {
+            Some(p) => Some(std::fs::read(p).map_err(|e| CoreError::Model {
+                path: p.display().to_string(),
+                reason: e.to_string(),
+            })?),
+            None => None,
+        };
+        let fed_config = FedConfig {
+            quorum: settings.quorum,
+            deadline_ms: (settings.round_deadline_s * 1000.0) as u64,
+            max_staleness: settings.max_staleness,
+            keep_models: settings.keep_models,
+        };
+        let fed = Federation::new(fed_config, initial).map_err(|e| CoreError::Model {
+            path: settings
+                .model
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            reason: e.to_string(),
+        })?;
+        let mission_config = MissionConfig {
+            agent_timeout_ms: (settings.agent_timeout_s * 1000.0) as u64,
+            exhausted_ratio: settings.exhausted_ratio,
+            sector_period_ms: (settings.sector_period_s * 1000.0) as u64,
+        };
+        let dims = map.dims;
+        let scenario_name = scenario.name.clone();
+        let mut core = Core {
+            mission: Mission::new(scenario, map, mission_config),
+            fed,
+        };
+        let (journal, recovered) = Journal::open(&settings.data_dir)?;
+        let restored = recovered.records.len();
+        if let Some((lsn, payload)) = &recovered.snapshot {
+            core.restore(payload)?;
+            tracing::info!(lsn, "snapshot restored");
+        }
+        for record in recovered.records {
+            core.replay(record)?;
+        }
+        core.mission.reallocate(state::now_ms());
+        tracing::info!(
+            records = restored,
+            agents = core.mission.agents().len(),
+            reports = core.mission.reports_total(),
+            model_version = ?core.fed.version(),
+            "state recovered"
+        );
+        let metrics = Metrics::new();
+        metrics.agents_active.set(core.mission.active_count() as i64);
+        let shared = Shared::new(core, metrics);
+        let (tx, rx) = mpsc::channel(4096);
+        let writer = writer::spawn(
+            Arc::clone(&shared),
+            journal,
+            rx,
+            WriterConfig {
+                snapshot_every: settings.snapshot_every,
+            },
+        )?;
+        let state = AppState {
+            shared: Arc::clone(&shared),
+            tx: tx.clone(),
+            open: tokens.is_empty(),
+            tokens: Arc::new(tokens),
+            protect_reads: settings.protect_reads,
+            limiter: Arc::new(RateLimiter::new(settings.rate_per_s, settings.rate_burst)),
+            dims,
+            scenario_name,
+        };
+        let router = http::app(
+            state,
+            Limits {
+                json_bytes: settings.max_json_bytes,
+                upload_bytes: settings.max_upload_bytes,
+                timeout: Duration::from_secs_f64(settings.request_timeout_s),
+            },
+        );
+        let listener = TcpListener::bind(settings.bind).await?;
+        let addr = listener.local_addr()?;
+        Ok(Self {
+            listener,
+            router,
+            shared,
+            tx,
+            writer,
+            addr,
+        })
+    }
+
+    /// The bound address (port 0 resolved).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    pub fn shared(&self) -> Arc<Shared> {
+        Arc::clone(&self.shared)
+    }
+
+    /// Serves until `shutdown` resolves, then drains requests, writes a final snapshot and
+    /// stops the writer.
+    pub async fn run_until(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), CoreError> {
+        let ticker_tx = self.tx.clone();
+        let ticker = tokio::spawn(async move {
+            let mut every = tokio::time::interval(Duration::from_millis(200));
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                every.tick().await;
+                if ticker_tx.is_closed() {
+                    break;
+                }
+                let _ = ticker_tx.try_send(Command::Tick);
+            }
+        });
+        let served = axum::serve(self.listener, self.router)
+            .with_graceful_shutdown(shutdown)
+            .await;
+        ticker.abort();
+        let (done_tx, done_rx) = oneshot::channel();
+        if self.tx.send(Command::Shutdown { done: done_tx }).await.is_ok() {
+            let _ = done_rx.await;
+        }
+        drop(self.tx);
+        let writer = self.writer;
+        let _ = tokio::task::spawn_blocking(move || writer.join()).await;
+        tracing::info!("xface-core stopped; state flushed");
+        served.map_err(CoreError::Io)
+    }
+}
+
+/// Resolves on SIGINT (ctrl-c) or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => tracing::info!("SIGINT: shutting down"),
+        () = term => tracing::info!("SIGTERM: shutting down"),
+    }
+}
+
+/// Human-readable logs by default, JSON lines with `json`; `RUST_LOG` filters (default
+/// `info`).
+pub fn init_tracing(json: bool) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    let _ = if json {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+}

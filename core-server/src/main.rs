@@ -1,0 +1,16 @@
+//! `xface-core`: parses flags and runs the daemon (see the library for everything else).
+
+use anyhow::Context;
+use clap::Parser;
+use xface_core::settings::Cli;
+use xface_core::Application;
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let settings = Cli::parse().settings().context("bad settings")?;
+    xface_core::init_tracing(settings.log_json);
+    let app = Application::build(settings).await.context("cannot start the core")?;
+    tracing::info!(addr = %app.addr(), "xface-core listening");
+    app.run_until(xface_core::shutdown_signal()).await.context("core failed")?;
+    Ok(())
+}

@@ -1,0 +1,119 @@
+//! The OpenAPI 3.1 document served at `/openapi.json`.
+//!
+//! Written as data rather than derived (utoipa): the wire types live in `xface-protocol`,
+//! which stays free of HTTP-documentation dependencies. A test checks that the document and
+//! the router name the same routes ([`ROUTES`]).
+
+use serde_json::{json, Value};
+
+/// Every route as `(method, path)`, the router's and the document's.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/health"),
+    ("get", "/status"),
+    ("get", "/coverage"),
+    ("get", "/metrics"),
+    ("get", "/openapi.json"),
+    ("post", "/v1/agents/{id}/join"),
+    ("post", "/v1/agents/{id}/report"),
+    ("post", "/v1/model"),
+    ("get", "/v1/model"),
+];
+
+fn cell() -> Value {
+    json!({"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 2, "maxItems": 2,
+           "description": "[x, y]: x the column, y the row, [0, 0] the north-west corner"})
+}
+
+fn err_responses() -> Value {
+    let e = json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
+    json!({"400": e, "401": e, "403": e, "404": e, "409": e, "413": e, "422": e, "429": e, "503": e})
+}
+
+fn with_errors(mut ok: Value) -> Value {
+    if let (Some(o), Value::Object(errs)) = (ok.as_object_mut(), err_responses()) {
+        o.extend(errs);
+    }
+    ok
+}
+
+fn json_ok(schema: &str) -> Value {
+    json!({"200": {"description": "ok", "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{schema}")}}}}})
+}
+
+/// The document.
+pub fn document() -> Value {
+    let bearer = json!([{"bearer": []}]);
+    let id_param = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 0}}]);
+    let json_body = |s: &str| json!({"required": true, "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{s}")}}}});
+    json!({
+        "openapi": "3.1.0",
+        "info": {"title": "xface-core", "version": env!("CARGO_PKG_VERSION"),
+                 "description": "X-FACE mission core: shared picture, sectors, federation rounds"},
+        "paths": {
+            "/health": {"get": {"summary": "Liveness", "responses": json_ok("Health")}},
+            "/status": {"get": {"summary": "Mission status", "responses": with_errors(json_ok("Status"))}},
+            "/coverage": {"get": {"summary": "Shared map (row-major arrays)", "responses": with_errors(json_ok("Coverage"))}},
+            "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {"200": {"description": "text exposition", "content": {"application/openmetrics-text": {}}}}}},
+            "/openapi.json": {"get": {"summary": "This document", "responses": {"200": {"description": "OpenAPI document"}}}},
+            "/v1/agents/{id}/join": {"post": {"summary": "An agent joins", "security": bearer, "parameters": id_param,
+                "requestBody": json_body("JoinRequest"), "responses": with_errors(json_ok("JoinResponse"))}},
+            "/v1/agents/{id}/report": {"post": {"summary": "Scans and position; idempotent by (id, seq)", "security": bearer, "parameters": id_param,
+                "requestBody": json_body("ReportRequest"), "responses": with_errors(json_ok("ReportResponse"))}},
+            "/v1/model": {
+                "post": {"summary": "Upload parameters (binary upload envelope)", "security": bearer,
+                    "requestBody": {"required": true, "content": {"application/octet-stream": {}}},
+                    "responses": with_errors(json_ok("UploadResponse"))},
+                "get": {"summary": "The newest global model (.xfm); version in x-xface-model-version", "security": bearer,
+                    "responses": with_errors(json!({"200": {"description": "model file", "headers": {"x-xface-model-version": {"schema": {"type": "integer"}}}, "content": {"application/octet-stream": {}}}}))}
+            }
+        },
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "schemas": {
+                "Cell": cell(),
+                "Error": {"type": "object", "required": ["error", "detail"], "properties": {"error": {"type": "string"}, "detail": {"type": "string"}}},
+                "Health": {"type": "object", "properties": {"status": {"type": "string"}}},
+                "JoinRequest": {"type": "object", "required": ["kind", "position", "battery"], "additionalProperties": false, "properties": {
+                    "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1}}},
+                "Assignment": {"type": "object", "properties": {"sector_version": {"type": "integer"}, "sector": {"type": "array", "items": cell()}, "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
+                "JoinResponse": {"type": "object", "properties": {"id": {"type": "integer"}, "last_seq": {"type": "integer"}, "assignment": {"$ref": "#/components/schemas/Assignment"}, "map_version": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}}},
+                "ReportRequest": {"type": "object", "required": ["seq", "step", "position", "battery"], "additionalProperties": false, "properties": {
+                    "seq": {"type": "integer", "minimum": 1}, "step": {"type": "integer", "minimum": 0}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1},
+                    "scans": {"type": "array", "maxItems": crate::http::MAX_SCANS_PER_REPORT, "items": {"type": "object", "required": ["cell", "detected"], "properties": {"cell": cell(), "detected": {"type": "boolean"}}}},
+                    "known_version": {"type": ["integer", "null"]}}},
+                "CellChange": {"type": "object", "properties": {"cell": cell(), "heat": {"type": "number"}, "scans": {"type": "integer"}, "positives": {"type": "integer"}, "confirmed": {"type": "boolean"}}},
+                "ReportResponse": {"type": "object", "properties": {"seq": {"type": "integer"}, "duplicate": {"type": "boolean"}, "assignment": {"$ref": "#/components/schemas/Assignment"},
+                    "map_version": {"type": "integer"}, "changes": {"type": "array", "items": {"$ref": "#/components/schemas/CellChange"}}, "confirmed": {"type": "array", "items": cell()}, "model_version": {"type": ["integer", "null"]}}},
+                "UploadResponse": {"type": "object", "properties": {"duplicate": {"type": "boolean"}, "round": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}, "round_closed": {"type": "boolean"}}},
+                "Status": {"type": "object", "required": ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"], "properties": {
+                    "agents": {"type": "array", "items": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"]}},
+                    "agents_active": {"type": "integer"}, "confirmed_survivors": {"type": "integer"}, "coverage_ratio": {"type": "number"},
+                    "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"}}},
+                "Coverage": {"type": "object", "required": ["width", "height", "obstacles", "scans", "heatmap", "sectors", "confirmed"], "properties": {
+                    "width": {"type": "integer"}, "height": {"type": "integer"}, "obstacles": {"type": "array", "items": {"type": "boolean"}},
+                    "scans": {"type": "array", "items": {"type": "integer"}}, "heatmap": {"type": "array", "items": {"type": "number"}},
+                    "sectors": {"type": "array", "items": {"type": "integer"}, "description": "owning agent id, -1 for none"},
+                    "confirmed": {"type": "array", "items": {"type": "boolean"}}}}
+            }
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn document_lists_exactly_the_routes() {
+        let doc = document();
+        let paths = doc["paths"].as_object().unwrap();
+        let mut listed: Vec<(String, String)> = paths
+            .iter()
+            .flat_map(|(p, ops)| ops.as_object().unwrap().keys().map(move |m| (m.clone(), p.clone())))
+            .collect();
+        listed.sort();
+        let mut want: Vec<(String, String)> = ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+        want.sort();
+        assert_eq!(listed, want);
+    }
+}

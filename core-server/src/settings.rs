@@ -1,0 +1,220 @@
+//! Configuration, loaded in layers: defaults, then an optional TOML file (`--config`), then
+//! environment variables (`XFACE_*`) and flags, validated once at start-up.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use clap::Parser;
+use serde::Deserialize;
+
+/// Validated settings of one core.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    pub bind: SocketAddr,
+    pub data_dir: PathBuf,
+    pub scenario: PathBuf,
+    pub seed: u64,
+    pub token_file: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+    pub log_json: bool,
+    /// Require a token on the read endpoints too.
+    pub protect_reads: bool,
+    pub agent_timeout_s: f64,
+    pub round_deadline_s: f64,
+    pub quorum: Option<usize>,
+    pub max_staleness: u64,
+    pub keep_models: usize,
+    /// Per-agent request rate bound (0 = none).
+    pub rate_per_s: f64,
+    pub rate_burst: f64,
+    pub snapshot_every: u64,
+    /// Largest JSON body, bytes.
+    pub max_json_bytes: usize,
+    /// Largest model upload, bytes.
+    pub max_upload_bytes: usize,
+    pub request_timeout_s: f64,
+    pub sector_period_s: f64,
+    pub exhausted_ratio: f64,
+}
+
+impl Settings {
+    /// Defaults for everything but the three required paths.
+    pub fn new(data_dir: impl Into<PathBuf>, scenario: impl Into<PathBuf>) -> Self {
+        Self {
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            data_dir: data_dir.into(),
+            scenario: scenario.into(),
+            seed: 0,
+            token_file: None,
+            model: None,
+            log_json: false,
+            protect_reads: false,
+            agent_timeout_s: 30.0,
+            round_deadline_s: 30.0,
+            quorum: None,
+            max_staleness: 2,
+            keep_models: 5,
+            rate_per_s: 200.0,
+            rate_burst: 400.0,
+            snapshot_every: 20_000,
+            max_json_bytes: 256 << 10,
+            max_upload_bytes: xface_protocol::envelope::MAX_ENVELOPE_BYTES,
+            request_timeout_s: 30.0,
+            sector_period_s: 5.0,
+            exhausted_ratio: 0.05,
+        }
+    }
+
+    /// Checks ranges; returns a one-line reason naming the setting.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let pos = |name: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(SettingsError::Invalid(name, format!("{v} must be a positive number")))
+            }
+        };
+        pos("agent_timeout_s", self.agent_timeout_s)?;
+        pos("round_deadline_s", self.round_deadline_s)?;
+        pos("request_timeout_s", self.request_timeout_s)?;
+        pos("sector_period_s", self.sector_period_s)?;
+        pos("rate_burst", self.rate_burst)?;
+        if !(self.rate_per_s.is_finite() && self.rate_per_s >= 0.0) {
+            return Err(SettingsError::Invalid("rate_per_s", "must be >= 0".into()));
+        }
+        if !(0.0..1.0).contains(&self.exhausted_ratio) {
+            return Err(SettingsError::Invalid("exhausted_ratio", "must be in [0, 1)".into()));
+        }
+        if self.keep_models == 0 || self.snapshot_every == 0 || self.quorum == Some(0) {
+            return Err(SettingsError::Invalid(
+                "keep_models/snapshot_every/quorum",
+                "must be at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why the settings were refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SettingsError {
+    #[error("{0}: {1}")]
+    File(String, String),
+    #[error("setting `{0}`: {1}")]
+    Invalid(&'static str, String),
+    #[error("missing required setting `{0}` (flag, XFACE_* variable or config file)")]
+    Missing(&'static str),
+}
+
+/// The command line (every flag also reads an `XFACE_*` environment variable).
+#[derive(Debug, Parser)]
+#[command(name = "xface-core", version, about = "The X-FACE mission core daemon")]
+pub struct Cli {
+    /// Address to listen on.
+    #[arg(long, env = "XFACE_BIND")]
+    pub bind: Option<SocketAddr>,
+    /// Directory of the journal and snapshots.
+    #[arg(long, env = "XFACE_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Scenario file (the map part is used; survivors never are).
+    #[arg(long, env = "XFACE_SCENARIO")]
+    pub scenario: Option<PathBuf>,
+    #[arg(long, env = "XFACE_SEED")]
+    pub seed: Option<u64>,
+    /// `AGENT_ID TOKEN` per line; without it writes are not authenticated.
+    #[arg(long, env = "XFACE_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Initial global model (.xfm).
+    #[arg(long, env = "XFACE_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Optional TOML file with any of the settings (flags and env win).
+    #[arg(long, env = "XFACE_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// JSON log lines instead of human-readable ones.
+    #[arg(long, env = "XFACE_LOG_JSON")]
+    pub log_json: bool,
+    /// Require a token on /status, /coverage, /metrics and GET /v1/model too.
+    #[arg(long, env = "XFACE_PROTECT_READS")]
+    pub protect_reads: bool,
+    #[arg(long, env = "XFACE_AGENT_TIMEOUT_S")]
+    pub agent_timeout_s: Option<f64>,
+    #[arg(long, env = "XFACE_ROUND_DEADLINE_S")]
+    pub round_deadline_s: Option<f64>,
+    /// Uploads that close a round (default: every active agent).
+    #[arg(long, env = "XFACE_QUORUM")]
+    pub quorum: Option<usize>,
+    #[arg(long, env = "XFACE_MAX_STALENESS")]
+    pub max_staleness: Option<u64>,
+    #[arg(long, env = "XFACE_KEEP_MODELS")]
+    pub keep_models: Option<usize>,
+    /// Per-agent requests per second (0 = unbounded).
+    #[arg(long, env = "XFACE_RATE_PER_S")]
+    pub rate_per_s: Option<f64>,
+    #[arg(long, env = "XFACE_RATE_BURST")]
+    pub rate_burst: Option<f64>,
+    #[arg(long, env = "XFACE_SNAPSHOT_EVERY")]
+    pub snapshot_every: Option<u64>,
+}
+
+/// The TOML file: every key optional, unknown keys refused.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileSettings {
+    pub bind: Option<SocketAddr>,
+    pub data_dir: Option<PathBuf>,
+    pub scenario: Option<PathBuf>,
+    pub seed: Option<u64>,
+    pub token_file: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+    pub log_json: Option<bool>,
+    pub protect_reads: Option<bool>,
+    pub agent_timeout_s: Option<f64>,
+    pub round_deadline_s: Option<f64>,
+    pub quorum: Option<usize>,
+    pub max_staleness: Option<u64>,
+    pub keep_models: Option<usize>,
+    pub rate_per_s: Option<f64>,
+    pub rate_burst: Option<f64>,
+    pub snapshot_every: Option<u64>,
+    pub max_json_bytes: Option<usize>,
+    pub max_upload_bytes: Option<usize>,
+    pub request_timeout_s: Option<f64>,
+    pub sector_period_s: Option<f64>,
+    pub exhausted_ratio: Option<f64>,
+}
+
+impl FileSettings {
+    pub fn load(path: &Path) -> Result<Self, SettingsError> {
+        let name = path.display().to_string();
+        let src = std::fs::read_to_string(path).map_err(|e| SettingsError::File(name.clone(), e.to_string()))?;
+        toml::from_str(&src).map_err(|e| SettingsError::File(name, e.to_string()))
+    }
+}
+
+impl Cli {
+    /// Merges defaults, the config file and the flags/environment.
+    pub fn settings(self) -> Result<Settings, SettingsError> {
+        let file = match &self.config {
+            Some(p) => FileSettings::load(p)?,
+            None => FileSettings::default(),
+        };
+        let data_dir = self.data_dir.or(file.data_dir).ok_or(SettingsError::Missing("data_dir"))?;
+        let scenario = self.scenario.or(file.scenario).ok_or(SettingsError::Missing("scenario"))?;
+        let mut s = Settings::new(data_dir, scenario);
+        macro_rules! layer {
+            ($($f:ident),*) => { $( if let Some(v) = self.$f.or(file.$f) { s.$f = v; } )* };
+        }
+        layer!(bind, seed, agent_timeout_s, round_deadline_s, max_staleness, keep_models, rate_per_s, rate_burst, snapshot_every);
+        macro_rules! file_only {
+            ($($f:ident),*) => { $( if let Some(v) = file.$f { s.$f = v; } )* };
+        }
+        file_only!(max_json_bytes, max_upload_bytes, request_timeout_s, sector_period_s, exhausted_ratio);
+        s.token_file = self.token_file.or(file.token_file);
+        s.model = self.model.or(file.model);
+        s.quorum = self.quorum.or(file.quorum);
+        s.log_json = self.log_json || file.log_json.unwrap_or(false);
+        s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);
+        s.validate()?;
+        Ok(s)
+    }
+}

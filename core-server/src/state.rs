@@ -1,0 +1,163 @@
+//! The shared state handle: mission and federation behind one lock, plus recovery.
+//!
+//! Why a std `Mutex` rather than tokio's: every critical section is short, CPU-only work (fold a
+//! report, build a status body) and never awaits, so a blocking lock is cheaper and cannot be
+//! held across an `.await` by construction. The journal's writer thread takes it per command;
+//! read handlers take it to copy out what they serve and serialise outside it.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use crate::federation::{self, FedSnapshot, Federation};
+use crate::metrics::Metrics;
+use crate::mission::{Mission, MissionSnapshot};
+use crate::store::Record;
+
+/// Mission plus federation: everything the journal rebuilds.
+#[derive(Debug)]
+pub struct Core {
+    pub mission: Mission,
+    pub fed: Federation,
+}
+
+/// What a snapshot file holds.
+#[derive(Serialize, Deserialize)]
+pub struct CoreSnapshot {
+    pub mission: MissionSnapshot,
+    pub fed: FedSnapshot,
+}
+
+/// Why recovery could not rebuild the state.
+#[derive(Debug, thiserror::Error)]
+pub enum RecoverError {
+    #[error("snapshot does not decode: {0}")]
+    Snapshot(String),
+    #[error("snapshot was taken for another map (scenario or seed changed)")]
+    WrongMap,
+    #[error("journal round {version} holds a bad model: {reason}")]
+    Model { version: u64, reason: String },
+}
+
+impl Core {
+    /// Applies one journal record during recovery (the same functions the live path uses).
+    pub fn replay(&mut self, record: Record) -> Result<(), RecoverError> {
+        match record {
+            Record::Join {
+                id,
+                kind,
+                position,
+                battery,
+                at_ms,
+            } => {
+                let req = xface_protocol::wire::JoinRequest {
+                    kind,
+                    position,
+                    battery,
+                };
+                self.mission.apply_join(id, &req, at_ms);
+            }
+            Record::Report { id, at_ms, report } => {
+                // Only acknowledged reports are journaled; each applied once at write time.
+                let _ = self.mission.apply_report(id, &report, at_ms);
+            }
+            Record::Upload { agent, at_ms, body } => {
+                let arch = self.fed.architecture();
+                if let Ok(up) = federation::decode(&body, arch.as_ref()) {
+                    let rate = self.comm_rate(agent);
+                    let _ = self.fed.admit(agent, up, body, rate, at_ms);
+                }
+            }
+            Record::RoundClosed { version, model, .. } => {
+                self.fed
+                    .replay_close(version, model)
+                    .map_err(|e| RecoverError::Model {
+                        version,
+                        reason: e.to_string(),
+                    })?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Restores from a snapshot payload.
+    pub fn restore(&mut self, payload: &[u8]) -> Result<(), RecoverError> {
+        let snap: CoreSnapshot =
+            postcard::from_bytes(payload).map_err(|e| RecoverError::Snapshot(e.to_string()))?;
+        if !self.mission.restore(snap.mission) {
+            return Err(RecoverError::WrongMap);
+        }
+        let rates: std::collections::BTreeMap<u32, f64> = self
+            .mission
+            .agents()
+            .values()
+            .map(|a| (a.id, a.comm_success_rate()))
+            .collect();
+        self.fed
+            .restore(snap.fed, |id| rates.get(&id).copied().unwrap_or(1.0))
+            .map_err(|e| RecoverError::Snapshot(e.to_string()))
+    }
+
+    pub fn snapshot(&self) -> CoreSnapshot {
+        CoreSnapshot {
+            mission: self.mission.snapshot(),
+            fed: self.fed.snapshot(),
+        }
+    }
+
+    /// The core's view of an agent's communication success rate.
+    pub fn comm_rate(&self, id: u32) -> f64 {
+        self.mission
+            .agents()
+            .get(&id)
+            .map_or(1.0, |a| a.comm_success_rate())
+    }
+
+    /// Ids of the active agents.
+    pub fn active_ids(&self) -> Vec<u32> {
+        self.mission
+            .agents()
+            .values()
+            .filter(|a| a.active)
+            .map(|a| a.id)
+            .collect()
+    }
+}
+
+/// Everything handlers and the writer share.
+#[derive(Debug)]
+pub struct Shared {
+    core: Mutex<Core>,
+    pub metrics: Metrics,
+    /// Set when a journal write failed: memory may be ahead of disk, writes are refused.
+    pub poisoned: AtomicBool,
+}
+
+impl Shared {
+    pub fn new(core: Core, metrics: Metrics) -> Arc<Self> {
+        Arc::new(Self {
+            core: Mutex::new(core),
+            metrics,
+            poisoned: AtomicBool::new(false),
+        })
+    }
+
+    /// Locks the state. A poisoned lock (a panic elsewhere) still yields the data: every
+    /// mutation is a sequence of plain field updates that leaves it consistent.
+    pub fn lock(&self) -> MutexGuard<'_, Core> {
+        self.core.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn is_poisoned(&self) -> bool {
+        self.poisoned.load(Ordering::Acquire)
+    }
+}
+
+/// Unix time in milliseconds.
+pub fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}

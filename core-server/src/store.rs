@@ -1,0 +1,443 @@
+//! Durable storage in `--data-dir`: an append-only journal with group commit, snapshots, and
+//! the global model files.
+//!
+//! # Why a journal
+//!
+//! The mission state is a fold of a few kinds of event (join, report, upload, round closed),
+//! and [`crate::mission::Mission`] replays them deterministically; so the natural store is
+//! the event log itself, not tables. A hand-rolled log of length- and CRC-framed postcard
+//! records costs one `write` and one `fdatasync` per *batch* of requests (group commit in
+//! [`crate::writer`]), needs no dependency beyond the workspace's `postcard` and `crc32fast`,
+//! and keeps recovery a plain replay. An embedded database (redb, SQLite) would add a second
+//! representation of the same state and, per transaction, at least as many syncs.
+//!
+//! # Layout
+//!
+//! - `journal-{first_lsn:020}.log`: frames `[len u32 LE][crc32 u32 LE][postcard Entry]`;
+//!   every entry carries its log sequence number (lsn), consecutive from 1.
+//! - `snapshot-{lsn:020}.bin`: one frame holding the full state after entry `lsn`, written to
+//!   a temporary file, fsynced, renamed and the directory fsynced; then a new journal segment
+//!   starts and older segments and snapshots are deleted.
+//! - Global models travel inside their `RoundClosed` entry and in snapshots (the newest few),
+//!   so a round and its model become durable with the same fsync.
+//!
+//! # Recovery
+//!
+//! Load the newest snapshot, replay the entries after it. In the *last* segment the first
+//! frame that is short, oversized, fails its CRC, fails to decode or breaks the lsn sequence
+//! marks a torn tail (a crash mid-write): the file is truncated there, with a warning, and
+//! nothing after it is loaded. Such a frame anywhere else is corruption of acknowledged data
+//! and recovery refuses to start.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Read, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use xface_protocol::grid::Cell;
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::ReportRequest;
+
+/// Largest frame accepted on recovery (an upload holds a whole model).
+pub const MAX_FRAME: usize = 64 << 20;
+
+/// One journal event.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Record {
+    Join {
+        id: u32,
+        kind: AgentKind,
+        position: Cell,
+        battery: f64,
+        at_ms: u64,
+    },
+    Report {
+        id: u32,
+        at_ms: u64,
+        report: ReportRequest,
+    },
+    /// An accepted model upload, as received (the envelope bytes).
+    Upload {
+        agent: u32,
+        at_ms: u64,
+        body: Vec<u8>,
+    },
+    /// A round closed, with the new global model (`.xfm` bytes): one fsync makes the round
+    /// and its model durable together.
+    RoundClosed {
+        round: u64,
+        version: u64,
+        at_ms: u64,
+        contributors: Vec<u32>,
+        model: Vec<u8>,
+    },
+}
+
+#[derive(Serialize, Deserialize)]
+struct Entry {
+    lsn: u64,
+    record: Record,
+}
+
+/// Storage failures.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("{path}: corrupt entry at byte {offset}: {reason}")]
+    Corrupt {
+        path: PathBuf,
+        offset: u64,
+        reason: String,
+    },
+    #[error("cannot encode a journal entry: {0}")]
+    Encode(#[from] postcard::Error),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// What recovery found.
+#[derive(Debug, Default)]
+pub struct Recovered {
+    /// The newest snapshot's payload and the lsn it covers.
+    pub snapshot: Option<(u64, Vec<u8>)>,
+    /// Entries after the snapshot, in order.
+    pub records: Vec<Record>,
+    /// Bytes dropped from a torn tail.
+    pub dropped_tail_bytes: u64,
+}
+
+/// The open journal.
+#[derive(Debug)]
+pub struct Journal {
+    dir: PathBuf,
+    file: File,
+    path: PathBuf,
+    next_lsn: u64,
+    /// Entries appended since the last snapshot.
+    pub since_snapshot: u64,
+    buf: Vec<u8>,
+}
+
+fn frame(payload: &[u8], out: &mut Vec<u8>) {
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(payload);
+}
+
+/// Parses frames from `bytes`; returns the payloads and the offset after the last good frame,
+/// plus why parsing stopped early (if it did).
+fn parse_frames(bytes: &[u8]) -> (Vec<&[u8]>, usize, Option<String>) {
+    let mut out = Vec::new();
+    let mut off = 0usize;
+    while off < bytes.len() {
+        let rest = &bytes[off..];
+        if rest.len() < 8 {
+            return (out, off, Some("short frame header".into()));
+        }
+        let len = u32::from_le_bytes([rest[0], rest[1], rest[2], rest[3]]) as usize;
+        let crc = u32::from_le_bytes([rest[4], rest[5], rest[6], rest[7]]);
+        if len > MAX_FRAME {
+            return (out, off, Some(format!("frame length {len} too large")));
+        }
+        if rest.len() < 8 + len {
+            return (out, off, Some("short frame body".into()));
+        }
+        let payload = &rest[8..8 + len];
+        if crc32fast::hash(payload) != crc {
+            return (out, off, Some("crc mismatch".into()));
+        }
+        out.push(payload);
+        off += 8 + len;
+    }
+    (out, off, None)
+}
+
+fn sync_dir(dir: &Path) -> Result<(), StoreError> {
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io_err(dir))
+}
+
+/// Writes `bytes` to `path` atomically and durably (temp file, fsync, rename, fsync dir).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    let tmp = path.with_extension("tmp");
+    {
+        let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
+        f.write_all(bytes).map_err(io_err(&tmp))?;
+        f.sync_all().map_err(io_err(&tmp))?;
+    }
+    fs::rename(&tmp, path).map_err(io_err(path))?;
+    if let Some(parent) = path.parent() {
+        sync_dir(parent)?;
+    }
+    Ok(())
+}
+
+/// Numbered files `{prefix}{n:020}{suffix}` in `dir`, sorted by `n`.
+fn numbered(dir: &Path, prefix: &str, suffix: &str) -> Result<Vec<(u64, PathBuf)>, StoreError> {
+    let mut out = Vec::new();
+    for e in fs::read_dir(dir).map_err(io_err(dir))? {
+        let e = e.map_err(io_err(dir))?;
+        let name = e.file_name();
+        let Some(name) = name.to_str() else { continue };
+        if let Some(n) = name
+            .strip_prefix(prefix)
+            .and_then(|s| s.strip_suffix(suffix))
+            .and_then(|s| s.parse::<u64>().ok())
+        {
+            out.push((n, e.path()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn read_all(path: &Path) -> Result<Vec<u8>, StoreError> {
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(io_err(path))?;
+    Ok(bytes)
+}
+
+impl Journal {
+    /// Opens (or creates) the journal in `dir` and recovers what it holds.
+    pub fn open(dir: &Path) -> Result<(Journal, Recovered), StoreError> {
+        fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let mut rec = Recovered::default();
+        let snapshots = numbered(dir, "snapshot-", ".bin")?;
+        if let Some((lsn, path)) = snapshots.last() {
+            let bytes = read_all(path)?;
+            let (frames, _, err) = parse_frames(&bytes);
+            match (frames.first(), err) {
+                (Some(p), None) if frames.len() == 1 => rec.snapshot = Some((*lsn, p.to_vec())),
+                (_, e) => {
+                    return Err(StoreError::Corrupt {
+                        path: path.clone(),
+                        offset: 0,
+                        reason: e.unwrap_or_else(|| "not one frame".into()),
+                    });
+                }
+            }
+        }
+        let base_lsn = rec.snapshot.as_ref().map_or(0, |(l, _)| *l);
+        let segments = numbered(dir, "journal-", ".log")?;
+        let mut last_lsn = base_lsn;
+        let mut expect: Option<u64> = None;
+        for (k, (_, path)) in segments.iter().enumerate() {
+            let is_last = k + 1 == segments.len();
+            let bytes = read_all(path)?;
+            let (frames, mut good, mut err) = parse_frames(&bytes);
+            let mut offset = 0u64;
+            for p in frames {
+                let entry = match postcard::from_bytes::<Entry>(p) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        err = Some(format!("undecodable entry: {e}"));
+                        good = offset as usize;
+                        break;
+                    }
+                };
+                if expect.is_some_and(|x| x != entry.lsn) {
+                    err = Some(format!("lsn {} out of sequence", entry.lsn));
+                    good = offset as usize;
+                    break;
+                }
+                expect = Some(entry.lsn + 1);
+                offset += 8 + p.len() as u64;
+                if entry.lsn > base_lsn {
+                    last_lsn = entry.lsn;
+                    rec.records.push(entry.record);
+                }
+            }
+            if let Some(reason) = err {
+                if !is_last {
+                    return Err(StoreError::Corrupt {
+                        path: path.clone(),
+                        offset: good as u64,
+                        reason,
+                    });
+                }
+                let dropped = bytes.len() as u64 - good as u64;
+                tracing::warn!(file = %path.display(), offset = good, dropped, %reason, "torn journal tail truncated");
+                let f = OpenOptions::new().write(true).open(path).map_err(io_err(path))?;
+                f.set_len(good as u64).map_err(io_err(path))?;
+                f.sync_all().map_err(io_err(path))?;
+                rec.dropped_tail_bytes = dropped;
+            }
+        }
+        let next_lsn = last_lsn.max(expect.map_or(0, |e| e - 1)) + 1;
+        let (path, file) = match segments.last() {
+            Some((_, p)) => {
+                let f = OpenOptions::new().append(true).open(p).map_err(io_err(p))?;
+                (p.clone(), f)
+            }
+            None => Self::new_segment(dir, next_lsn)?,
+        };
+        let since_snapshot = rec.records.len() as u64;
+        Ok((
+            Journal {
+                dir: dir.to_path_buf(),
+                file,
+                path,
+                next_lsn,
+                since_snapshot,
+                buf: Vec::with_capacity(64 << 10),
+            },
+            rec,
+        ))
+    }
+
+    fn new_segment(dir: &Path, first_lsn: u64) -> Result<(PathBuf, File), StoreError> {
+        let path = dir.join(format!("journal-{first_lsn:020}.log"));
+        let f = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io_err(&path))?;
+        sync_dir(dir)?;
+        Ok((path, f))
+    }
+
+    /// Appends `records` and makes them durable (one write, one `fdatasync`).
+    pub fn append(&mut self, records: &[Record]) -> Result<(), StoreError> {
+        if records.is_empty() {
+            return Ok(());
+        }
+        self.buf.clear();
+        let mut lsn = self.next_lsn;
+        for record in records {
+            let payload = postcard::to_stdvec(&EntryRef { lsn, record })?;
+            frame(&payload, &mut self.buf);
+            lsn += 1;
+        }
+        self.file.write_all(&self.buf).map_err(io_err(&self.path))?;
+        self.file.sync_data().map_err(io_err(&self.path))?;
+        self.next_lsn = lsn;
+        self.since_snapshot += records.len() as u64;
+        Ok(())
+    }
+
+    /// Writes a snapshot of the state after the last appended entry, starts a new segment and
+    /// deletes what the snapshot replaces.
+    pub fn snapshot(&mut self, payload: &[u8]) -> Result<(), StoreError> {
+        let lsn = self.next_lsn - 1;
+        let mut framed = Vec::with_capacity(payload.len() + 8);
+        frame(payload, &mut framed);
+        write_atomic(&self.dir.join(format!("snapshot-{lsn:020}.bin")), &framed)?;
+        let (path, file) = Self::new_segment(&self.dir, self.next_lsn)?;
+        let old_path = std::mem::replace(&mut self.path, path);
+        self.file = file;
+        self.since_snapshot = 0;
+        for (n, p) in numbered(&self.dir, "journal-", ".log")? {
+            if n < self.next_lsn && p != self.path {
+                fs::remove_file(&p).map_err(io_err(&p))?;
+            }
+        }
+        for (n, p) in numbered(&self.dir, "snapshot-", ".bin")? {
+            if n < lsn {
+                fs::remove_file(&p).map_err(io_err(&p))?;
+            }
+        }
+        tracing::info!(lsn, replaced = %old_path.display(), "snapshot written");
+        Ok(())
+    }
+
+    /// The data directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+}
+
+#[derive(Serialize)]
+struct EntryRef<'a> {
+    lsn: u64,
+    record: &'a Record,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn join(id: u32) -> Record {
+        Record::Join {
+            id,
+            kind: AgentKind::Responder,
+            position: Cell::new(0, 0),
+            battery: 1.0,
+            at_ms: 7,
+        }
+    }
+
+    #[test]
+    fn appended_records_come_back_and_a_torn_tail_is_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let (mut j, rec) = Journal::open(dir.path()).unwrap();
+            assert!(rec.records.is_empty());
+            j.append(&[join(1), join(2)]).unwrap();
+            j.append(&[join(3)]).unwrap();
+        }
+        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0].1.clone();
+        let good_len = fs::metadata(&seg).unwrap().len();
+        // A crash mid-write: half a frame at the end.
+        let mut f = OpenOptions::new().append(true).open(&seg).unwrap();
+        f.write_all(&[40, 0, 0, 0, 1, 2, 3, 4, 9, 9]).unwrap();
+        drop(f);
+        {
+            let (mut j, rec) = Journal::open(dir.path()).unwrap();
+            assert_eq!(rec.records, vec![join(1), join(2), join(3)]);
+            assert_eq!(rec.dropped_tail_bytes, 10);
+            assert_eq!(fs::metadata(&seg).unwrap().len(), good_len);
+            j.append(&[join(4)]).unwrap();
+        }
+        let (_, rec) = Journal::open(dir.path()).unwrap();
+        assert_eq!(rec.records.len(), 4);
+    }
+
+    #[test]
+    fn a_flipped_byte_in_the_tail_is_not_loaded() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let (mut j, _) = Journal::open(dir.path()).unwrap();
+            j.append(&[join(1)]).unwrap();
+            j.append(&[join(2)]).unwrap();
+        }
+        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0].1.clone();
+        let mut bytes = fs::read(&seg).unwrap();
+        let n = bytes.len();
+        bytes[n - 2] ^= 0xff;
+        fs::write(&seg, &bytes).unwrap();
+        let (_, rec) = Journal::open(dir.path()).unwrap();
+        assert_eq!(rec.records, vec![join(1)]);
+    }
+
+    #[test]
+    fn snapshot_replaces_old_segments() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let (mut j, _) = Journal::open(dir.path()).unwrap();
+            j.append(&[join(1), join(2)]).unwrap();
+            j.snapshot(b"state-after-2").unwrap();
+            j.append(&[join(3)]).unwrap();
+        }
+        let (mut j, rec) = Journal::open(dir.path()).unwrap();
+        assert_eq!(rec.snapshot, Some((2, b"state-after-2".to_vec())));
+        assert_eq!(rec.records, vec![join(3)]);
+        assert_eq!(numbered(dir.path(), "journal-", ".log").unwrap().len(), 1);
+        j.append(&[join(4)]).unwrap();
+        drop(j);
+        let (_, rec) = Journal::open(dir.path()).unwrap();
+        assert_eq!(rec.records, vec![join(3), join(4)]);
+    }
+}

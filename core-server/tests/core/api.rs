@@ -1,0 +1,259 @@
+//! Routes, validation, auth, idempotency, sectors, lost agents, concurrency.
+
+use std::time::Duration;
+
+use serde_json::{json, Value};
+
+use crate::harness::{free_cells, token, Fixture, TestApp};
+
+#[tokio::test]
+async fn read_routes_answer() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    assert_eq!(app.get_json("/health").await["status"], "ok");
+    let status = app.get_json("/status").await;
+    for key in ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"] {
+        assert!(status.get(key).is_some(), "status lacks {key}");
+    }
+    let cov = app.get_json("/coverage").await;
+    for key in ["width", "height", "obstacles", "scans", "heatmap", "sectors", "confirmed"] {
+        assert!(cov.get(key).is_some(), "coverage lacks {key}");
+    }
+    assert_eq!(cov["heatmap"].as_array().unwrap().len(), 100);
+    let free = free_cells(&cov).len();
+    assert_eq!(free, 80);
+    let doc = app.get_json("/openapi.json").await;
+    assert_eq!(doc["openapi"], "3.1.0");
+    // Every documented route exists (answers something other than 404/405 without a body).
+    for (method, path) in xface_core::openapi::ROUTES {
+        let url = app.url(&path.replace("{id}", "1"));
+        let r = match *method {
+            "get" => app.http.get(url).bearer_auth(token(1)).send().await.unwrap(),
+            _ => app.http.post(url).bearer_auth(token(1)).send().await.unwrap(),
+        };
+        assert_ne!(r.status(), 405, "{method} {path}");
+        if *path != "/v1/model" {
+            assert_ne!(r.status(), 404, "{method} {path}");
+        }
+    }
+    let metrics = app.http.get(app.url("/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(metrics.contains("xface_reports_total"), "{metrics}");
+    assert!(metrics.contains("xface_http_request_duration_seconds"), "{metrics}");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn join_report_heatmap_and_confirmation() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    let j = app.join(1).await;
+    assert_eq!(j["last_seq"], 0);
+    assert!(!j["assignment"]["sector"].as_array().unwrap().is_empty());
+    app.join(2).await;
+    let cov = app.get_json("/coverage").await;
+    let free = free_cells(&cov);
+    let prior = 5.0 / 80.0;
+    let (a, b) = (free[3], free[4]);
+    let (s, r) = app
+        .report(1, 1, json!([{"cell": a, "detected": false}, {"cell": b, "detected": true}]))
+        .await;
+    assert_eq!(s, 200, "{r}");
+    assert_eq!(r["duplicate"], false);
+    assert!(r["assignment"]["next_target"].is_array());
+    assert_eq!(r["changes"].as_array().unwrap().len(), 2);
+    let cov = app.get_json("/coverage").await;
+    let w = cov["width"].as_u64().unwrap();
+    let ia = (a[1] * w + a[0]) as usize;
+    let want = prior * 0.2 / (1.0 - prior * 0.8);
+    let got = cov["heatmap"][ia].as_f64().unwrap();
+    assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+    // Agent 2's positive on b confirms it (scan_requirement = 2), with both agents credited.
+    let (s, r) = app.report(2, 1, json!([{"cell": b, "detected": true}])).await;
+    assert_eq!(s, 200, "{r}");
+    assert_eq!(r["confirmed"], json!([b]));
+    let cov = app.get_json("/coverage").await;
+    assert_eq!(cov["confirmations"][0]["agents"], json!([1, 2]));
+    let status = app.get_json("/status").await;
+    assert_eq!(status["confirmed_survivors"], 1);
+    assert_eq!(status["agents_active"], 2);
+    assert!(status["sim_time_s"].as_f64().unwrap() > 0.0);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn replays_are_answered_but_applied_once() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    app.join(1).await;
+    let scans = json!([{"cell": [0, 0], "detected": false}]);
+    let (s1, r1) = app.report(1, 1, scans.clone()).await;
+    let (s2, r2) = app.report(1, 1, scans.clone()).await;
+    assert_eq!((s1, s2), (200, 200));
+    assert_eq!((r1["duplicate"].clone(), r2["duplicate"].clone()), (json!(false), json!(true)));
+    let cov = app.get_json("/coverage").await;
+    assert_eq!(cov["scans"][0], 1);
+    // A rejoin tells the agent where its numbering stands.
+    assert_eq!(app.join(1).await["last_seq"], 1);
+    app.stop().await;
+}
+
+async fn expect_error(resp: reqwest::Response, status: u16) {
+    assert_eq!(resp.status().as_u16(), status);
+    let body: Value = resp.json().await.unwrap();
+    assert!(body["error"].is_string() && body["detail"].is_string(), "{body}");
+}
+
+#[tokio::test]
+async fn bad_input_is_refused_with_json_errors() {
+    let fx = Fixture::new();
+    let mut settings = fx.settings();
+    settings.max_json_bytes = 4096;
+    let app = TestApp::spawn(settings).await;
+    app.join(1).await;
+    let url = app.url("/v1/agents/1/report");
+    let good = json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "scans": []});
+    let c = &app.http;
+    // 401: missing and wrong token.
+    expect_error(c.post(&url).json(&good).send().await.unwrap(), 401).await;
+    expect_error(c.post(&url).bearer_auth("nope-nope-nope").json(&good).send().await.unwrap(), 401).await;
+    expect_error(c.get(app.url("/v1/model")).send().await.unwrap(), 401).await;
+    // 403: writing as another agent.
+    expect_error(c.post(&url).bearer_auth(token(2)).json(&good).send().await.unwrap(), 403).await;
+    // 400: not JSON; bad id.
+    expect_error(
+        c.post(&url).bearer_auth(token(1)).header("content-type", "application/json").body("{nope").send().await.unwrap(),
+        400,
+    )
+    .await;
+    expect_error(c.post(app.url("/v1/agents/x/report")).bearer_auth(token(1)).json(&good).send().await.unwrap(), 400).await;
+    // 413: body over the limit.
+    let big = json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5,
+        "scans": vec![json!({"cell": [0, 0], "detected": false}); 400]});
+    expect_error(c.post(&url).bearer_auth(token(1)).json(&big).send().await.unwrap(), 413).await;
+    // 422: shape, range, off-grid, unknown field, seq 0.
+    for bad in [
+        json!({"seq": 1, "step": 1, "position": [0, 0]}),
+        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 1.5, "scans": []}),
+        json!({"seq": 1, "step": 1, "position": [10, 0], "battery": 0.5, "scans": []}),
+        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "scans": [{"cell": [0, 99], "detected": true}]}),
+        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "extra": 1}),
+        json!({"seq": 0, "step": 1, "position": [0, 0], "battery": 0.5}),
+        json!({"seq": -1, "step": 1, "position": [0, 0], "battery": 0.5}),
+    ] {
+        let r = c.post(&url).bearer_auth(token(1)).json(&bad).send().await.unwrap();
+        assert_eq!(r.status(), 422, "{bad}");
+    }
+    let r = c
+        .post(&url)
+        .bearer_auth(token(1))
+        .json(&json!({"seq": 1, "step": 1, "position": [0, 0, 0], "battery": 0.5}))
+        .send()
+        .await
+        .unwrap();
+    assert!(matches!(r.status().as_u16(), 400 | 422));
+    // Non-finite numbers cannot be written in JSON; an overflowing literal is refused.
+    let r = c
+        .post(&url)
+        .bearer_auth(token(1))
+        .header("content-type", "application/json")
+        .body(r#"{"seq":1,"step":1,"position":[0,0],"battery":1e999}"#)
+        .send()
+        .await
+        .unwrap();
+    assert!(matches!(r.status().as_u16(), 400 | 422));
+    // 404: report before join.
+    expect_error(
+        c.post(app.url("/v1/agents/3/report")).bearer_auth(token(3)).json(&good).send().await.unwrap(),
+        404,
+    )
+    .await;
+    // Nothing above changed the state; the daemon still serves.
+    let status = app.get_json("/status").await;
+    assert_eq!(status["reports"], 0);
+    assert_eq!(app.report(1, 1, json!([])).await.0, 200);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn rate_bound_and_protected_reads() {
+    let fx = Fixture::new();
+    let mut settings = fx.settings();
+    settings.rate_per_s = 1.0;
+    settings.rate_burst = 3.0;
+    settings.protect_reads = true;
+    let app = TestApp::spawn(settings).await;
+    let mut codes = Vec::new();
+    for _ in 0..5 {
+        let (s, _) = app
+            .post("/v1/agents/1/join", 1, &json!({"kind": "drone", "position": [0, 0], "battery": 1.0}))
+            .await;
+        codes.push(s);
+    }
+    assert_eq!(&codes[..3], &[200, 200, 200]);
+    assert_eq!(codes[4], 429);
+    let r = app.http.get(app.url("/status")).send().await.unwrap();
+    assert_eq!(r.status(), 401);
+    let r = app.http.get(app.url("/status")).bearer_auth(token(5)).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(app.http.get(app.url("/health")).send().await.unwrap().status(), 200);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn lost_agents_hand_their_sector_over() {
+    let fx = Fixture::new();
+    let mut settings = fx.settings();
+    settings.agent_timeout_s = 0.4;
+    let app = TestApp::spawn(settings).await;
+    app.join(1).await;
+    app.join(2).await;
+    let cov = app.get_json("/coverage").await;
+    let sectors = cov["sectors"].as_array().unwrap();
+    assert!(sectors.iter().any(|s| s == 1) && sectors.iter().any(|s| s == 2));
+    for seq in 1..=8 {
+        app.report(1, seq, json!([])).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let status = app.get_json("/status").await;
+    let agents = status["agents"].as_array().unwrap();
+    let two = agents.iter().find(|a| a["id"] == 2).unwrap();
+    assert_eq!(two["active"], false, "{status}");
+    assert_eq!(status["agents_active"], 1);
+    let cov = app.get_json("/coverage").await;
+    assert!(cov["sectors"].as_array().unwrap().iter().all(|s| s != 2));
+    // Agent 2 coming back is active again.
+    app.report(2, 1, json!([])).await;
+    assert_eq!(app.get_json("/status").await["agents_active"], 2);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn sixty_four_agents_lose_no_scan() {
+    let fx = Fixture::new();
+    let app = std::sync::Arc::new(TestApp::spawn(fx.settings()).await);
+    let cov = app.get_json("/coverage").await;
+    let free = std::sync::Arc::new(free_cells(&cov));
+    let reports = 15u64;
+    let mut tasks = Vec::new();
+    for id in 1..=64u32 {
+        let app = app.clone();
+        let free = free.clone();
+        tasks.push(tokio::spawn(async move {
+            app.join(id).await;
+            for seq in 1..=reports {
+                let cell = free[(id as usize * 7 + seq as usize) % free.len()];
+                let (s, v) = app.report(id, seq, json!([{"cell": cell, "detected": false}])).await;
+                assert_eq!(s, 200, "{v}");
+            }
+        }));
+    }
+    for t in tasks {
+        t.await.unwrap();
+    }
+    let cov = app.get_json("/coverage").await;
+    let total: u64 = cov["scans"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(total, 64 * reports);
+    let status = app.get_json("/status").await;
+    assert_eq!(status["reports"], 64 * reports);
+    std::sync::Arc::try_unwrap(app).ok().unwrap().stop().await;
+}

@@ -1,0 +1,161 @@
+//! Starting cores for tests.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde_json::{json, Value};
+use tokio::sync::oneshot;
+use xface_core::settings::Settings;
+use xface_core::Application;
+
+pub const SCENARIO: &str = r#"
+name = "test"
+width = 10
+height = 10
+hours = 6.0
+survivors = 5
+detection_prob = 0.8
+scan_requirement = 2
+scan_range = 1
+obstacle_ratio = 0.2
+base = [0, 0]
+[agents]
+responder = 4
+"#;
+
+/// A temp dir with a scenario and a token file for agents 1..=64 (`token-N`).
+pub struct Fixture {
+    pub dir: tempfile::TempDir,
+}
+
+impl Fixture {
+    pub fn new() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("scenario.toml"), SCENARIO).unwrap();
+        let tokens: String = (1..=64).map(|i| format!("{i} token-{i:04}\n")).collect();
+        std::fs::write(dir.path().join("tokens.txt"), tokens).unwrap();
+        Self { dir }
+    }
+
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    pub fn settings(&self) -> Settings {
+        let mut s = Settings::new(self.path("data"), self.path("scenario.toml"));
+        s.bind = SocketAddr::from(([127, 0, 0, 1], 0));
+        s.token_file = Some(self.path("tokens.txt"));
+        s.rate_per_s = 0.0;
+        s
+    }
+}
+
+pub fn token(id: u32) -> String {
+    format!("token-{id:04}")
+}
+
+/// A running core.
+pub struct TestApp {
+    pub addr: SocketAddr,
+    pub http: reqwest::Client,
+    stop: Option<oneshot::Sender<()>>,
+    handle: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl TestApp {
+    pub async fn spawn(settings: Settings) -> Self {
+        let app = Application::build(settings).await.unwrap();
+        let addr = app.addr();
+        let (tx, rx) = oneshot::channel::<()>();
+        let handle = tokio::spawn(async move {
+            app.run_until(async {
+                let _ = rx.await;
+            })
+            .await
+            .unwrap();
+        });
+        Self {
+            addr,
+            http: reqwest::Client::new(),
+            stop: Some(tx),
+            handle: Some(handle),
+        }
+    }
+
+    /// A client for a core running elsewhere (another process).
+    pub fn remote(addr: SocketAddr) -> Self {
+        Self {
+            addr,
+            http: reqwest::Client::new(),
+            stop: None,
+            handle: None,
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{}", self.addr, path)
+    }
+
+    /// Graceful stop (final snapshot).
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(h) = self.handle.take() {
+            h.await.unwrap();
+        }
+    }
+
+    pub async fn get_json(&self, path: &str) -> Value {
+        let r = self.http.get(self.url(path)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "GET {path}");
+        r.json().await.unwrap()
+    }
+
+    pub async fn post(&self, path: &str, id: u32, body: &Value) -> (u16, Value) {
+        let r = self
+            .http
+            .post(self.url(path))
+            .bearer_auth(token(id))
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn join(&self, id: u32) -> Value {
+        let (s, v) = self
+            .post(
+                &format!("/v1/agents/{id}/join"),
+                id,
+                &json!({"kind": "responder", "position": [0, 0], "battery": 1.0}),
+            )
+            .await;
+        assert_eq!(s, 200, "{v}");
+        v
+    }
+
+    pub async fn report(&self, id: u32, seq: u64, scans: Value) -> (u16, Value) {
+        self.post(
+            &format!("/v1/agents/{id}/report"),
+            id,
+            &json!({"seq": seq, "step": seq * 2, "position": [0, 0], "battery": 0.9, "scans": scans}),
+        )
+        .await
+    }
+}
+
+/// Free cells of the test map, row-major, from `/coverage`.
+pub fn free_cells(coverage: &Value) -> Vec<[u64; 2]> {
+    let w = coverage["width"].as_u64().unwrap();
+    coverage["obstacles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| !o.as_bool().unwrap())
+        .map(|(i, _)| [i as u64 % w, i as u64 / w])
+        .collect()
+}

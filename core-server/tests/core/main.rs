@@ -1,0 +1,10 @@
+//! Integration tests of `xface-core`: real servers on `127.0.0.1:0`, real HTTP.
+//!
+//! One test binary (modules below) to keep link time low.
+
+#![allow(clippy::unwrap_used)]
+
+mod api;
+mod federation;
+mod harness;
+mod persistence;

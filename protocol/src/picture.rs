@@ -1,0 +1,192 @@
+//! The shared mission picture and the Bayesian scan update.
+//!
+//! Every component that folds scans into knowledge uses this one rule: the core's heatmap,
+//! the baselines' team belief and the learner's observation. Per free cell it keeps
+//! P(survivor), the team's scan count, the positive detections awaiting confirmation, and
+//! whether the cell is confirmed.
+//!
+//! Update on a scan of a cell by an agent with detection probability `pd` and false-alarm
+//! probability `fa` (DESIGN.md, "Baseline policies"):
+//! - negative: `p <- p (1 - pd) / (1 - p pd)` (after k misses from `p0`:
+//!   `p0 (1-pd)^k / (1 - p0 + p0 (1-pd)^k)`), with a false-alarm term when `fa > 0`:
+//!   `p <- p (1 - pd) / (p (1 - pd) + (1 - p)(1 - fa))`;
+//! - positive: `p <- p pd / (p pd + (1 - p) fa)` (1 when `fa = 0`);
+//! - `scan_requirement` positives from any agents confirm the cell; a confirmed cell has found
+//!   its survivor and drops to `p = 0`; further scans of it change nothing.
+
+use serde::{Deserialize, Serialize};
+
+use crate::grid::{Cell, Dims};
+use crate::map::Map;
+
+/// Posterior after one negative scan.
+pub fn negative_update(p: f64, pd: f64, fa: f64) -> f64 {
+    let miss = p * (1.0 - pd);
+    let denom = miss + (1.0 - p) * (1.0 - fa);
+    if denom <= 0.0 { p } else { miss / denom }
+}
+
+/// Posterior after one positive scan.
+pub fn positive_update(p: f64, pd: f64, fa: f64) -> f64 {
+    let hit = p * pd;
+    let denom = hit + (1.0 - p) * fa;
+    if denom <= 0.0 { p } else { hit / denom }
+}
+
+/// What one scanned cell did to the picture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ScanEffect {
+    /// Obstacle, off the grid, or already confirmed: nothing changed.
+    Ignored,
+    Negative,
+    /// A positive that leaves the cell pending with this many positives so far.
+    Pending(u32),
+    /// This positive completed the confirmation.
+    Confirmed,
+}
+
+/// The team's knowledge of the area.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Picture {
+    pub dims: Dims,
+    /// Row-major; `true` = impassable.
+    pub obstacles: Vec<bool>,
+    /// P(survivor) per cell (0 on obstacles and confirmed cells).
+    pub heat: Vec<f64>,
+    /// Team scans per cell.
+    pub scans: Vec<u32>,
+    /// Positive detections per cell not yet confirmed.
+    pub positives: Vec<u32>,
+    pub confirmed: Vec<bool>,
+    pub scan_requirement: u32,
+    scanned_cells: usize,
+    free_cells: usize,
+    confirmed_count: usize,
+}
+
+impl Picture {
+    /// A fresh picture: every free cell at `prior`.
+    pub fn new(map: &Map, prior: f64, scan_requirement: u32) -> Self {
+        let heat = map
+            .obstacles
+            .iter()
+            .map(|&o| if o { 0.0 } else { prior })
+            .collect();
+        let n = map.dims.cells();
+        Self {
+            dims: map.dims,
+            obstacles: map.obstacles.clone(),
+            heat,
+            scans: vec![0; n],
+            positives: vec![0; n],
+            confirmed: vec![false; n],
+            scan_requirement: scan_requirement.max(1),
+            scanned_cells: 0,
+            free_cells: map.free_count(),
+            confirmed_count: 0,
+        }
+    }
+
+    /// Folds one scanned cell into the picture.
+    pub fn apply(&mut self, cell: Cell, detected: bool, pd: f64, fa: f64) -> ScanEffect {
+        if !self.dims.contains(cell) {
+            return ScanEffect::Ignored;
+        }
+        let i = self.dims.index(cell);
+        if self.obstacles[i] || self.confirmed[i] {
+            return ScanEffect::Ignored;
+        }
+        if self.scans[i] == 0 {
+            self.scanned_cells += 1;
+        }
+        self.scans[i] = self.scans[i].saturating_add(1);
+        if !detected {
+            self.heat[i] = negative_update(self.heat[i], pd, fa);
+            return ScanEffect::Negative;
+        }
+        self.positives[i] += 1;
+        if self.positives[i] >= self.scan_requirement {
+            self.confirmed[i] = true;
+            self.confirmed_count += 1;
+            self.heat[i] = 0.0;
+            ScanEffect::Confirmed
+        } else {
+            self.heat[i] = positive_update(self.heat[i], pd, fa);
+            ScanEffect::Pending(self.positives[i])
+        }
+    }
+
+    /// Share of free cells scanned at least once.
+    pub fn coverage(&self) -> f64 {
+        if self.free_cells == 0 {
+            0.0
+        } else {
+            self.scanned_cells as f64 / self.free_cells as f64
+        }
+    }
+
+    pub fn confirmed_count(&self) -> usize {
+        self.confirmed_count
+    }
+
+    pub fn free_count(&self) -> usize {
+        self.free_cells
+    }
+
+    pub fn is_free(&self, cell: Cell) -> bool {
+        self.dims.contains(cell) && !self.obstacles[self.dims.index(cell)]
+    }
+
+    /// Cells with positives still awaiting confirmation.
+    pub fn pending(&self) -> impl Iterator<Item = Cell> + '_ {
+        (0..self.dims.cells())
+            .filter(|&i| self.positives[i] > 0 && !self.confirmed[i])
+            .map(|i| self.dims.cell(i))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The closed form: after k misses, p_k = p0 (1-q)^k / (1 - p0 + p0 (1-q)^k).
+        #[test]
+        fn k_misses_match_closed_form(p0 in 0.0f64..1.0, q in 0.0f64..1.0, k in 0u32..40) {
+            let mut p = p0;
+            for _ in 0..k {
+                p = negative_update(p, q, 0.0);
+            }
+            let m = (1.0 - q).powi(k as i32);
+            let closed = p0 * m / (1.0 - p0 + p0 * m);
+            prop_assert!((p - closed).abs() <= 1e-9 * closed.max(1e-12) + 1e-15, "{} vs {}", p, closed);
+        }
+
+        #[test]
+        fn posteriors_stay_probabilities(p in 0.0f64..=1.0, pd in 0.0f64..=1.0, fa in 0.0f64..0.5) {
+            for v in [negative_update(p, pd, fa), positive_update(p, pd, fa)] {
+                prop_assert!((0.0..=1.0).contains(&v));
+            }
+        }
+    }
+
+    #[test]
+    fn confirmation_needs_the_required_positives() {
+        let map = Map::open(Dims::new(3, 3), Cell::new(0, 0));
+        let mut pic = Picture::new(&map, 0.1, 3);
+        let c = Cell::new(1, 1);
+        assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Pending(1));
+        assert_eq!(pic.apply(c, false, 0.8, 0.0), ScanEffect::Negative);
+        assert_eq!(
+            pic.heat[4], 1.0,
+            "with no false alarms a positive is certain"
+        );
+        assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Pending(2));
+        assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Confirmed);
+        assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Ignored);
+        assert_eq!(pic.confirmed_count(), 1);
+        assert_eq!(pic.heat[4], 0.0);
+        assert!((pic.coverage() - 1.0 / 9.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,783 @@
+//! Scenario files (TOML): parsing, validation and per-episode drawing of training ranges.
+//!
+//! A [`ScenarioFile`] is what is on disk; any number may be a range `[low, high]` (training
+//! files), drawn uniformly per episode by [`ScenarioFile::resolve`] into a concrete
+//! [`Scenario`]. Unknown keys are rejected, and every error names the file, the field and the
+//! line (DESIGN.md, "Scenario files").
+
+use std::path::Path;
+
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::grid::{Cell, Dims};
+
+/// Largest accepted grid side, so that maps stay small enough to generate and send.
+pub const MAX_SIDE: u32 = 256;
+/// Largest accepted team.
+pub const MAX_AGENTS: u32 = 64;
+/// Largest accepted mission length in ticks.
+pub const MAX_TICKS: u32 = 1_000_000;
+
+/// A scenario error, naming where the problem is.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}:{line}: field `{field}`: {reason}")]
+    Invalid {
+        file: String,
+        line: usize,
+        field: String,
+        reason: String,
+    },
+}
+
+/// A number fixed in the file, or a `[low, high]` range drawn per episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Param<T> {
+    Fixed(T),
+    Range([T; 2]),
+}
+
+impl<T: Copy + PartialOrd> Param<T> {
+    fn bounds(&self) -> (T, T) {
+        match *self {
+            Param::Fixed(v) => (v, v),
+            Param::Range([lo, hi]) => (lo, hi),
+        }
+    }
+}
+
+impl Param<f64> {
+    fn draw(&self, rng: &mut impl Rng) -> f64 {
+        match *self {
+            Param::Fixed(v) => v,
+            Param::Range([lo, hi]) if lo < hi => rng.random_range(lo..=hi),
+            Param::Range([lo, _]) => lo,
+        }
+    }
+}
+
+impl Param<u32> {
+    fn draw(&self, rng: &mut impl Rng) -> u32 {
+        match *self {
+            Param::Fixed(v) => v,
+            Param::Range([lo, hi]) if lo < hi => rng.random_range(lo..=hi),
+            Param::Range([lo, _]) => lo,
+        }
+    }
+}
+
+/// The kinds of agent (DESIGN.md, "Agent kinds").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// Walks; the battery lasts the mission.
+    Responder,
+    /// Flies over obstacles; drains fast; sees less well.
+    Drone,
+    /// Walks; medium drain.
+    Robot,
+}
+
+impl AgentKind {
+    pub const ALL: [AgentKind; 3] = [AgentKind::Responder, AgentKind::Drone, AgentKind::Robot];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AgentKind::Responder => "responder",
+            AgentKind::Drone => "drone",
+            AgentKind::Robot => "robot",
+        }
+    }
+
+    /// The documented defaults: a responder uses 3 % of its battery an hour (a 24 h mission
+    /// leaves 28 %), a robot 8 % (12.5 h), a drone 25 % (4 h); a drone's thermal view from
+    /// altitude detects with 0.85 of the scenario's probability.
+    pub fn default_params(self) -> KindParams {
+        match self {
+            AgentKind::Responder => KindParams {
+                drain_per_hour: 0.03,
+                detection_mult: 1.0,
+                flying: false,
+            },
+            AgentKind::Robot => KindParams {
+                drain_per_hour: 0.08,
+                detection_mult: 1.0,
+                flying: false,
+            },
+            AgentKind::Drone => KindParams {
+                drain_per_hour: 0.25,
+                detection_mult: 0.85,
+                flying: true,
+            },
+        }
+    }
+}
+
+impl std::str::FromStr for AgentKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        AgentKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| format!("unknown agent kind `{s}` (expected responder, drone or robot)"))
+    }
+}
+
+impl std::fmt::Display for AgentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Per-kind behaviour. Battery is a fraction in [0, 1]; it drains per tick whatever the
+/// agent does, and an agent at 0 stops.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KindParams {
+    pub drain_per_hour: f64,
+    pub detection_mult: f64,
+    pub flying: bool,
+}
+
+/// Optional overrides of a kind's parameters (`[kinds.drone]` tables).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KindOverride {
+    pub drain_per_hour: Option<f64>,
+    pub detection_mult: Option<f64>,
+    pub flying: Option<bool>,
+}
+
+/// `[kinds]`: overrides per kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KindOverrides {
+    pub responder: Option<KindOverride>,
+    pub drone: Option<KindOverride>,
+    pub robot: Option<KindOverride>,
+}
+
+/// `[agents]`: how many of each kind.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentCounts {
+    #[serde(default = "zero")]
+    pub responder: Param<u32>,
+    #[serde(default = "zero")]
+    pub drone: Param<u32>,
+    #[serde(default = "zero")]
+    pub robot: Param<u32>,
+}
+
+fn zero() -> Param<u32> {
+    Param::Fixed(0)
+}
+fn default_cell_m() -> Param<f64> {
+    Param::Fixed(20.0)
+}
+fn default_speed() -> Param<f64> {
+    Param::Fixed(1.0)
+}
+fn default_false_alarm() -> Param<f64> {
+    Param::Fixed(0.0)
+}
+fn default_scan_s() -> Param<f64> {
+    Param::Fixed(120.0)
+}
+
+/// A scenario file as written on disk (DESIGN.md's keys).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    pub name: String,
+    pub width: Param<u32>,
+    pub height: Param<u32>,
+    #[serde(default = "default_cell_m")]
+    pub cell_m: Param<f64>,
+    #[serde(default = "default_speed")]
+    pub speed_mps: Param<f64>,
+    pub hours: Param<f64>,
+    pub survivors: Param<u32>,
+    /// The commander's estimate for the prior; defaults to `survivors`.
+    #[serde(default)]
+    pub expected_survivors: Option<Param<f64>>,
+    pub detection_prob: Param<f64>,
+    #[serde(default = "default_false_alarm")]
+    pub false_alarm_prob: Param<f64>,
+    pub scan_requirement: Param<u32>,
+    pub scan_range: Param<u32>,
+    #[serde(default = "default_scan_s")]
+    pub scan_s: Param<f64>,
+    pub obstacle_ratio: Param<f64>,
+    #[serde(default)]
+    pub base: [u32; 2],
+    pub agents: AgentCounts,
+    #[serde(default)]
+    pub kinds: KindOverrides,
+}
+
+/// A concrete scenario: every range drawn, everything validated.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub name: String,
+    pub width: u16,
+    pub height: u16,
+    pub cell_m: f64,
+    pub speed_mps: f64,
+    pub hours: f64,
+    pub survivors: u32,
+    pub expected_survivors: f64,
+    pub detection_prob: f64,
+    pub false_alarm_prob: f64,
+    pub scan_requirement: u32,
+    pub scan_range: u32,
+    pub scan_s: f64,
+    pub obstacle_ratio: f64,
+    pub base: Cell,
+    /// The team in agent-index order: responders, then drones, then robots.
+    pub agents: Vec<AgentKind>,
+    /// Parameters of each kind, `[responder, drone, robot]`, overrides applied.
+    pub kinds: [KindParams; 3],
+}
+
+impl Scenario {
+    pub fn dims(&self) -> Dims {
+        Dims::new(self.width, self.height)
+    }
+
+    /// Seconds per tick: the time to walk one cell.
+    pub fn tick_s(&self) -> f64 {
+        self.cell_m / self.speed_mps
+    }
+
+    /// Mission length in ticks (6 h at 20 s = 1080).
+    pub fn mission_ticks(&self) -> u32 {
+        (self.hours * 3600.0 / self.tick_s()).round() as u32
+    }
+
+    /// Ticks an active scan keeps the agent busy (`scan_s` rounded up, at least one).
+    pub fn scan_ticks(&self) -> u32 {
+        ((self.scan_s / self.tick_s()).ceil() as u32).max(1)
+    }
+
+    /// Number of obstacle cells the map holds.
+    pub fn obstacle_count(&self) -> usize {
+        let cells = self.dims().cells();
+        ((self.obstacle_ratio * cells as f64).round() as usize).min(cells.saturating_sub(1))
+    }
+
+    /// Number of free cells.
+    pub fn free_cells(&self) -> usize {
+        self.dims().cells() - self.obstacle_count()
+    }
+
+    /// The prior P(survivor) of every free cell: `expected_survivors / free cells`, capped below 1.
+    pub fn prior(&self) -> f64 {
+        (self.expected_survivors / self.free_cells() as f64).clamp(0.0, 0.999)
+    }
+
+    pub fn kind_params(&self, kind: AgentKind) -> KindParams {
+        self.kinds[kind as usize]
+    }
+
+    /// The detection probability of one scan by an agent of `kind`.
+    pub fn detection_prob_of(&self, kind: AgentKind) -> f64 {
+        (self.detection_prob * self.kind_params(kind).detection_mult).clamp(0.0, 1.0)
+    }
+
+    /// Hours to ticks, for metrics.
+    pub fn hours_to_ticks(&self, hours: f64) -> u32 {
+        (hours * 3600.0 / self.tick_s()).round() as u32
+    }
+}
+
+impl ScenarioFile {
+    /// Reads and validates a scenario file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let src = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&src, &file)
+    }
+
+    /// Parses and validates `src`; `file` names it in errors.
+    pub fn parse(src: &str, file: &str) -> Result<Self, ScenarioError> {
+        let parsed: ScenarioFile = toml::from_str(src).map_err(|e| {
+            let msg = e.message().to_string();
+            let line = e.span().map(|s| line_of_offset(src, s.start)).unwrap_or(1);
+            let field = backticked(&msg)
+                .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
+                .map(|f| qualify(src, line, f))
+                .or_else(|| key_at_line(src, line))
+                .unwrap_or_else(|| "?".to_string());
+            let line = if msg.starts_with("unknown field") {
+                line_of_field(src, &field).unwrap_or(line)
+            } else {
+                line
+            };
+            ScenarioError::Invalid {
+                file: file.to_string(),
+                line,
+                field,
+                reason: msg.trim().replace('\n', " "),
+            }
+        })?;
+        parsed.validate(src, file)?;
+        Ok(parsed)
+    }
+
+    /// True when no value is a range (an evaluation file).
+    pub fn is_fixed(&self) -> bool {
+        let ints = [
+            self.width,
+            self.height,
+            self.survivors,
+            self.scan_requirement,
+            self.scan_range,
+            self.agents.responder,
+            self.agents.drone,
+            self.agents.robot,
+        ];
+        let floats = [
+            Some(self.cell_m),
+            Some(self.speed_mps),
+            Some(self.hours),
+            self.expected_survivors,
+            Some(self.detection_prob),
+            Some(self.false_alarm_prob),
+            Some(self.scan_s),
+            Some(self.obstacle_ratio),
+        ];
+        ints.iter().all(|p| matches!(p, Param::Fixed(_)))
+            && floats
+                .iter()
+                .flatten()
+                .all(|p| matches!(p, Param::Fixed(_)))
+    }
+
+    /// Draws every range (uniformly, integers stay integers) into a concrete scenario. Fixed
+    /// files ignore `rng`.
+    pub fn resolve(&self, rng: &mut impl Rng) -> Scenario {
+        let mut kinds = AgentKind::ALL.map(AgentKind::default_params);
+        for (kind, ov) in [
+            (AgentKind::Responder, self.kinds.responder),
+            (AgentKind::Drone, self.kinds.drone),
+            (AgentKind::Robot, self.kinds.robot),
+        ] {
+            if let Some(ov) = ov {
+                let k = &mut kinds[kind as usize];
+                k.drain_per_hour = ov.drain_per_hour.unwrap_or(k.drain_per_hour);
+                k.detection_mult = ov.detection_mult.unwrap_or(k.detection_mult);
+                k.flying = ov.flying.unwrap_or(k.flying);
+            }
+        }
+        let width = self.width.draw(rng) as u16;
+        let height = self.height.draw(rng) as u16;
+        let survivors = self.survivors.draw(rng);
+        let mut agents = Vec::new();
+        for (kind, n) in [
+            (AgentKind::Responder, self.agents.responder),
+            (AgentKind::Drone, self.agents.drone),
+            (AgentKind::Robot, self.agents.robot),
+        ] {
+            agents.extend(std::iter::repeat_n(kind, n.draw(rng) as usize));
+        }
+        let mut s = Scenario {
+            name: self.name.clone(),
+            width,
+            height,
+            cell_m: self.cell_m.draw(rng),
+            speed_mps: self.speed_mps.draw(rng),
+            hours: self.hours.draw(rng),
+            survivors,
+            expected_survivors: f64::from(survivors),
+            detection_prob: self.detection_prob.draw(rng),
+            false_alarm_prob: self.false_alarm_prob.draw(rng),
+            scan_requirement: self.scan_requirement.draw(rng),
+            scan_range: self.scan_range.draw(rng),
+            scan_s: self.scan_s.draw(rng),
+            obstacle_ratio: self.obstacle_ratio.draw(rng),
+            base: Cell::new(self.base[0] as u16, self.base[1] as u16),
+            agents,
+            kinds,
+        };
+        if let Some(e) = &self.expected_survivors {
+            s.expected_survivors = e.draw(rng);
+        }
+        // A team of zero (possible only with ranges starting at 0) still gets one responder.
+        if s.agents.is_empty() {
+            s.agents.push(AgentKind::Responder);
+        }
+        // Validation bounded the worst case so that this always holds; keep it total anyway.
+        s.survivors = s.survivors.min(s.free_cells() as u32);
+        s
+    }
+
+    /// Resolves a fixed (evaluation) file without randomness, or draws with the scenario
+    /// stream of `seed`.
+    pub fn resolve_seeded(&self, seed: u64) -> Scenario {
+        self.resolve(&mut crate::seed::rng(
+            seed,
+            crate::seed::Stream::ScenarioDraw,
+        ))
+    }
+
+    fn validate(&self, src: &str, file: &str) -> Result<(), ScenarioError> {
+        let fail = |field: &str, reason: String| ScenarioError::Invalid {
+            file: file.to_string(),
+            line: line_of_field(src, field).unwrap_or(1),
+            field: field.to_string(),
+            reason,
+        };
+        let int = |field: &str, p: Param<u32>, lo: u32, hi: u32| {
+            let (a, b) = p.bounds();
+            if a > b {
+                return Err(fail(field, format!("range [{a}, {b}] has low above high")));
+            }
+            if a < lo || b > hi {
+                return Err(fail(field, format!("must lie in [{lo}, {hi}], got {p:?}")));
+            }
+            Ok(())
+        };
+        let float = |field: &str, p: Param<f64>, lo: f64, hi: f64, open_low: bool| {
+            let (a, b) = p.bounds();
+            if !a.is_finite() || !b.is_finite() {
+                return Err(fail(field, "must be a finite number".into()));
+            }
+            if a > b {
+                return Err(fail(field, format!("range [{a}, {b}] has low above high")));
+            }
+            let low_ok = if open_low { a > lo } else { a >= lo };
+            if !low_ok || b > hi {
+                let open = if open_low { "(" } else { "[" };
+                return Err(fail(
+                    field,
+                    format!("must lie in {open}{lo}, {hi}], got {p:?}"),
+                ));
+            }
+            Ok(())
+        };
+        if self.name.trim().is_empty() {
+            return Err(fail("name", "must not be empty".into()));
+        }
+        int("width", self.width, 2, MAX_SIDE)?;
+        int("height", self.height, 2, MAX_SIDE)?;
+        float("cell_m", self.cell_m, 0.0, 1000.0, true)?;
+        float("speed_mps", self.speed_mps, 0.0, 100.0, true)?;
+        float("hours", self.hours, 0.0, 168.0, true)?;
+        int("survivors", self.survivors, 0, 100_000)?;
+        if let Some(e) = self.expected_survivors {
+            float("expected_survivors", e, 0.0, 100_000.0, false)?;
+        }
+        float("detection_prob", self.detection_prob, 0.0, 1.0, true)?;
+        float("false_alarm_prob", self.false_alarm_prob, 0.0, 0.5, false)?;
+        int("scan_requirement", self.scan_requirement, 1, 50)?;
+        int("scan_range", self.scan_range, 0, 10)?;
+        float("scan_s", self.scan_s, 0.0, 3600.0, false)?;
+        float("obstacle_ratio", self.obstacle_ratio, 0.0, 0.7, false)?;
+        int("agents.responder", self.agents.responder, 0, MAX_AGENTS)?;
+        int("agents.drone", self.agents.drone, 0, MAX_AGENTS)?;
+        int("agents.robot", self.agents.robot, 0, MAX_AGENTS)?;
+        let total_hi = self.agents.responder.bounds().1
+            + self.agents.drone.bounds().1
+            + self.agents.robot.bounds().1;
+        let total_lo = self.agents.responder.bounds().0
+            + self.agents.drone.bounds().0
+            + self.agents.robot.bounds().0;
+        if total_hi == 0 {
+            return Err(fail("agents", "the team needs at least one agent".into()));
+        }
+        if total_lo > MAX_AGENTS {
+            return Err(fail(
+                "agents",
+                format!("at most {MAX_AGENTS} agents in all"),
+            ));
+        }
+        for (name, ov) in [
+            ("kinds.responder", self.kinds.responder),
+            ("kinds.drone", self.kinds.drone),
+            ("kinds.robot", self.kinds.robot),
+        ] {
+            let Some(ov) = ov else { continue };
+            if let Some(d) = ov.drain_per_hour {
+                float(
+                    &format!("{name}.drain_per_hour"),
+                    Param::Fixed(d),
+                    0.0,
+                    100.0,
+                    false,
+                )?;
+            }
+            if let Some(m) = ov.detection_mult {
+                float(
+                    &format!("{name}.detection_mult"),
+                    Param::Fixed(m),
+                    0.0,
+                    1.0,
+                    true,
+                )?;
+            }
+        }
+        // Cross-field checks on the extremes of every range.
+        let (w_lo, _) = self.width.bounds();
+        let (h_lo, _) = self.height.bounds();
+        if self.base[0] >= w_lo || self.base[1] >= h_lo {
+            return Err(fail(
+                "base",
+                format!(
+                    "[{}, {}] lies outside the {w_lo}x{h_lo} grid",
+                    self.base[0], self.base[1]
+                ),
+            ));
+        }
+        let min_cells = f64::from(w_lo) * f64::from(h_lo);
+        let max_ratio = self.obstacle_ratio.bounds().1;
+        let min_free = (min_cells - (max_ratio * min_cells).round()).max(1.0);
+        if f64::from(self.survivors.bounds().1) > min_free {
+            return Err(fail(
+                "survivors",
+                format!(
+                    "up to {} survivors do not fit in as few as {min_free} free cells",
+                    self.survivors.bounds().1
+                ),
+            ));
+        }
+        let (cell_hi, speed_lo, hours_hi) = (
+            self.cell_m.bounds().1,
+            self.speed_mps.bounds().0,
+            self.hours.bounds().1,
+        );
+        let (cell_lo, speed_hi) = (self.cell_m.bounds().0, self.speed_mps.bounds().1);
+        let max_ticks = hours_hi * 3600.0 / (cell_lo / speed_hi);
+        if max_ticks > f64::from(MAX_TICKS) {
+            return Err(fail(
+                "hours",
+                format!("the mission may last {max_ticks:.0} ticks, more than {MAX_TICKS}"),
+            ));
+        }
+        let _ = (cell_hi, speed_lo);
+        Ok(())
+    }
+}
+
+fn line_of_offset(src: &str, offset: usize) -> usize {
+    src[..offset.min(src.len())].matches('\n').count() + 1
+}
+
+fn backticked(msg: &str) -> Option<&str> {
+    let start = msg.find('`')? + 1;
+    let len = msg[start..].find('`')?;
+    Some(&msg[start..start + len])
+}
+
+/// The table header in force at `line` (1-based), e.g. `agents` or `kinds.drone`.
+fn table_at_line(src: &str, line: usize) -> Option<String> {
+    src.lines()
+        .take(line)
+        .filter_map(|l| {
+            let t = l.trim();
+            t.strip_prefix('[')
+                .and_then(|r| r.split(']').next())
+                .map(|h| h.trim().to_string())
+        })
+        .last()
+}
+
+/// `key` qualified by the table in force at `line`.
+fn qualify(src: &str, line: usize, key: &str) -> String {
+    match table_at_line(src, line) {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key.to_string(),
+    }
+}
+
+/// The (qualified) key assigned on `line`, if any.
+fn key_at_line(src: &str, line: usize) -> Option<String> {
+    let text = src.lines().nth(line.checked_sub(1)?)?;
+    let (key, _) = text.split_once('=')?;
+    let key = key.trim();
+    if key.is_empty() || key.starts_with('#') {
+        return None;
+    }
+    Some(qualify(src, line, key))
+}
+
+/// The 1-based line where the (qualified) `field` is assigned, or where its table starts.
+fn line_of_field(src: &str, field: &str) -> Option<usize> {
+    let mut table = String::new();
+    let mut header_line = None;
+    for (i, raw) in src.lines().enumerate() {
+        let t = raw.trim();
+        if let Some(h) = t.strip_prefix('[').and_then(|r| r.split(']').next()) {
+            table = h.trim().to_string();
+            if table == field {
+                header_line = Some(i + 1);
+            }
+            continue;
+        }
+        if let Some((key, _)) = t.split_once('=') {
+            let key = key.trim();
+            let q = if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            };
+            if q == field {
+                return Some(i + 1);
+            }
+        }
+    }
+    header_line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const A: &str = r#"
+name = "A"
+width = 10
+height = 10
+cell_m = 20.0
+speed_mps = 1.0
+hours = 6.0
+survivors = 15
+detection_prob = 0.85
+false_alarm_prob = 0.0
+scan_requirement = 2
+scan_range = 3
+scan_s = 120.0
+obstacle_ratio = 0.20
+base = [0, 0]
+
+[agents]
+responder = 4
+"#;
+
+    fn err(src: &str) -> (usize, String, String) {
+        match ScenarioFile::parse(src, "x.toml") {
+            Err(ScenarioError::Invalid {
+                line,
+                field,
+                reason,
+                ..
+            }) => (line, field, reason),
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn parses_scenario_a() {
+        let f = ScenarioFile::parse(A, "A.toml").unwrap();
+        assert!(f.is_fixed());
+        let s = f.resolve_seeded(1);
+        assert_eq!(s.mission_ticks(), 1080);
+        assert_eq!(s.scan_ticks(), 6);
+        assert_eq!(s.tick_s(), 20.0);
+        assert_eq!(s.agents, vec![AgentKind::Responder; 4]);
+        assert_eq!(s.obstacle_count(), 20);
+        assert!((s.prior() - 15.0 / 80.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unknown_field_is_named_with_its_line() {
+        let src = A.replace("scan_s = 120.0", "scan_s = 120.0\nscan_speed = 3");
+        let (line, field, reason) = err(&src);
+        assert_eq!(field, "scan_speed");
+        assert_eq!(line, 14);
+        assert!(reason.contains("unknown field"), "{reason}");
+    }
+
+    #[test]
+    fn unknown_field_in_a_table_is_qualified() {
+        let src = format!("{A}medic = 2\n");
+        let (line, field, _) = err(&src);
+        assert_eq!(field, "agents.medic");
+        assert_eq!(line, 19);
+    }
+
+    #[test]
+    fn wrong_type_names_the_field() {
+        let src = A.replace("survivors = 15", "survivors = \"many\"");
+        let (line, field, _) = err(&src);
+        assert_eq!((line, field.as_str()), (8, "survivors"));
+    }
+
+    #[test]
+    fn out_of_range_value_names_field_and_line() {
+        let src = A.replace("detection_prob = 0.85", "detection_prob = 1.5");
+        let (line, field, reason) = err(&src);
+        assert_eq!((line, field.as_str()), (9, "detection_prob"));
+        assert!(reason.contains("must lie in"), "{reason}");
+    }
+
+    #[test]
+    fn missing_field_is_named() {
+        let src = A.replace("hours = 6.0\n", "");
+        let (_, field, reason) = err(&src);
+        assert_eq!(field, "hours");
+        assert!(reason.contains("missing"), "{reason}");
+    }
+
+    #[test]
+    fn inverted_range_and_bad_base_are_refused() {
+        let (_, field, _) = err(&A.replace("width = 10", "width = [30, 20]"));
+        assert_eq!(field, "width");
+        let (line, field, _) = err(&A.replace("base = [0, 0]", "base = [10, 0]"));
+        assert_eq!((line, field.as_str()), (15, "base"));
+        let (_, field, _) = err(&A.replace("survivors = 15", "survivors = 95"));
+        assert_eq!(field, "survivors");
+        let (_, field, _) = err(&A.replace("responder = 4", "responder = 0"));
+        assert_eq!(field, "agents");
+    }
+
+    #[test]
+    fn not_toml_is_an_error_not_a_panic() {
+        let (line, _, _) = err("name = \"A\"\nwidth = = 3\n");
+        assert_eq!(line, 2);
+        assert!(ScenarioFile::parse("", "e.toml").is_err());
+        assert!(ScenarioFile::parse("\u{0}\u{1}garbage[[[", "g.toml").is_err());
+    }
+
+    #[test]
+    fn ranges_are_drawn_within_bounds_and_deterministically() {
+        let src = A
+            .replace("width = 10", "width = [20, 40]")
+            .replace("detection_prob = 0.85", "detection_prob = [0.6, 0.85]")
+            .replace("responder = 4", "responder = [4, 8]");
+        let f = ScenarioFile::parse(&src, "t.toml").unwrap();
+        assert!(!f.is_fixed());
+        for seed in 0..50 {
+            let s = f.resolve_seeded(seed);
+            assert!((20..=40).contains(&s.width));
+            assert!((0.6..=0.85).contains(&s.detection_prob));
+            assert!((4..=8).contains(&s.agents.len()));
+            assert_eq!(s, f.resolve_seeded(seed));
+        }
+    }
+
+    #[test]
+    fn kind_overrides_apply() {
+        let src = format!("{A}drone = 1\n\n[kinds.drone]\ndetection_mult = 0.5\n");
+        let s = ScenarioFile::parse(&src, "k.toml")
+            .unwrap()
+            .resolve_seeded(0);
+        assert_eq!(s.agents.len(), 5);
+        assert!((s.detection_prob_of(AgentKind::Drone) - 0.425).abs() < 1e-12);
+        assert!(s.kind_params(AgentKind::Drone).flying);
+        let (_, field, _) = err(&format!("{A}\n[kinds.drone]\ndetection_mult = 2.0\n"));
+        assert_eq!(field, "kinds.drone.detection_mult");
+    }
+}

@@ -1,0 +1,60 @@
+//! One whole seeded mission: a policy searching the world until its time is over.
+
+use xface_protocol::grid::Action;
+use xface_protocol::map::MapError;
+use xface_protocol::scenario::Scenario;
+use xface_protocol::seed;
+
+use crate::knowledge::{Observation, TeamKnowledge};
+use crate::metrics::{Curve, Metrics};
+use crate::policy::{MissionStart, Policy};
+use crate::world::World;
+
+/// Runs `policy` on `scenario` with mission `seed` and returns the mission's metrics.
+///
+/// The run stops early once nothing can change (every survivor confirmed, or every battery
+/// empty); the curve is flat from there, so the metrics are those of the full mission.
+pub fn run(scenario: &Scenario, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
+    let mut world = World::new(scenario.clone(), seed)?;
+    run_in(&mut world, seed, policy)
+}
+
+/// Like [`run`], reusing a world (it is reset with `seed`).
+pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
+    world.reset(seed)?;
+    let mut team = TeamKnowledge::new(world.scenario(), world.map());
+    policy.start(&MissionStart {
+        scenario: world.scenario(),
+        map: world.map(),
+        seed: seed::derive(seed, 0x5eed),
+    });
+    let mut actions = vec![Action::Scan; world.agents().len()];
+    while !world.done() && !world.settled() {
+        let obs = Observation {
+            tick: world.tick(),
+            mission_ticks: world.mission_ticks(),
+            map: world.map(),
+            agents: world.agents(),
+            team: &team,
+        };
+        policy.decide(&obs, &mut actions);
+        world.step(&actions);
+        team.absorb(world.events(), world.agents());
+    }
+    Ok(metrics_of(world))
+}
+
+/// The metrics of a world's mission so far.
+pub fn metrics_of(world: &World) -> Metrics {
+    let curve = Curve {
+        confirmation_ticks: world.confirmation_ticks(),
+        survivors_total: world.survivors_total() as u32,
+        mission_ticks: world.mission_ticks(),
+        tick_s: world.scenario().tick_s(),
+    };
+    let mut m = curve.metrics();
+    m.coverage = world.coverage();
+    m.false_confirmations = world.false_confirmations();
+    m.agent_steps = world.agents().iter().map(|a| a.steps).sum();
+    m
+}

@@ -1,0 +1,55 @@
+//! Search policies: the trait every searcher implements and the three baselines.
+//!
+//! - [`RandomWalk`]: the paper's mobility model (non-revisit random walk, scan on first entry).
+//! - [`Sweep`]: boustrophedon lanes over a balanced partition of the area.
+//! - [`Greedy`]: Bayesian search on the shared heatmap.
+//!
+//! Policies see an [`Observation`] (the team's knowledge and the agents' own states), never the
+//! world's ground truth.
+
+mod greedy;
+mod random_walk;
+mod sweep;
+
+pub use greedy::Greedy;
+pub use random_walk::RandomWalk;
+pub use sweep::Sweep;
+
+use xface_protocol::grid::Action;
+use xface_protocol::map::Map;
+use xface_protocol::scenario::Scenario;
+
+use crate::knowledge::Observation;
+
+/// What a policy learns about the mission before it starts.
+#[derive(Clone, Copy, Debug)]
+pub struct MissionStart<'a> {
+    pub scenario: &'a Scenario,
+    pub map: &'a Map,
+    /// The policy's own seed (already separated from the world's streams).
+    pub seed: u64,
+}
+
+/// A team search policy: decides the next action of every agent that needs one.
+pub trait Policy: Send {
+    /// The policy's name as given to `xface-eval --policy`.
+    fn name(&self) -> String;
+    /// Prepares for a new mission.
+    fn start(&mut self, mission: &MissionStart<'_>);
+    /// Writes `actions[i]` for every agent with `obs.agents[i].needs_action()`; other entries
+    /// are ignored by the world.
+    fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]);
+}
+
+/// The baseline names `by_name` knows.
+pub const BASELINES: [&str; 3] = ["random-walk", "sweep", "greedy"];
+
+/// A fresh baseline by name.
+pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
+    match name {
+        "random-walk" => Some(Box::new(RandomWalk::default())),
+        "sweep" => Some(Box::new(Sweep::default())),
+        "greedy" => Some(Box::new(Greedy::default())),
+        _ => None,
+    }
+}

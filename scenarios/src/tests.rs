@@ -1,0 +1,205 @@
+//! Property tests of the world's invariants and of the baselines.
+
+use proptest::prelude::*;
+use rand::RngExt;
+use xface_protocol::grid::{Action, Cell};
+use xface_protocol::scenario::{Scenario, ScenarioFile};
+use xface_protocol::seed::{self, Stream};
+
+use crate::knowledge::TeamKnowledge;
+use crate::mission;
+use crate::policy;
+use crate::world::{Event, World};
+
+#[allow(clippy::too_many_arguments)]
+fn scenario(
+    side: u32,
+    responders: u32,
+    drones: u32,
+    robots: u32,
+    survivors: u32,
+    pd: f64,
+    fa: f64,
+    req: u32,
+    range: u32,
+    ratio: f64,
+    hours: f64,
+) -> Scenario {
+    let src = format!(
+        "name = \"p\"\nwidth = {side}\nheight = {side}\nhours = {hours}\nsurvivors = {survivors}\n\
+         detection_prob = {pd}\nfalse_alarm_prob = {fa}\nscan_requirement = {req}\n\
+         scan_range = {range}\nobstacle_ratio = {ratio}\n\
+         [agents]\nresponder = {responders}\ndrone = {drones}\nrobot = {robots}\n"
+    );
+    ScenarioFile::parse(&src, "p.toml")
+        .unwrap()
+        .resolve_seeded(0)
+}
+
+fn arb_scenario() -> impl Strategy<Value = Scenario> {
+    (
+        5u32..20,
+        1u32..4,
+        0u32..3,
+        0u32..2,
+        0u32..10,
+        0.3f64..1.0,
+        prop_oneof![Just(0.0), 0.0f64..0.05],
+        1u32..4,
+        0u32..4,
+        0.0f64..0.35,
+    )
+        .prop_map(|(side, r, d, b, s, pd, fa, req, range, ratio)| {
+            scenario(side, r, d, b, s, pd, fa, req, range, ratio, 1.0)
+        })
+}
+
+/// Drives a world with random actions, checking invariants every tick; returns the events.
+fn random_run(s: &Scenario, seed: u64, ticks: u32) -> Vec<Event> {
+    let mut world = World::new(s.clone(), seed).unwrap();
+    let mut team = TeamKnowledge::new(world.scenario(), world.map());
+    let mut rng = seed::rng(seed, Stream::Policy);
+    let mut actions = vec![Action::Scan; world.agents().len()];
+    let mut log = Vec::new();
+    let mut positives = vec![0u32; world.map().dims.cells()];
+    for _ in 0..ticks {
+        for a in actions.iter_mut() {
+            *a = Action::ALL[rng.random_range(0..5)];
+        }
+        world.step(&actions);
+        team.absorb(world.events(), world.agents());
+        let dims = world.map().dims;
+        for e in world.events() {
+            match *e {
+                Event::Scan { cell, detected, .. } => {
+                    assert!(world.map().is_free(cell), "scan reported obstacle {cell}");
+                    if detected {
+                        positives[dims.index(cell)] += 1;
+                    }
+                }
+                Event::Confirmed { cell, .. } => {
+                    assert!(
+                        positives[dims.index(cell)] >= s.scan_requirement,
+                        "{cell} confirmed with {} positives",
+                        positives[dims.index(cell)]
+                    );
+                    assert_eq!(positives[dims.index(cell)], world.positives_at(cell));
+                }
+                Event::Exhausted { .. } => {}
+            }
+        }
+        log.extend_from_slice(world.events());
+        for a in world.agents() {
+            assert!(dims.contains(a.pos), "agent off the grid at {}", a.pos);
+            assert!(
+                a.flying() || world.map().is_free(a.pos),
+                "walker in an obstacle at {}",
+                a.pos
+            );
+            assert!((0.0..=1.0).contains(&a.battery));
+        }
+        assert!(world.confirmation_ticks().len() <= world.survivors_total());
+        // The protocol's picture, folded from events, confirms exactly what the world does.
+        for i in 0..dims.cells() {
+            assert_eq!(team.picture.confirmed[i], world.is_confirmed(dims.cell(i)));
+        }
+    }
+    log
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    #[test]
+    fn invariants_hold_under_random_actions(s in arb_scenario(), seed: u64) {
+        random_run(&s, seed, 300);
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_mission(s in arb_scenario(), seed: u64) {
+        prop_assert_eq!(random_run(&s, seed, 150), random_run(&s, seed, 150));
+        for name in policy::BASELINES {
+            let a = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            let b = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            prop_assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn baselines_respect_metric_bounds(s in arb_scenario(), seed: u64) {
+        for name in policy::BASELINES {
+            let m = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            prop_assert!((0.0..=1.0).contains(&m.audc), "{name} audc {}", m.audc);
+            prop_assert!((0.0..=1.0).contains(&m.audc_2h));
+            prop_assert!((0.0..=1.0).contains(&m.coverage));
+            prop_assert!(m.survivors_found <= m.survivors_total);
+            prop_assert!(m.t90_h <= s.hours + 1e-9 && m.ttfd_h <= s.hours + 1e-9);
+        }
+    }
+}
+
+#[test]
+fn a_scan_keeps_the_agent_busy_then_reports_its_footprint() {
+    let s = scenario(10, 1, 0, 0, 0, 0.8, 0.0, 2, 2, 0.0, 1.0);
+    assert_eq!(s.scan_ticks(), 6);
+    let mut world = World::new(s, 3).unwrap();
+    let scan = [Action::Scan];
+    for t in 0..5 {
+        assert!(
+            world.step(&scan).is_empty(),
+            "no report before the dwell ends (tick {t})"
+        );
+        assert!(!world.agents()[0].needs_action());
+    }
+    let events = world.step(&scan);
+    // Radius 2 around the corner: 6 cells.
+    assert_eq!(events.len(), 6);
+    assert!(world.agents()[0].needs_action());
+    assert_eq!(world.agents()[0].steps, 1);
+}
+
+#[test]
+fn moves_into_obstacles_or_off_the_grid_leave_the_agent_in_place() {
+    let s = scenario(10, 1, 0, 0, 0, 0.8, 0.0, 2, 2, 0.3, 1.0);
+    let mut world = World::new(s, 11).unwrap();
+    let west = [Action::Move(xface_protocol::grid::Direction::West)];
+    world.step(&west);
+    assert_eq!(world.agents()[0].pos, Cell::new(0, 0));
+    assert_eq!(world.tick(), 1);
+}
+
+#[test]
+fn a_drone_runs_out_of_battery_and_stops() {
+    // Drones drain 25 % an hour: empty after 4 h of a 6 h mission.
+    let s = scenario(10, 0, 1, 0, 0, 0.8, 0.0, 2, 2, 0.2, 6.0);
+    let mut world = World::new(s, 5).unwrap();
+    let mut exhausted_at = None;
+    for t in 0..world.mission_ticks() {
+        if world
+            .step(&[Action::Scan])
+            .iter()
+            .any(|e| matches!(e, Event::Exhausted { .. }))
+        {
+            exhausted_at = Some(t);
+        }
+    }
+    let t = exhausted_at.expect("the drone should run out");
+    assert!((719..=721).contains(&t), "exhausted at tick {t}");
+    assert!(!world.agents()[0].active);
+}
+
+#[test]
+fn every_survivor_is_found_by_greedy_on_a_small_open_grid() {
+    let s = scenario(8, 2, 0, 0, 5, 0.9, 0.0, 2, 2, 0.0, 2.0);
+    let m = mission::run(&s, 9, policy::baseline("greedy").unwrap().as_mut()).unwrap();
+    assert_eq!(m.survivors_found, 5);
+    assert_eq!(m.false_confirmations, 0);
+}
+
+#[test]
+fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
+    let s = scenario(12, 3, 0, 0, 2, 0.8, 0.3, 1, 2, 0.0, 2.0);
+    let m = mission::run(&s, 2, policy::baseline("random-walk").unwrap().as_mut()).unwrap();
+    assert!(m.false_confirmations > 0);
+    assert!(m.survivors_found <= 2);
+}

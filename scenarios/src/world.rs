@@ -1,0 +1,336 @@
+//! The simulated world: ground truth plus a multi-agent step API.
+//!
+//! [`World::reset`] builds the map (protocol's [`Map::generate`], the same as the core's) and
+//! places survivors from their own seed stream; [`World::step`] advances every agent one tick
+//! and returns the tick's events from a buffer reused across steps, so a learner can drive it
+//! at full speed without allocating.
+
+use xface_protocol::grid::{Action, Cell, Footprint};
+use xface_protocol::map::{Map, MapError};
+use xface_protocol::scenario::{AgentKind, Scenario};
+use xface_protocol::seed::{self, Stream};
+
+use rand::seq::index;
+use rand_chacha::ChaCha8Rng;
+
+use crate::sensor::{Reading, Truth};
+
+/// One agent's physical state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AgentState {
+    pub kind: AgentKind,
+    pub pos: Cell,
+    /// Fraction in [0, 1].
+    pub battery: f64,
+    /// Ticks left of the scan in progress, after the current one.
+    pub busy: u32,
+    /// False once the battery is empty.
+    pub active: bool,
+    /// Decisions taken (DESIGN.md's "agent steps").
+    pub steps: u64,
+    flying: bool,
+    drain_per_tick: f64,
+    detection_prob: f64,
+}
+
+impl AgentState {
+    /// Whether this agent takes a decision this tick.
+    pub fn needs_action(&self) -> bool {
+        self.active && self.busy == 0
+    }
+
+    pub fn flying(&self) -> bool {
+        self.flying
+    }
+
+    /// Detection probability of this agent's scans.
+    pub fn detection_prob(&self) -> f64 {
+        self.detection_prob
+    }
+}
+
+/// What happened in one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Event {
+    /// An agent's scan finished and reported this cell.
+    Scan {
+        agent: usize,
+        cell: Cell,
+        detected: bool,
+    },
+    /// A cell collected its `scan_requirement`-th positive (true or false alarm: the team
+    /// cannot tell; metrics can).
+    Confirmed { agent: usize, cell: Cell },
+    /// An agent's battery ran out.
+    Exhausted { agent: usize },
+}
+
+/// The simulated mission.
+#[derive(Clone, Debug)]
+pub struct World {
+    scenario: Scenario,
+    map: Map,
+    truth: Truth,
+    footprint: Footprint,
+    agents: Vec<AgentState>,
+    tick: u32,
+    mission_ticks: u32,
+    scan_ticks: u32,
+    sensing: ChaCha8Rng,
+    /// Team-wide positives per cell, and confirmation flags: ground truth's view of the
+    /// confirmation rule, used for metrics.
+    positives: Vec<u32>,
+    confirmed: Vec<bool>,
+    scanned: Vec<bool>,
+    scanned_count: usize,
+    /// Tick of each true confirmation, in order.
+    true_confirmations: Vec<u32>,
+    false_confirmations: u32,
+    events: Vec<Event>,
+    readings: Vec<Reading>,
+}
+
+impl World {
+    /// A world for `scenario` (already resolved), reset with `seed`.
+    pub fn new(scenario: Scenario, seed: u64) -> Result<Self, MapError> {
+        let map = Map::generate(&scenario, seed)?;
+        let footprint = Footprint::new(scenario.scan_range);
+        let mut world = World {
+            truth: Truth::place(&map, scenario.survivors as usize, seed),
+            map,
+            footprint,
+            agents: Vec::with_capacity(scenario.agents.len()),
+            tick: 0,
+            mission_ticks: scenario.mission_ticks(),
+            scan_ticks: scenario.scan_ticks(),
+            sensing: seed::rng(seed, Stream::Sensing),
+            positives: Vec::new(),
+            confirmed: Vec::new(),
+            scanned: Vec::new(),
+            scanned_count: 0,
+            true_confirmations: Vec::with_capacity(scenario.survivors as usize),
+            false_confirmations: 0,
+            events: Vec::with_capacity(256),
+            readings: Vec::with_capacity(256),
+            scenario,
+        };
+        world.reset_state(seed);
+        Ok(world)
+    }
+
+    /// Starts a new episode of the same scenario with `seed`: new map, survivors and sensing.
+    pub fn reset(&mut self, seed: u64) -> Result<(), MapError> {
+        self.map = Map::generate(&self.scenario, seed)?;
+        self.truth = Truth::place(&self.map, self.scenario.survivors as usize, seed);
+        self.reset_state(seed);
+        Ok(())
+    }
+
+    fn reset_state(&mut self, seed: u64) {
+        let cells = self.map.dims.cells();
+        self.sensing = seed::rng(seed, Stream::Sensing);
+        self.tick = 0;
+        self.positives.clear();
+        self.positives.resize(cells, 0);
+        self.confirmed.clear();
+        self.confirmed.resize(cells, false);
+        self.scanned.clear();
+        self.scanned.resize(cells, false);
+        self.scanned_count = 0;
+        self.true_confirmations.clear();
+        self.false_confirmations = 0;
+        self.events.clear();
+        let tick_h = self.scenario.tick_s() / 3600.0;
+        self.agents.clear();
+        for &kind in &self.scenario.agents {
+            let k = self.scenario.kind_params(kind);
+            self.agents.push(AgentState {
+                kind,
+                pos: self.map.base,
+                battery: 1.0,
+                busy: 0,
+                active: true,
+                steps: 0,
+                flying: k.flying,
+                drain_per_tick: k.drain_per_hour * tick_h,
+                detection_prob: self.scenario.detection_prob_of(kind),
+            });
+        }
+    }
+
+    /// Advances one tick. `actions[i]` is agent i's decision; it is ignored for agents that are
+    /// busy scanning or out of battery ([`AgentState::needs_action`]). Missing entries count
+    /// as `Scan`.
+    pub fn step(&mut self, actions: &[Action]) -> &[Event] {
+        self.events.clear();
+        let dims = self.map.dims;
+        for i in 0..self.agents.len() {
+            let a = self.agents[i];
+            if !a.active {
+                continue;
+            }
+            let mut finished_scan = false;
+            if a.busy > 0 {
+                self.agents[i].busy -= 1;
+                finished_scan = self.agents[i].busy == 0;
+            } else {
+                self.agents[i].steps += 1;
+                match actions.get(i).copied().unwrap_or(Action::Scan) {
+                    Action::Move(dir) => {
+                        if let Some(to) = dims.step(a.pos, dir)
+                            && (a.flying || self.map.is_free(to))
+                        {
+                            self.agents[i].pos = to;
+                        }
+                    }
+                    Action::Scan => {
+                        self.agents[i].busy = self.scan_ticks - 1;
+                        finished_scan = self.scan_ticks == 1;
+                    }
+                }
+            }
+            if finished_scan {
+                self.finish_scan(i);
+            }
+            let agent = &mut self.agents[i];
+            agent.battery -= agent.drain_per_tick;
+            if agent.battery <= 0.0 {
+                agent.battery = 0.0;
+                agent.active = false;
+                agent.busy = 0;
+                self.events.push(Event::Exhausted { agent: i });
+            }
+        }
+        self.tick += 1;
+        &self.events
+    }
+
+    fn finish_scan(&mut self, i: usize) {
+        let a = self.agents[i];
+        let dims = self.map.dims;
+        self.readings.clear();
+        self.truth.scan_into(
+            &self.map,
+            &self.footprint,
+            a.pos,
+            a.detection_prob,
+            self.scenario.false_alarm_prob,
+            &self.confirmed,
+            &mut self.sensing,
+            &mut self.readings,
+        );
+        for r in &self.readings {
+            let ci = dims.index(r.cell);
+            if !self.scanned[ci] {
+                self.scanned[ci] = true;
+                self.scanned_count += 1;
+            }
+            self.events.push(Event::Scan {
+                agent: i,
+                cell: r.cell,
+                detected: r.detected,
+            });
+            if r.detected && !self.confirmed[ci] {
+                self.positives[ci] += 1;
+                if self.positives[ci] >= self.scenario.scan_requirement {
+                    self.confirmed[ci] = true;
+                    if self.truth.has_survivor(ci) {
+                        self.true_confirmations.push(self.tick);
+                    } else {
+                        self.false_confirmations += 1;
+                    }
+                    self.events.push(Event::Confirmed {
+                        agent: i,
+                        cell: r.cell,
+                    });
+                }
+            }
+        }
+    }
+
+    /// The events of the last tick.
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    pub fn agents(&self) -> &[AgentState] {
+        &self.agents
+    }
+
+    /// Ticks elapsed.
+    pub fn tick(&self) -> u32 {
+        self.tick
+    }
+
+    pub fn mission_ticks(&self) -> u32 {
+        self.mission_ticks
+    }
+
+    /// Mission time is over.
+    pub fn done(&self) -> bool {
+        self.tick >= self.mission_ticks
+    }
+
+    /// Every survivor is confirmed or no agent can act: nothing can change any more.
+    pub fn settled(&self) -> bool {
+        self.true_confirmations.len() == self.truth.count() || self.agents.iter().all(|a| !a.active)
+    }
+
+    pub fn footprint(&self) -> &Footprint {
+        &self.footprint
+    }
+
+    /// Ticks of each true confirmation, in order (metrics input).
+    pub fn confirmation_ticks(&self) -> &[u32] {
+        &self.true_confirmations
+    }
+
+    pub fn false_confirmations(&self) -> u32 {
+        self.false_confirmations
+    }
+
+    pub fn survivors_total(&self) -> usize {
+        self.truth.count()
+    }
+
+    /// Share of free cells scanned at least once.
+    pub fn coverage(&self) -> f64 {
+        self.scanned_count as f64 / self.map.free_count().max(1) as f64
+    }
+
+    /// Ground truth, for tests and for building a per-agent [`crate::sensor::SimSensor`].
+    pub fn truth(&self) -> &Truth {
+        &self.truth
+    }
+
+    /// Number of team positives at a cell (ground truth's confirmation counter).
+    pub fn positives_at(&self, cell: Cell) -> u32 {
+        self.positives[self.map.dims.index(cell)]
+    }
+
+    pub fn is_confirmed(&self, cell: Cell) -> bool {
+        self.confirmed[self.map.dims.index(cell)]
+    }
+}
+
+/// Picks `n` distinct free cells uniformly (used by [`Truth::place`]).
+pub(crate) fn sample_free(map: &Map, n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let free: Vec<usize> = (0..map.dims.cells())
+        .filter(|&i| !map.obstacles[i])
+        .collect();
+    let n = n.min(free.len());
+    let mut picked: Vec<usize> = index::sample(rng, free.len(), n)
+        .into_iter()
+        .map(|k| free[k])
+        .collect();
+    picked.sort_unstable();
+    picked
+}

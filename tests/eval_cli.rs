@@ -1,0 +1,108 @@
+//! `xface-eval` from outside: the JSON contract, determinism, and clean errors.
+
+use std::process::Command;
+
+use serde_json::Value;
+use xface_tests::{binary, workspace_root};
+
+fn eval(args: &[&str]) -> std::process::Output {
+    Command::new(binary("xface-agent", "xface-eval"))
+        .current_dir(workspace_root())
+        .args(args)
+        .output()
+        .expect("run xface-eval")
+}
+
+#[test]
+fn json_follows_the_contract_and_is_deterministic() {
+    let args = [
+        "--scenario",
+        "scenarios/eval/A.toml",
+        "--policy",
+        "greedy",
+        "--runs",
+        "6",
+        "--seed",
+        "7",
+        "--json",
+    ];
+    let first = eval(&args);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let mut a: Value = serde_json::from_slice(&first.stdout).expect("one JSON object");
+    for key in [
+        "scenario",
+        "policy",
+        "runs",
+        "survivors_total",
+        "agent_steps",
+        "wall_s",
+    ] {
+        assert!(a.get(key).is_some(), "missing {key}");
+    }
+    for key in [
+        "audc",
+        "audc_2h",
+        "ttfd_h",
+        "t90_h",
+        "survivors_found",
+        "false_confirmations",
+        "coverage",
+    ] {
+        assert!(a[key]["mean"].is_number(), "{key}.mean");
+        assert!(a[key]["ci95"].is_number(), "{key}.ci95");
+    }
+    assert_eq!(a["scenario"], "A");
+    assert_eq!(a["policy"], "greedy");
+    assert_eq!(a["runs"], 6);
+    let mut b: Value = serde_json::from_slice(&eval(&args).stdout).expect("json");
+    a.as_object_mut().map(|o| o.remove("wall_s"));
+    b.as_object_mut().map(|o| o.remove("wall_s"));
+    assert_eq!(a, b, "same seed, same numbers");
+}
+
+#[test]
+fn bad_input_gives_a_one_line_error_and_nonzero_exit() {
+    let dir = std::env::temp_dir().join(format!("xface-eval-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    let a = std::fs::read_to_string(workspace_root().join("scenarios/eval/A.toml")).unwrap();
+    std::fs::write(&bad, a.replace("scan_range = 3", "scan_rnage = 3")).unwrap();
+    let bad = bad.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["--scenario", "scenarios/eval/A.toml", "--policy", "oracle"],
+            "unknown policy",
+        ),
+        (
+            &["--scenario", "nope.toml", "--policy", "greedy"],
+            "nope.toml",
+        ),
+        (&["--scenario", bad, "--policy", "greedy"], "scan_rnage"),
+        (
+            &[
+                "--scenario",
+                "scenarios/eval/A.toml",
+                "--policy",
+                "greedy",
+                "--runs",
+                "x",
+            ],
+            "--runs",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = eval(args);
+        assert!(!out.status.success(), "{args:?} should fail");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    let out = eval(&["--scenario", bad, "--policy", "greedy"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains(":15:"), "names the line: {err}");
+}

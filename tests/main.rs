@@ -1,0 +1,3 @@
+//! X-FACE end-to-end tests: one binary, one module per area.
+
+mod eval_cli;
