@@ -1,137 +1,152 @@
-//! Bayesian greedy search on the shared heatmap.
+//! Bayesian greedy search on the shared heatmap, and its sector-bound variant.
 //!
-//! The value of scanning from cell `c` is the expected number of detections there,
-//! `sum over free, unconfirmed f in footprint(c) of P(f) * pd`, counting only cells no other
-//! agent has claimed. An agent without a plan picks the cell with the highest value per tick
-//! of travel plus scan, claims its footprint, walks the shortest path there and scans. A
-//! pending detection has P = 1 (no false alarms) and so draws agents back until confirmed.
+//! Each agent without a plan asks the protocol's [`Assigner`] for its next target: the cell
+//! whose scan yields the most expected detections per tick of travel plus scan, counting only
+//! cells no teammate's target claims (DESIGN.md's `greedy`). It walks the shortest path there
+//! and scans; a pending detection has P = 1 (no false alarms) and so draws agents back until
+//! confirmed. `greedy` looks anywhere; `assigned` looks in the agent's sector first, exactly
+//! as the core assigns targets, so it shows what following the core's assignment achieves.
 //!
-//! Cost per plan: one BFS plus one footprint sum per cell, `O(cells * footprint)`; plans happen
-//! once per scan, not per tick.
+//! Plans happen once per scan, each one BFS plus a footprint sum per cell.
 
-use xface_protocol::grid::{Action, Cell, Direction, Footprint};
+use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::grid::{Action, Direction};
 
 use super::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::path::PathFinder;
 
-#[derive(Clone, Debug, Default)]
-struct Plan {
-    target: Option<Cell>,
-    claim: Option<Cell>,
-    path: Vec<Direction>,
-}
+/// Sectors are recomputed this often (ticks), as the core does periodically.
+pub const SECTOR_PERIOD: u32 = 30;
 
 #[derive(Clone, Debug, Default)]
 pub struct Greedy {
-    plans: Vec<Plan>,
-    claimed: Vec<u16>,
-    weight: Vec<f64>,
+    use_sectors: bool,
+    assigner: Option<Assigner>,
+    paths: Vec<Vec<Direction>>,
+    heading: Vec<bool>,
     finder: PathFinder,
-    footprint: Option<Footprint>,
-    scan_ticks: u32,
+    last_allocation: Option<u32>,
+    active: Vec<bool>,
+}
+
+impl Greedy {
+    /// Greedy over the whole map (the `greedy` baseline).
+    pub fn anywhere() -> Self {
+        Self::default()
+    }
+
+    /// Greedy within core-style sectors (the `assigned` baseline).
+    pub fn in_sectors() -> Self {
+        Self {
+            use_sectors: true,
+            ..Self::default()
+        }
+    }
+}
+
+/// The assigner's view of the agents.
+pub fn seats(obs: &Observation<'_>) -> Vec<Seat> {
+    obs.agents
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| a.active)
+        .map(|(i, a)| Seat {
+            id: i as u32,
+            position: a.pos,
+            flying: a.flying(),
+            perf: a.battery.max(0.05),
+            pd: a.detection_prob(),
+        })
+        .collect()
 }
 
 impl Policy for Greedy {
     fn name(&self) -> String {
-        "greedy".into()
+        if self.use_sectors {
+            "assigned"
+        } else {
+            "greedy"
+        }
+        .into()
     }
 
     fn start(&mut self, m: &MissionStart<'_>) {
         let n = m.scenario.agents.len();
-        self.plans = vec![Plan::default(); n];
-        self.claimed = vec![0; m.map.dims.cells()];
-        self.weight = vec![0.0; m.map.dims.cells()];
-        self.footprint = Some(Footprint::new(m.scenario.scan_range));
-        self.scan_ticks = m.scenario.scan_ticks();
+        self.assigner = Some(Assigner::new(
+            m.map,
+            m.scenario.prior(),
+            m.scenario.scan_range,
+            m.scenario.scan_ticks(),
+            AssignConfig {
+                use_sectors: self.use_sectors,
+                ..AssignConfig::default()
+            },
+        ));
+        self.paths = vec![Vec::new(); n];
+        self.heading = vec![false; n];
+        self.last_allocation = None;
+        self.active = vec![true; n];
     }
 
     fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]) {
+        let Some(assigner) = self.assigner.as_mut() else {
+            return;
+        };
+        let pic = &obs.team.picture;
+        if self.use_sectors {
+            let lost = obs
+                .agents
+                .iter()
+                .zip(&self.active)
+                .any(|(a, &was)| was && !a.active);
+            let due = self
+                .last_allocation
+                .is_none_or(|t| obs.tick >= t + SECTOR_PERIOD);
+            if lost || due {
+                assigner.allocate(obs.map, pic, &seats(obs));
+                self.last_allocation = Some(obs.tick);
+                for (was, a) in self.active.iter_mut().zip(obs.agents) {
+                    *was = a.active;
+                }
+            }
+        }
         for (i, action) in actions.iter_mut().enumerate().take(obs.agents.len()) {
-            if !obs.agents[i].needs_action() {
+            let agent = &obs.agents[i];
+            if !agent.needs_action() {
                 continue;
             }
-            let pos = obs.agents[i].pos;
-            if let Some(target) = self.plans[i].target {
-                if pos == target {
-                    self.plans[i].target = None;
-                    *action = Action::Scan;
-                    continue;
-                }
-                if let Some(d) = self.plans[i].path.pop() {
+            if self.heading[i] {
+                if let Some(d) = self.paths[i].pop() {
                     *action = Action::Move(d);
                     continue;
                 }
+                // Arrived: scan here; the claim holds until the next plan.
+                self.heading[i] = false;
+                *action = Action::Scan;
+                continue;
             }
-            *action = self.plan(obs, i);
-        }
-    }
-}
-
-impl Greedy {
-    fn release(&mut self, dims: xface_protocol::grid::Dims, i: usize) {
-        let Some(fp) = &self.footprint else { return };
-        if let Some(c) = self.plans[i].claim.take() {
-            for f in fp.cells(dims, c) {
-                let k = dims.index(f);
-                self.claimed[k] = self.claimed[k].saturating_sub(1);
-            }
-        }
-    }
-
-    fn plan(&mut self, obs: &Observation<'_>, i: usize) -> Action {
-        let map = obs.map;
-        let dims = map.dims;
-        self.release(dims, i);
-        let Some(fp) = &self.footprint else {
-            return Action::Scan;
-        };
-        let agent = &obs.agents[i];
-        let pic = &obs.team.picture;
-        let pd = agent.detection_prob();
-        for k in 0..dims.cells() {
-            self.weight[k] = if self.claimed[k] == 0 && !pic.obstacles[k] && !pic.confirmed[k] {
-                pic.heat[k] * pd
-            } else {
-                0.0
+            let seat = Seat {
+                id: i as u32,
+                position: agent.pos,
+                flying: agent.flying(),
+                perf: agent.battery.max(0.05),
+                pd: agent.detection_prob(),
             };
-        }
-        self.finder.search(map, agent.pos, agent.flying());
-        let scan = f64::from(self.scan_ticks);
-        let mut best: Option<(f64, usize)> = None;
-        for k in 0..dims.cells() {
-            let d = self.finder.dist(k);
-            if d == u32::MAX {
-                continue;
-            }
-            let value: f64 = fp
-                .cells(dims, dims.cell(k))
-                .map(|f| self.weight[dims.index(f)])
-                .sum();
-            if value <= 0.0 {
-                continue;
-            }
-            let rate = value / (f64::from(d) + scan);
-            if best.is_none_or(|(r, _)| rate > r) {
-                best = Some((rate, k));
-            }
-        }
-        let Some((_, k)) = best else {
-            return Action::Scan;
-        };
-        let target = dims.cell(k);
-        for f in fp.cells(dims, target) {
-            self.claimed[dims.index(f)] += 1;
-        }
-        let plan = &mut self.plans[i];
-        plan.claim = Some(target);
-        self.finder.path_to(map, target, &mut plan.path);
-        match plan.path.pop() {
-            Some(d) => {
-                plan.target = Some(target);
-                Action::Move(d)
-            }
-            None => Action::Scan,
+            *action = match assigner.next_target(obs.map, pic, &seat) {
+                Some(target) if target != agent.pos => {
+                    self.finder.search(obs.map, agent.pos, agent.flying());
+                    self.finder.path_to(obs.map, target, &mut self.paths[i]);
+                    match self.paths[i].pop() {
+                        Some(d) => {
+                            self.heading[i] = true;
+                            Action::Move(d)
+                        }
+                        None => Action::Scan,
+                    }
+                }
+                _ => Action::Scan,
+            };
         }
     }
 }

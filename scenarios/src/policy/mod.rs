@@ -2,12 +2,13 @@
 //!
 //! - [`RandomWalk`]: the paper's mobility model (non-revisit random walk, scan on first entry).
 //! - [`Sweep`]: boustrophedon lanes over a balanced partition of the area.
-//! - [`Greedy`]: Bayesian search on the shared heatmap.
+//! - [`Greedy`]: Bayesian search on the shared heatmap (`greedy`), or within the core's
+//!   sectors (`assigned`).
 //!
 //! Policies see an [`Observation`] (the team's knowledge and the agents' own states), never the
 //! world's ground truth.
 
-mod greedy;
+pub mod greedy;
 mod random_walk;
 mod sweep;
 
@@ -42,14 +43,15 @@ pub trait Policy: Send {
 }
 
 /// The baseline names `by_name` knows.
-pub const BASELINES: [&str; 3] = ["random-walk", "sweep", "greedy"];
+pub const BASELINES: [&str; 4] = ["random-walk", "sweep", "greedy", "assigned"];
 
 /// A fresh baseline by name.
 pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
     match name {
         "random-walk" => Some(Box::new(RandomWalk::default())),
         "sweep" => Some(Box::new(Sweep::default())),
-        "greedy" => Some(Box::new(Greedy::default())),
+        "greedy" => Some(Box::new(Greedy::anywhere())),
+        "assigned" => Some(Box::new(Greedy::in_sectors())),
         _ => None,
     }
 }
