@@ -50,7 +50,7 @@ struct Args {
     /// Hard target sync every N updates instead of Polyak averaging.
     #[arg(long)]
     target_every: Option<u64>,
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 50_000)]
     buffer: usize,
     #[arg(long, default_value_t = 1_000)]
     learning_starts: usize,

@@ -17,15 +17,17 @@ use xface_scenarios::metrics::Metrics;
 use xface_scenarios::mission;
 use xface_scenarios::policy::{self, Policy};
 
+use crate::search::policy::{DdqnPolicy, ModelLoadError};
+
 /// Why an evaluation could not run.
 #[derive(Debug, Error)]
 pub enum EvalError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
-    #[error("unknown policy `{0}` (expected random-walk, sweep, greedy or ddqn:PATH)")]
+    #[error("unknown policy `{0}` (expected random-walk, sweep, greedy, assigned or ddqn:PATH)")]
     UnknownPolicy(String),
-    #[error("policy `{0}`: the learned ddqn policy is not available in this build yet")]
-    PolicyUnavailable(String),
+    #[error("policy ddqn: {0}")]
+    Model(#[from] ModelLoadError),
     #[error("scenario {file}: run {run} (seed {seed}): {reason}")]
     Run {
         file: String,
@@ -42,6 +44,22 @@ pub enum EvalError {
 pub enum PolicySpec {
     Baseline(String),
     Ddqn(PathBuf),
+}
+
+/// A policy ready to be instantiated per run (a model is loaded once).
+#[derive(Clone, Debug)]
+pub enum LoadedPolicy {
+    Baseline(String),
+    Ddqn(DdqnPolicy),
+}
+
+impl LoadedPolicy {
+    pub fn instantiate(&self) -> Box<dyn Policy> {
+        match self {
+            LoadedPolicy::Baseline(n) => policy::baseline(n).unwrap_or_else(|| Box::new(policy::Greedy::anywhere())),
+            LoadedPolicy::Ddqn(p) => Box::new(p.clone()),
+        }
+    }
 }
 
 impl PolicySpec {
@@ -63,13 +81,14 @@ impl PolicySpec {
         }
     }
 
-    /// A fresh policy instance (one per run, so runs share nothing).
-    pub fn instantiate(&self) -> Result<Box<dyn Policy>, EvalError> {
+    /// Loads what the policy needs (a model file for `ddqn:`), once.
+    pub fn load(&self) -> Result<LoadedPolicy, EvalError> {
         match self {
             PolicySpec::Baseline(n) => {
-                policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))
+                policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
+                Ok(LoadedPolicy::Baseline(n.clone()))
             }
-            PolicySpec::Ddqn(_) => Err(EvalError::PolicyUnavailable(self.name())),
+            PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(DdqnPolicy::load(path)?)),
         }
     }
 }
@@ -175,7 +194,7 @@ pub fn run_seed(seed: u64, k: usize) -> u64 {
 /// `progress` after each finished run (from worker threads).
 pub fn evaluate(
     path: &Path,
-    spec: &PolicySpec,
+    spec: &LoadedPolicy,
     runs: usize,
     seed: u64,
     progress: &(dyn Fn() + Sync),
@@ -184,15 +203,17 @@ pub fn evaluate(
         return Err(EvalError::NoRuns);
     }
     let file = ScenarioFile::load(path)?;
-    // Fail on a bad policy before starting any work.
-    spec.instantiate()?;
+    let name = match spec {
+        LoadedPolicy::Baseline(n) => n.clone(),
+        LoadedPolicy::Ddqn(p) => p.name(),
+    };
     let started = Instant::now();
     let results: Result<Vec<Metrics>, EvalError> = (0..runs)
         .into_par_iter()
         .map(|k| {
             let s = run_seed(seed, k);
             let scenario = file.resolve_seeded(s);
-            let mut policy = spec.instantiate()?;
+            let mut policy = spec.instantiate();
             let m = mission::run(&scenario, s, policy.as_mut()).map_err(|e| EvalError::Run {
                 file: path.display().to_string(),
                 run: k,
@@ -207,7 +228,7 @@ pub fn evaluate(
     Ok(Report::from_runs(
         file.name.clone(),
         path.display().to_string(),
-        spec.name(),
+        name,
         seed,
         &results,
         started.elapsed().as_secs_f64(),

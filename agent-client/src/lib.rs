@@ -6,10 +6,14 @@
 //!   buffer. Pure computation: no IO, no clocks, no HTTP.
 //! - [`search`]: the search agent's observation and reward, shared by training and the live
 //!   agent.
+//! - [`train`]: offline federated multi-grid training (`xface-train run`).
 //! - [`eval`]: offline evaluation of search policies over seeded runs (`xface-eval`).
+//! - [`plot`]: PNG charts of training curves and policy comparisons (plotters).
 //!
 //! Binaries: `xface-eval` (policy evaluation), `xface-train` (model tools and training).
 
 pub mod eval;
 pub mod learner;
+pub mod plot;
 pub mod search;
+pub mod train;

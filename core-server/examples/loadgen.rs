@@ -20,10 +20,10 @@ use std::time::{Duration, Instant};
 use axum::routing::post;
 use axum::{Json, Router};
 use serde_json::json;
-use xface_core::settings::Settings;
 use xface_core::Application;
+use xface_core::settings::Settings;
 use xface_protocol::aggregate::ReliabilityInputs;
-use xface_protocol::envelope::{idempotency_key, UploadEnvelope};
+use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{DuelingSpec, ParamSet};
 use xface_protocol::wire::MODEL_VERSION_HEADER;
@@ -51,7 +51,12 @@ struct Args {
 }
 
 fn args() -> Args {
-    let mut a = Args { secs: 5.0, clients: 64, data_dir: None, core_bin: None };
+    let mut a = Args {
+        secs: 5.0,
+        clients: 64,
+        data_dir: None,
+        core_bin: None,
+    };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
         let v = it.next().unwrap_or_default();
@@ -98,8 +103,11 @@ async fn load(
             let mut lat = Vec::with_capacity(20_000);
             let mut seq = 1u64;
             let cell = [(id % 40) as u16, (id / 40) as u16];
+            // XFACE_BENCH_KNOWN=max: claim to know every change (isolates the cost of the
+            // `changes` list in the answer).
+            let known: Option<u64> = std::env::var("XFACE_BENCH_KNOWN").ok().map(|_| u64::MAX / 2);
             while Instant::now() < stop {
-                let body = json!({"seq": seq, "step": seq, "position": [0, 0], "battery": 0.9,
+                let body = json!({"seq": seq, "step": seq, "position": [0, 0], "battery": 0.9, "known_version": known,
                     "scans": [{"cell": cell, "detected": false}, {"cell": [cell[0], cell[1] + 1], "detected": false}]});
                 let t = Instant::now();
                 let r = client.post(&url).bearer_auth(format!("token-{id:04}")).json(&body).send().await.unwrap();
@@ -118,7 +126,12 @@ async fn load(
     }
     let wall = start.elapsed().as_secs_f64().max(secs);
     all.sort();
-    Run { rps: all.len() as f64 / wall, p50_ms: pct(&all, 0.5), p99_ms: pct(&all, 0.99), n: all.len() }
+    Run {
+        rps: all.len() as f64 / wall,
+        p50_ms: pct(&all, 0.5),
+        p99_ms: pct(&all, 0.99),
+        n: all.len(),
+    }
 }
 
 fn report_path(id: u32) -> String {
@@ -130,14 +143,29 @@ fn bare_path(_: u32) -> String {
 }
 
 fn model(value: f32) -> ParamSet {
-    let arch = DuelingSpec { input: 605, trunk: vec![150, 64], value_hidden: vec![], advantage_hidden: vec![], actions: 5 }
-        .architecture();
+    let arch = DuelingSpec {
+        input: 605,
+        trunk: vec![150, 64],
+        value_hidden: vec![],
+        advantage_hidden: vec![],
+        actions: 5,
+    }
+    .architecture();
     let values = arch.tensors.iter().map(|t| vec![value; t.len()]).collect();
     ParamSet::new(arch, values).unwrap()
 }
 
 fn xfm(p: &ParamSet, v: u64) -> Vec<u8> {
-    QuantModel::f32(p, ModelMeta { model_version: v, ..ModelMeta::default() }).unwrap().to_bytes().unwrap()
+    QuantModel::f32(
+        p,
+        ModelMeta {
+            model_version: v,
+            ..ModelMeta::default()
+        },
+    )
+    .unwrap()
+    .to_bytes()
+    .unwrap()
 }
 
 fn setup(dir: &std::path::Path) -> Settings {
@@ -159,7 +187,10 @@ async fn main() {
     let a = args();
     let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
     let settings = setup(tmp.path());
-    let client = reqwest::Client::builder().pool_max_idle_per_host(256).build().unwrap();
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(256)
+        .build()
+        .unwrap();
 
     // Bare axum reference.
     let bare = Router::new().route(
@@ -188,13 +219,24 @@ async fn main() {
         assert!(r.status().is_success());
     }
 
-    println!("# report throughput, {} clients, {} s each, journal in {}", a.clients, a.secs, tmp.path().display());
+    println!(
+        "# report throughput, {} clients, {} s each, journal in {}",
+        a.clients,
+        a.secs,
+        tmp.path().display()
+    );
     let warm = load(&client, bare_addr, a.clients, 0.5, bare_path).await;
     let _ = warm.n;
     let b = load(&client, bare_addr, a.clients, a.secs, bare_path).await;
     let c = load(&client, addr, a.clients, a.secs, report_path).await;
-    println!("bare axum : {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)", b.rps, b.p50_ms, b.p99_ms, b.n);
-    println!("core report: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)", c.rps, c.p50_ms, c.p99_ms, c.n);
+    println!(
+        "bare axum : {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+        b.rps, b.p50_ms, b.p99_ms, b.n
+    );
+    println!(
+        "core report: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+        c.rps, c.p50_ms, c.p99_ms, c.n
+    );
     println!("ratio      : {:.1} %", 100.0 * c.rps / b.rps);
 
     // Round latency: 8 uploads of a ~100k-parameter model; quorum = every active agent, so mark
@@ -220,7 +262,11 @@ async fn main() {
             .unwrap();
     }
     let params = model(0.6);
-    println!("# round latency, 8 uploads of {} parameters (f32 envelope {} bytes)", params.param_count(), xfm(&params, 0).len());
+    println!(
+        "# round latency, 8 uploads of {} parameters (f32 envelope {} bytes)",
+        params.param_count(),
+        xfm(&params, 0).len()
+    );
     let mut lat_answer = Vec::new();
     let mut lat_served = Vec::new();
     for round in 0..5u64 {
@@ -231,7 +277,11 @@ async fn main() {
                     round,
                     base_model_version: round,
                     steps_since_sync: 1000,
-                    reliability: ReliabilityInputs { comm_success_rate: 1.0, battery: 0.8, recent_return: id as f32 },
+                    reliability: ReliabilityInputs {
+                        comm_success_rate: 1.0,
+                        battery: 0.8,
+                        recent_return: id as f32,
+                    },
                     idempotency_key: idempotency_key(id, round, round),
                     model: xfm(&params, round),
                 }
@@ -259,12 +309,27 @@ async fn main() {
         }
         let last = bodies[7].clone();
         let t0 = Instant::now();
-        let r = client.post(format!("http://{addr}/v1/model")).bearer_auth("token-0008").body(last).send().await.unwrap();
+        let r = client
+            .post(format!("http://{addr}/v1/model"))
+            .bearer_auth("token-0008")
+            .body(last)
+            .send()
+            .await
+            .unwrap();
         let v: serde_json::Value = r.json().await.unwrap();
         assert_eq!(v["round_closed"], true, "{v}");
         lat_answer.push(t0.elapsed());
-        let g = client.get(format!("http://{addr}/v1/model")).bearer_auth("token-0001").send().await.unwrap();
-        let served: u64 = g.headers()[MODEL_VERSION_HEADER].to_str().unwrap().parse().unwrap();
+        let g = client
+            .get(format!("http://{addr}/v1/model"))
+            .bearer_auth("token-0001")
+            .send()
+            .await
+            .unwrap();
+        let served: u64 = g.headers()[MODEL_VERSION_HEADER]
+            .to_str()
+            .unwrap()
+            .parse()
+            .unwrap();
         let _ = g.bytes().await.unwrap();
         lat_served.push(t0.elapsed());
         assert_eq!(served, round + 1);
@@ -285,7 +350,12 @@ async fn main() {
     core.await.unwrap().unwrap();
 
     if let Some(bin) = a.core_bin {
-        rss(&client, &bin, a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).await;
+        rss(
+            &client,
+            &bin,
+            a.data_dir.clone().unwrap_or_else(std::env::temp_dir),
+        )
+        .await;
     }
 }
 
@@ -293,7 +363,11 @@ async fn main() {
 async fn rss(client: &reqwest::Client, bin: &std::path::Path, parent: std::path::PathBuf) {
     let tmp = tempfile::tempdir_in(parent).unwrap();
     let s = setup(tmp.path());
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let mut child = std::process::Command::new(bin)
         .args(["--bind", &format!("127.0.0.1:{port}")])
         .arg("--data-dir")
@@ -331,8 +405,10 @@ async fn rss(client: &reqwest::Client, bin: &std::path::Path, parent: std::path:
                 client
                     .post(format!("{base}/v1/agents/{id}/report"))
                     .bearer_auth(format!("token-{id:04}"))
-                    .json(&json!({"seq": seq, "step": seq, "position": c, "battery": 0.9,
-                        "scans": [{"cell": c, "detected": false}]}))
+                    .json(
+                        &json!({"seq": seq, "step": seq, "position": c, "battery": 0.9,
+                        "scans": [{"cell": c, "detected": false}]}),
+                    )
                     .send()
                     .await
                     .unwrap();
@@ -342,10 +418,23 @@ async fn rss(client: &reqwest::Client, bin: &std::path::Path, parent: std::path:
     for t in tasks {
         t.await.unwrap();
     }
-    let _ = client.get(format!("{base}/coverage")).send().await.unwrap().bytes().await;
-    let status = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap_or_default();
-    let rss = status.lines().find(|l| l.starts_with("VmRSS")).unwrap_or("VmRSS: ?");
-    let hwm = status.lines().find(|l| l.starts_with("VmHWM")).unwrap_or("VmHWM: ?");
+    let _ = client
+        .get(format!("{base}/coverage"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await;
+    let status =
+        std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap_or_default();
+    let rss = status
+        .lines()
+        .find(|l| l.starts_with("VmRSS"))
+        .unwrap_or("VmRSS: ?");
+    let hwm = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM"))
+        .unwrap_or("VmHWM: ?");
     println!("# daemon memory, 40x40, 8 agents, 8000 reports: {rss}; peak {hwm}");
     let _ = child.kill();
     let _ = child.wait();

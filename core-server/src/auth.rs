@@ -33,14 +33,6 @@ pub struct Tokens {
     by_token: HashMap<String, u32>,
 }
 
-/// The caller a valid token names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Caller {
-    Agent(u32),
-    /// Auth disabled (no token file): anyone may write as anyone.
-    Open,
-}
-
 impl Tokens {
     /// Parses `AGENT_ID TOKEN` lines; blank lines and `#` comments are skipped. Duplicate ids or
     /// tokens are errors.
@@ -61,7 +53,9 @@ impl Tokens {
             let (Some(id), Some(token), None) = (parts.next(), parts.next(), parts.next()) else {
                 return Err(err("expected `AGENT_ID TOKEN`".into()));
             };
-            let id: u32 = id.parse().map_err(|_| err(format!("agent id `{id}` is not a number")))?;
+            let id: u32 = id
+                .parse()
+                .map_err(|_| err(format!("agent id `{id}` is not a number")))?;
             if token.len() < 8 {
                 return Err(err("token shorter than 8 characters".into()));
             }
@@ -92,7 +86,9 @@ impl Tokens {
     pub fn check(&self, headers: &HeaderMap) -> Result<u32, AppError> {
         let value = headers
             .get(axum::http::header::AUTHORIZATION)
-            .ok_or_else(|| AppError::Unauthorized("missing `Authorization: Bearer TOKEN` header".into()))?;
+            .ok_or_else(|| {
+                AppError::Unauthorized("missing `Authorization: Bearer TOKEN` header".into())
+            })?;
         let token = value
             .to_str()
             .ok()
@@ -155,7 +151,12 @@ mod tests {
         let mut h = HeaderMap::new();
         h.insert("authorization", "Bearer secret-two".parse().unwrap());
         assert_eq!(t.check(&h).unwrap(), 2);
-        assert!(Tokens::parse("x secret-one\n", "t").unwrap_err().to_string().contains("t:1"));
+        assert!(
+            Tokens::parse("x secret-one\n", "t")
+                .unwrap_err()
+                .to_string()
+                .contains("t:1")
+        );
         assert!(Tokens::parse("1 a\n", "t").is_err());
         assert!(Tokens::parse("1 secret-one\n1 secret-two\n", "t").is_err());
     }

@@ -1,10 +1,10 @@
 //! The one error type of the HTTP layer: every failure becomes a JSON `{"error", "detail"}` body
 //! with the right status, and the cause goes to the log.
 
+use axum::Json;
 use axum::extract::rejection::{BytesRejection, JsonRejection};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use axum::Json;
 use xface_protocol::wire::ErrorBody;
 
 /// A failed request, named by what the caller did wrong (4xx) or what broke inside (5xx).

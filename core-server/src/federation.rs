@@ -30,9 +30,11 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use xface_protocol::aggregate::{self, Outcome, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig};
+use xface_protocol::aggregate::{
+    self, Outcome, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig,
+};
 use xface_protocol::envelope::UploadEnvelope;
-use xface_protocol::model::{decode_params, ModelMeta, QuantModel};
+use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
 use xface_protocol::params::ParamSet;
 
 /// Round tunables.
@@ -99,9 +101,14 @@ impl UploadError {
 }
 
 /// Decodes an upload body (envelope, then model); no state needed, so it runs outside locks.
-pub fn decode(body: &[u8], expected: Option<&xface_protocol::params::Architecture>) -> Result<Decoded, UploadError> {
-    let envelope = UploadEnvelope::from_bytes(body).map_err(|e| UploadError::Envelope(e.to_string()))?;
-    let params = decode_params(&envelope.model, expected).map_err(|e| UploadError::Model(e.to_string()))?;
+pub fn decode(
+    body: &[u8],
+    expected: Option<&xface_protocol::params::Architecture>,
+) -> Result<Decoded, UploadError> {
+    let envelope =
+        UploadEnvelope::from_bytes(body).map_err(|e| UploadError::Envelope(e.to_string()))?;
+    let params =
+        decode_params(&envelope.model, expected).map_err(|e| UploadError::Model(e.to_string()))?;
     for (spec, v) in params.arch.tensors.iter().zip(&params.values) {
         if v.iter().any(|x| !x.is_finite()) {
             return Err(UploadError::NonFinite(spec.name.clone()));
@@ -183,9 +190,12 @@ impl Federation {
             seen: BTreeSet::new(),
         };
         if let Some(bytes) = initial {
-            let model = QuantModel::from_bytes(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
+            let model = QuantModel::from_bytes(&bytes, None)
+                .map_err(|e| UploadError::Model(e.to_string()))?;
             let version = model.meta.model_version;
-            let params = model.dequantize().map_err(|e| UploadError::Model(e.to_string()))?;
+            let params = model
+                .dequantize()
+                .map_err(|e| UploadError::Model(e.to_string()))?;
             f.round = version;
             f.models.push(GlobalModel {
                 version,
@@ -222,7 +232,14 @@ impl Federation {
     }
 
     /// Decides on an upload from `caller`; on acceptance the upload joins the open round.
-    pub fn admit(&mut self, caller: u32, up: Decoded, body: Vec<u8>, comm_rate: f64, at_ms: u64) -> Result<Admission, UploadError> {
+    pub fn admit(
+        &mut self,
+        caller: u32,
+        up: Decoded,
+        body: Vec<u8>,
+        comm_rate: f64,
+        at_ms: u64,
+    ) -> Result<Admission, UploadError> {
         let env = &up.envelope;
         if env.agent_id != caller {
             return Err(UploadError::WrongAgent {
@@ -230,7 +247,8 @@ impl Federation {
                 caller,
             });
         }
-        if self.seen.contains(&(caller, env.idempotency_key)) || self.pending.contains_key(&caller) {
+        if self.seen.contains(&(caller, env.idempotency_key)) || self.pending.contains_key(&caller)
+        {
             return Ok(Admission::Duplicate { round: self.round });
         }
         let current = self.version().unwrap_or(0);
@@ -251,7 +269,8 @@ impl Federation {
             });
         }
         if let Some(arch) = self.architecture() {
-            xface_protocol::model::check_arch(&arch, &up.params.arch).map_err(|e| UploadError::Model(e.to_string()))?;
+            xface_protocol::model::check_arch(&arch, &up.params.arch)
+                .map_err(|e| UploadError::Model(e.to_string()))?;
         } else if let Some(first) = self.pending.values().next() {
             xface_protocol::model::check_arch(&first.params.arch, &up.params.arch)
                 .map_err(|e| UploadError::Model(e.to_string()))?;
@@ -313,7 +332,12 @@ impl Federation {
                 weight: w / (1.0 + p.staleness as f64),
             })
             .collect();
-        let agg = aggregate::aggregate(global, &uploads, Rule::WeightedMean, &ValidationConfig::default());
+        let agg = aggregate::aggregate(
+            global,
+            &uploads,
+            Rule::WeightedMean,
+            &ValidationConfig::default(),
+        );
         let version = self.version().map_or(self.round + 1, |v| v + 1);
         let meta = ModelMeta {
             model_version: version,
@@ -328,7 +352,11 @@ impl Federation {
         Ok(Closed {
             round: self.round,
             contributors: agg.accepted.iter().map(|&(id, _)| id).collect(),
-            rejected: agg.rejected.iter().map(|r| (r.agent_id, r.reason.to_string())).collect(),
+            rejected: agg
+                .rejected
+                .iter()
+                .map(|r| (r.agent_id, r.reason.to_string()))
+                .collect(),
             merged: agg.outcome == Outcome::Merged,
             model: GlobalModel {
                 version,
@@ -343,7 +371,10 @@ impl Federation {
         self.round = model.version;
         self.rounds_closed += 1;
         self.models.push(model);
-        let excess = self.models.len().saturating_sub(self.config.keep_models.max(1));
+        let excess = self
+            .models
+            .len()
+            .saturating_sub(self.config.keep_models.max(1));
         self.models.drain(..excess);
         self.pending.clear();
         self.opened_at_ms = None;
@@ -364,17 +395,30 @@ impl Federation {
         FedSnapshot {
             round: self.round,
             rounds_closed: self.rounds_closed,
-            models: self.models.iter().map(|m| (m.version, m.bytes.to_vec())).collect(),
-            uploads: self.pending.values().map(|p| (p.agent, p.at_ms, p.body.clone())).collect(),
+            models: self
+                .models
+                .iter()
+                .map(|m| (m.version, m.bytes.to_vec()))
+                .collect(),
+            uploads: self
+                .pending
+                .values()
+                .map(|p| (p.agent, p.at_ms, p.body.clone()))
+                .collect(),
             seen: self.seen.clone(),
         }
     }
 
     /// Rebuilds the state from a snapshot; uploads are decoded and admitted again.
-    pub fn restore(&mut self, snap: FedSnapshot, comm_rate: impl Fn(u32) -> f64) -> Result<(), UploadError> {
+    pub fn restore(
+        &mut self,
+        snap: FedSnapshot,
+        comm_rate: impl Fn(u32) -> f64,
+    ) -> Result<(), UploadError> {
         self.models.clear();
         for (version, bytes) in snap.models {
-            let params = decode_params(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
+            let params =
+                decode_params(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
             self.models.push(GlobalModel {
                 version,
                 bytes: Arc::new(bytes),

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
 use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Path, Request, State};
-use axum::http::{header, HeaderValue, StatusCode};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -19,14 +19,14 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use xface_protocol::grid::{Cell, Dims};
 use xface_protocol::wire::{
-    CoverageResponse, HealthResponse, JoinRequest, JoinResponse, ReportRequest, ReportResponse,
-    StatusResponse, UploadResponse, MODEL_VERSION_HEADER,
+    CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
+    ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
 use crate::auth::{RateLimiter, Tokens};
 use crate::error::AppError;
 use crate::federation;
-use crate::state::{now_ms, Shared};
+use crate::state::{Shared, now_ms};
 use crate::writer::Command;
 
 /// Most scans one report may carry.
@@ -94,8 +94,14 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .merge(reads)
         .merge(writes)
         .fallback(not_found)
-        .layer(middleware::from_fn_with_state(state.clone(), record_latency))
-        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, limits.timeout))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            record_latency,
+        ))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            limits.timeout,
+        ))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -163,8 +169,9 @@ fn authorize(caller: Caller, id: u32) -> Result<(), AppError> {
 }
 
 fn parse_id(raw: &str) -> Result<u32, AppError> {
-    raw.parse()
-        .map_err(|_| AppError::BadRequest(format!("agent id `{raw}` is not a non-negative integer")))
+    raw.parse().map_err(|_| {
+        AppError::BadRequest(format!("agent id `{raw}` is not a non-negative integer"))
+    })
 }
 
 fn check_cell(dims: Dims, cell: Cell, what: &str) -> Result<(), AppError> {
@@ -186,9 +193,14 @@ fn check_battery(b: f64) -> Result<(), AppError> {
     }
 }
 
-async fn send<T>(st: &AppState, make: impl FnOnce(oneshot::Sender<Result<T, AppError>>) -> Command) -> Result<T, AppError> {
+async fn send<T>(
+    st: &AppState,
+    make: impl FnOnce(oneshot::Sender<Result<T, AppError>>) -> Command,
+) -> Result<T, AppError> {
     if st.shared.is_poisoned() {
-        return Err(AppError::Unavailable("store is poisoned; restart the core".into()));
+        return Err(AppError::Unavailable(
+            "store is poisoned; restart the core".into(),
+        ));
     }
     let (tx, rx) = oneshot::channel();
     st.tx
@@ -209,7 +221,9 @@ async fn join(
     authorize(caller, id)?;
     check_cell(st.dims, req.position, "position")?;
     check_battery(req.battery)?;
-    Ok(Json(send(&st, |reply| Command::Join { id, req, reply }).await?))
+    Ok(Json(
+        send(&st, |reply| Command::Join { id, req, reply }).await?,
+    ))
 }
 
 async fn report(
@@ -234,7 +248,9 @@ async fn report(
     for s in &req.scans {
         check_cell(st.dims, s.cell, "scanned cell")?;
     }
-    Ok(Json(send(&st, |reply| Command::Report { id, req, reply }).await?))
+    Ok(Json(
+        send(&st, |reply| Command::Report { id, req, reply }).await?,
+    ))
 }
 
 async fn upload(
@@ -244,9 +260,11 @@ async fn upload(
 ) -> Result<Response, AppError> {
     let arch = st.shared.lock().fed.architecture();
     let body = body.to_vec();
-    let decoded = tokio::task::spawn_blocking(move || federation::decode(&body, arch.as_ref()).map(|d| (d, body)))
-        .await
-        .map_err(|e| AppError::Internal(format!("decoder task failed: {e}")))?;
+    let decoded = tokio::task::spawn_blocking(move || {
+        federation::decode(&body, arch.as_ref()).map(|d| (d, body))
+    })
+    .await
+    .map_err(|e| AppError::Internal(format!("decoder task failed: {e}")))?;
     let (decoded, body) = match decoded {
         Ok(d) => d,
         Err(e) => {
@@ -267,7 +285,10 @@ async fn upload(
     })
     .await?;
     let mut resp = Json(&ans).into_response();
-    if let Some(v) = ans.model_version.and_then(|v| HeaderValue::from_str(&v.to_string()).ok()) {
+    if let Some(v) = ans
+        .model_version
+        .and_then(|v| HeaderValue::from_str(&v.to_string()).ok())
+    {
         resp.headers_mut().insert(MODEL_VERSION_HEADER, v);
     }
     Ok(resp)
@@ -285,7 +306,10 @@ async fn get_model(State(st): State<AppState>) -> Result<Response, AppError> {
     };
     let mut resp = (StatusCode::OK, bytes.as_ref().clone()).into_response();
     let h = resp.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
     if let Ok(v) = HeaderValue::from_str(&version.to_string()) {
         h.insert(MODEL_VERSION_HEADER, v);
     }
@@ -301,7 +325,12 @@ async fn health(State(st): State<AppState>) -> (StatusCode, Json<HealthResponse>
             }),
         )
     } else {
-        (StatusCode::OK, Json(HealthResponse { status: "ok".into() }))
+        (
+            StatusCode::OK,
+            Json(HealthResponse {
+                status: "ok".into(),
+            }),
+        )
     }
 }
 
@@ -330,7 +359,10 @@ async fn coverage(State(st): State<AppState>) -> Json<CoverageResponse> {
 
 async fn metrics(State(st): State<AppState>) -> Response {
     (
-        [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
         st.shared.metrics.encode(),
     )
         .into_response()

@@ -149,7 +149,9 @@ impl Application {
             "state recovered"
         );
         let metrics = Metrics::new();
-        metrics.agents_active.set(core.mission.active_count() as i64);
+        metrics
+            .agents_active
+            .set(core.mission.active_count() as i64);
         let shared = Shared::new(core, metrics);
         let (tx, rx) = mpsc::channel(4096);
         let writer = writer::spawn(
@@ -201,7 +203,10 @@ impl Application {
 
     /// Serves until `shutdown` resolves, then drains requests, writes a final snapshot and
     /// stops the writer.
-    pub async fn run_until(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), CoreError> {
+    pub async fn run_until(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), CoreError> {
         let ticker_tx = self.tx.clone();
         let ticker = tokio::spawn(async move {
             let mut every = tokio::time::interval(Duration::from_millis(200));
@@ -219,7 +224,12 @@ impl Application {
             .await;
         ticker.abort();
         let (done_tx, done_rx) = oneshot::channel();
-        if self.tx.send(Command::Shutdown { done: done_tx }).await.is_ok() {
+        if self
+            .tx
+            .send(Command::Shutdown { done: done_tx })
+            .await
+            .is_ok()
+        {
             let _ = done_rx.await;
         }
         drop(self.tx);

@@ -2,15 +2,19 @@
 
 use anyhow::Context;
 use clap::Parser;
-use xface_core::settings::Cli;
 use xface_core::Application;
+use xface_core::settings::Cli;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let settings = Cli::parse().settings().context("bad settings")?;
     xface_core::init_tracing(settings.log_json);
-    let app = Application::build(settings).await.context("cannot start the core")?;
+    let app = Application::build(settings)
+        .await
+        .context("cannot start the core")?;
     tracing::info!(addr = %app.addr(), "xface-core listening");
-    app.run_until(xface_core::shutdown_signal()).await.context("core failed")?;
+    app.run_until(xface_core::shutdown_signal())
+        .await
+        .context("core failed")?;
     Ok(())
 }

@@ -6,7 +6,7 @@ use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
-use prometheus_client::metrics::histogram::{exponential_buckets, Histogram};
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
 /// Labels of an upload rejection.
@@ -76,9 +76,21 @@ impl Metrics {
             registry: Registry::default(),
         };
         registry.register("reports", "Reports applied", m.reports.clone());
-        registry.register("report_replays", "Report replays answered without applying", m.report_replays.clone());
-        registry.register("scans", "Scanned cells folded into the heatmap", m.scans.clone());
-        registry.register("confirmations", "Survivors confirmed", m.confirmations.clone());
+        registry.register(
+            "report_replays",
+            "Report replays answered without applying",
+            m.report_replays.clone(),
+        );
+        registry.register(
+            "scans",
+            "Scanned cells folded into the heatmap",
+            m.scans.clone(),
+        );
+        registry.register(
+            "confirmations",
+            "Survivors confirmed",
+            m.confirmations.clone(),
+        );
         registry.register("joins", "Agent joins", m.joins.clone());
         registry.register("rounds", "Federation rounds closed", m.rounds.clone());
         registry.register("uploads", "Model uploads accepted", m.uploads.clone());
@@ -87,7 +99,11 @@ impl Metrics {
             "Model uploads rejected, by reason",
             m.upload_rejections.clone(),
         );
-        registry.register("agents_active", "Agents heard from within the timeout", m.agents_active.clone());
+        registry.register(
+            "agents_active",
+            "Agents heard from within the timeout",
+            m.agents_active.clone(),
+        );
         registry.register("agents_lost", "Agents marked lost", m.agents_lost.clone());
         registry.register(
             "journal_batch_records",

@@ -4,7 +4,7 @@
 //! which stays free of HTTP-documentation dependencies. A test checks that the document and
 //! the router name the same routes ([`ROUTES`]).
 
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 
 /// Every route as `(method, path)`, the router's and the document's.
 pub const ROUTES: &[(&str, &str)] = &[
@@ -109,10 +109,18 @@ mod tests {
         let paths = doc["paths"].as_object().unwrap();
         let mut listed: Vec<(String, String)> = paths
             .iter()
-            .flat_map(|(p, ops)| ops.as_object().unwrap().keys().map(move |m| (m.clone(), p.clone())))
+            .flat_map(|(p, ops)| {
+                ops.as_object()
+                    .unwrap()
+                    .keys()
+                    .map(move |m| (m.clone(), p.clone()))
+            })
             .collect();
         listed.sort();
-        let mut want: Vec<(String, String)> = ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+        let mut want: Vec<(String, String)> = ROUTES
+            .iter()
+            .map(|(m, p)| (m.to_string(), p.to_string()))
+            .collect();
         want.sort();
         assert_eq!(listed, want);
     }

@@ -118,11 +118,15 @@ pub fn allocate(map: &Map, picture: &Picture, threshold: f64, seats: &[Seat]) ->
                     match bearing {
                         Some(theta) => {
                             let c = map.dims.cell(i);
-                            let (dx, dy) = (f64::from(c.x) - f64::from(s.position.x), f64::from(c.y) - f64::from(s.position.y));
+                            let (dx, dy) = (
+                                f64::from(c.x) - f64::from(s.position.x),
+                                f64::from(c.y) - f64::from(s.position.y),
+                            );
                             if dx == 0.0 && dy == 0.0 {
                                 d
                             } else {
-                                d * (1.0 + BEARING_PENALTY * (1.0 - (dy.atan2(dx) - theta).cos()) / 2.0)
+                                d * (1.0
+                                    + BEARING_PENALTY * (1.0 - (dy.atan2(dx) - theta).cos()) / 2.0)
                             }
                         }
                         None => d,
@@ -160,7 +164,11 @@ pub fn allocate(map: &Map, picture: &Picture, threshold: f64, seats: &[Seat]) ->
             .zip(&mass)
             .map(|(s, &m)| {
                 let target = total_mass * s.perf.max(0.05) / perf_sum;
-                if target > 0.0 { (m - target).abs() / target } else { 0.0 }
+                if target > 0.0 {
+                    (m - target).abs() / target
+                } else {
+                    0.0
+                }
             })
             .fold(0.0, f64::max);
         if imbalance < best_imbalance {
@@ -197,7 +205,8 @@ pub fn allocate(map: &Map, picture: &Picture, threshold: f64, seats: &[Seat]) ->
 /// for an agent alone at its position.
 fn bearings(dims: Dims, open: &[usize], seats: &[Seat]) -> Vec<Option<f64>> {
     let mut out = vec![None; seats.len()];
-    let mut groups: std::collections::BTreeMap<Cell, Vec<usize>> = std::collections::BTreeMap::new();
+    let mut groups: std::collections::BTreeMap<Cell, Vec<usize>> =
+        std::collections::BTreeMap::new();
     for (k, s) in seats.iter().enumerate() {
         groups.entry(s.position).or_default().push(k);
     }
@@ -270,13 +279,38 @@ mod tests {
         let map = Map::open(Dims::new(20, 20), Cell::new(0, 0));
         let pic = Picture::new(&map, 0.01, 2);
         let seats = [
-            Seat { id: 1, position: Cell::new(0, 0), flying: false, perf: 1.0 },
-            Seat { id: 2, position: Cell::new(1, 0), flying: false, perf: 1.0 },
+            Seat {
+                id: 1,
+                position: Cell::new(0, 0),
+                flying: false,
+                perf: 1.0,
+            },
+            Seat {
+                id: 2,
+                position: Cell::new(1, 0),
+                flying: false,
+                perf: 1.0,
+            },
         ];
         let together = [
-            Seat { id: 1, position: Cell::new(0, 0), flying: false, perf: 1.0 },
-            Seat { id: 2, position: Cell::new(0, 0), flying: false, perf: 1.0 },
-            Seat { id: 3, position: Cell::new(0, 0), flying: false, perf: 1.0 },
+            Seat {
+                id: 1,
+                position: Cell::new(0, 0),
+                flying: false,
+                perf: 1.0,
+            },
+            Seat {
+                id: 2,
+                position: Cell::new(0, 0),
+                flying: false,
+                perf: 1.0,
+            },
+            Seat {
+                id: 3,
+                position: Cell::new(0, 0),
+                flying: false,
+                perf: 1.0,
+            },
         ];
         let owner = allocate(&map, &pic, 0.0005, &together);
         for id in 1..=3 {
@@ -289,7 +323,18 @@ mod tests {
         assert_eq!(a + b, 400);
         assert!((a as i64 - b as i64).abs() < 60, "{a} vs {b}");
         let mut scratch = Scratch::default();
-        let t = next_target(&map, &pic, &owner, 1, Cell::new(0, 0), false, 0.8, 6, 0.0005, &mut scratch);
+        let t = next_target(
+            &map,
+            &pic,
+            &owner,
+            1,
+            Cell::new(0, 0),
+            false,
+            0.8,
+            6,
+            0.0005,
+            &mut scratch,
+        );
         assert_eq!(owner[map.dims.index(t.unwrap())], 1);
     }
 

@@ -71,7 +71,10 @@ impl Settings {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(SettingsError::Invalid(name, format!("{v} must be a positive number")))
+                Err(SettingsError::Invalid(
+                    name,
+                    format!("{v} must be a positive number"),
+                ))
             }
         };
         pos("agent_timeout_s", self.agent_timeout_s)?;
@@ -83,7 +86,10 @@ impl Settings {
             return Err(SettingsError::Invalid("rate_per_s", "must be >= 0".into()));
         }
         if !(0.0..1.0).contains(&self.exhausted_ratio) {
-            return Err(SettingsError::Invalid("exhausted_ratio", "must be in [0, 1)".into()));
+            return Err(SettingsError::Invalid(
+                "exhausted_ratio",
+                "must be in [0, 1)".into(),
+            ));
         }
         if self.keep_models == 0 || self.snapshot_every == 0 || self.quorum == Some(0) {
             return Err(SettingsError::Invalid(
@@ -186,7 +192,8 @@ pub struct FileSettings {
 impl FileSettings {
     pub fn load(path: &Path) -> Result<Self, SettingsError> {
         let name = path.display().to_string();
-        let src = std::fs::read_to_string(path).map_err(|e| SettingsError::File(name.clone(), e.to_string()))?;
+        let src = std::fs::read_to_string(path)
+            .map_err(|e| SettingsError::File(name.clone(), e.to_string()))?;
         toml::from_str(&src).map_err(|e| SettingsError::File(name, e.to_string()))
     }
 }
@@ -198,17 +205,39 @@ impl Cli {
             Some(p) => FileSettings::load(p)?,
             None => FileSettings::default(),
         };
-        let data_dir = self.data_dir.or(file.data_dir).ok_or(SettingsError::Missing("data_dir"))?;
-        let scenario = self.scenario.or(file.scenario).ok_or(SettingsError::Missing("scenario"))?;
+        let data_dir = self
+            .data_dir
+            .or(file.data_dir)
+            .ok_or(SettingsError::Missing("data_dir"))?;
+        let scenario = self
+            .scenario
+            .or(file.scenario)
+            .ok_or(SettingsError::Missing("scenario"))?;
         let mut s = Settings::new(data_dir, scenario);
         macro_rules! layer {
             ($($f:ident),*) => { $( if let Some(v) = self.$f.or(file.$f) { s.$f = v; } )* };
         }
-        layer!(bind, seed, agent_timeout_s, round_deadline_s, max_staleness, keep_models, rate_per_s, rate_burst, snapshot_every);
+        layer!(
+            bind,
+            seed,
+            agent_timeout_s,
+            round_deadline_s,
+            max_staleness,
+            keep_models,
+            rate_per_s,
+            rate_burst,
+            snapshot_every
+        );
         macro_rules! file_only {
             ($($f:ident),*) => { $( if let Some(v) = file.$f { s.$f = v; } )* };
         }
-        file_only!(max_json_bytes, max_upload_bytes, request_timeout_s, sector_period_s, exhausted_ratio);
+        file_only!(
+            max_json_bytes,
+            max_upload_bytes,
+            request_timeout_s,
+            sector_period_s,
+            exhausted_ratio
+        );
         s.token_file = self.token_file.or(file.token_file);
         s.model = self.model.or(file.model);
         s.quorum = self.quorum.or(file.quorum);

@@ -270,7 +270,10 @@ impl Journal {
                 }
                 let dropped = bytes.len() as u64 - good as u64;
                 tracing::warn!(file = %path.display(), offset = good, dropped, %reason, "torn journal tail truncated");
-                let f = OpenOptions::new().write(true).open(path).map_err(io_err(path))?;
+                let f = OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .map_err(io_err(path))?;
                 f.set_len(good as u64).map_err(io_err(path))?;
                 f.sync_all().map_err(io_err(path))?;
                 rec.dropped_tail_bytes = dropped;
@@ -388,7 +391,9 @@ mod tests {
             j.append(&[join(1), join(2)]).unwrap();
             j.append(&[join(3)]).unwrap();
         }
-        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0].1.clone();
+        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0]
+            .1
+            .clone();
         let good_len = fs::metadata(&seg).unwrap().len();
         // A crash mid-write: half a frame at the end.
         let mut f = OpenOptions::new().append(true).open(&seg).unwrap();
@@ -413,7 +418,9 @@ mod tests {
             j.append(&[join(1)]).unwrap();
             j.append(&[join(2)]).unwrap();
         }
-        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0].1.clone();
+        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0]
+            .1
+            .clone();
         let mut bytes = fs::read(&seg).unwrap();
         let n = bytes.len();
         bytes[n - 2] ^= 0xff;

@@ -1,25 +1,30 @@
-//! The single writer: every state change passes through one OS thread that owns the journal.
+//! The single writer: every state change passes through one OS thread, and every journal
+//! write through a second one that owns the journal.
 //!
-//! Handlers validate their input, then send a [`Command`] and await its answer. The writer
-//! takes whatever commands are queued (up to [`MAX_BATCH`]), applies each under the state lock,
-//! appends the resulting records with one write and one `fdatasync` (group commit), and only
-//! then answers: **an answer means durable**. Replays write nothing but are answered after the
-//! same sync, so they never overtake the write they repeat.
+//! Handlers validate their input, then send a [`Command`] and await its answer. The *apply*
+//! thread takes whatever commands are queued (up to [`MAX_BATCH`]), applies each under the
+//! state lock and hands the resulting records and held-back answers to the *sync* thread,
+//! which appends every batch queued by then with one write and one `fdatasync` (group commit)
+//! and only then answers: **an answer means durable**. The two threads form a pipeline: batch
+//! `k + 1` is applied while batch `k` syncs, and answers leave in batch order. Replays write
+//! nothing but are answered after the same sync, so they never overtake the write they repeat.
 //!
 //! A failed sync poisons the store: memory may now be ahead of disk, so every pending and later
 //! write is answered `503` until the daemon restarts and recovers from the journal.
 
-use std::sync::atomic::Ordering;
 use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 
 use tokio::sync::{mpsc, oneshot};
-use xface_protocol::wire::{JoinRequest, JoinResponse, ReportRequest, ReportResponse, UploadResponse};
+use xface_protocol::wire::{
+    JoinRequest, JoinResponse, ReportRequest, ReportResponse, UploadResponse,
+};
 
 use crate::error::AppError;
 use crate::federation::{Admission, Decoded};
 use crate::mission::MissionError;
-use crate::state::{now_ms, Shared};
+use crate::state::{Shared, now_ms};
 use crate::store::{Journal, Record};
 
 /// Most commands folded into one group commit.
@@ -89,15 +94,124 @@ pub fn spawn(
     rx: mpsc::Receiver<Command>,
     config: WriterConfig,
 ) -> std::io::Result<JoinHandle<()>> {
+    let (jobs, job_rx) = std::sync::mpsc::sync_channel(8);
+    let sync_shared = Arc::clone(&shared);
+    let syncer = std::thread::Builder::new()
+        .name("xface-sync".into())
+        .spawn(move || {
+            Syncer {
+                shared: sync_shared,
+                journal,
+            }
+            .run(job_rx)
+        })?;
+    let since_snapshot = 0;
     std::thread::Builder::new()
-        .name("xface-writer".into())
-        .spawn(move || Writer { shared, journal, config }.run(rx))
+        .name("xface-apply".into())
+        .spawn(move || {
+            Writer {
+                shared,
+                jobs,
+                config,
+                since_snapshot,
+            }
+            .run(rx);
+            let _ = syncer.join();
+        })
+}
+
+/// Work for the sync thread.
+enum Job {
+    /// Make these records durable, then send these answers.
+    Batch(Vec<Record>, Vec<Pending>),
+    /// Make these records durable now and say whether that worked (round close).
+    Flush(Vec<Record>, std::sync::mpsc::Sender<bool>),
+    Snapshot(Vec<u8>),
+}
+
+struct Syncer {
+    shared: Arc<Shared>,
+    journal: Journal,
+}
+
+impl Syncer {
+    fn run(mut self, rx: std::sync::mpsc::Receiver<Job>) {
+        let mut records = Vec::new();
+        let mut replies = Vec::new();
+        while let Ok(first) = rx.recv() {
+            let mut next = Some(first);
+            while let Some(job) = next.take() {
+                match job {
+                    Job::Batch(r, p) => {
+                        records.extend(r);
+                        replies.extend(p);
+                        // Coalesce every batch already queued into this sync.
+                        next = rx.try_recv().ok();
+                        if next.as_ref().is_some_and(|j| !matches!(j, Job::Batch(..))) {
+                            let other = next.take();
+                            self.commit(&mut records, &mut replies);
+                            next = other;
+                        }
+                    }
+                    Job::Flush(r, done) => {
+                        records.extend(r);
+                        let ok = self.append(&mut records);
+                        let _ = done.send(ok);
+                    }
+                    Job::Snapshot(bytes) => {
+                        self.commit(&mut records, &mut replies);
+                        if !self.shared.is_poisoned() {
+                            if let Err(e) = self.journal.snapshot(&bytes) {
+                                tracing::error!(error = %e, "snapshot failed (the journal still holds everything)");
+                            }
+                        }
+                    }
+                }
+            }
+            self.commit(&mut records, &mut replies);
+        }
+    }
+
+    /// Appends and syncs; `false` (and the store poisoned) on failure.
+    fn append(&mut self, records: &mut Vec<Record>) -> bool {
+        if self.shared.is_poisoned() {
+            records.clear();
+            return false;
+        }
+        if records.is_empty() {
+            return true;
+        }
+        self.shared
+            .metrics
+            .journal_batch
+            .observe(records.len() as f64);
+        let ok = match self.journal.append(records) {
+            Ok(()) => true,
+            Err(e) => {
+                tracing::error!(error = %e, "journal append failed; refusing writes until restart");
+                self.shared.poisoned.store(true, Ordering::Release);
+                false
+            }
+        };
+        records.clear();
+        ok
+    }
+
+    /// Appends and syncs `records`, then sends the answers (or 503 if the sync failed).
+    fn commit(&mut self, records: &mut Vec<Record>, replies: &mut Vec<Pending>) {
+        let ok = self.append(records);
+        let fail = (!ok).then_some("journal write failed; restart the core");
+        for r in replies.drain(..) {
+            r.send(fail);
+        }
+    }
 }
 
 struct Writer {
     shared: Arc<Shared>,
-    journal: Journal,
+    jobs: std::sync::mpsc::SyncSender<Job>,
     config: WriterConfig,
+    since_snapshot: u64,
 }
 
 impl Writer {
@@ -112,7 +226,7 @@ impl Writer {
                     Err(_) => break,
                 }
             }
-            let mut records = Vec::new();
+            let mut records = Vec::with_capacity(batch.len());
             let mut replies = Vec::with_capacity(batch.len());
             let mut shutdown = None;
             for cmd in batch.drain(..) {
@@ -122,33 +236,20 @@ impl Writer {
                 }
                 self.process(cmd, &mut records, &mut replies);
             }
-            self.commit(&mut records, replies);
-            if self.journal.since_snapshot >= self.config.snapshot_every {
+            self.since_snapshot += records.len() as u64;
+            let _ = self.jobs.send(Job::Batch(records, replies));
+            if self.since_snapshot >= self.config.snapshot_every {
                 self.snapshot();
             }
             if let Some(done) = shutdown {
                 self.snapshot();
+                // The sync thread answers in order: once this flush returns, all is durable.
+                let (tx, rx) = std::sync::mpsc::channel();
+                let _ = self.jobs.send(Job::Flush(Vec::new(), tx));
+                let _ = rx.recv();
                 let _ = done.send(());
                 return;
             }
-        }
-    }
-
-    /// Appends and syncs `records`, then sends the answers (or 503 if the sync failed).
-    fn commit(&mut self, records: &mut Vec<Record>, replies: Vec<Pending>) {
-        let poisoned = self.shared.is_poisoned();
-        let mut fail = poisoned.then_some("store is poisoned by an earlier write failure; restart the core");
-        if !records.is_empty() && !poisoned {
-            self.shared.metrics.journal_batch.observe(records.len() as f64);
-            if let Err(e) = self.journal.append(records) {
-                tracing::error!(error = %e, "journal append failed; refusing writes until restart");
-                self.shared.poisoned.store(true, Ordering::Release);
-                fail = Some("journal write failed; restart the core");
-            }
-        }
-        records.clear();
-        for r in replies {
-            r.send(fail);
         }
     }
 
@@ -160,9 +261,12 @@ impl Writer {
             let core = self.shared.lock();
             postcard::to_stdvec(&core.snapshot())
         };
-        match bytes.map_err(|e| e.to_string()).and_then(|b| self.journal.snapshot(&b).map_err(|e| e.to_string())) {
-            Ok(()) => {}
-            Err(e) => tracing::error!(error = %e, "snapshot failed (the journal still holds everything)"),
+        match bytes {
+            Ok(b) => {
+                self.since_snapshot = 0;
+                let _ = self.jobs.send(Job::Snapshot(b));
+            }
+            Err(e) => tracing::error!(error = %e, "snapshot failed to encode"),
         }
     }
 
@@ -205,7 +309,9 @@ impl Writer {
                 let result = match core.mission.apply_report(id, &req, at_ms) {
                     Ok(outcome) => {
                         let mv = core.fed.version();
-                        let answer = core.mission.answer(id, req.seq, &outcome, req.known_version, mv);
+                        let answer =
+                            core.mission
+                                .answer(id, req.seq, &outcome, req.known_version, mv);
                         drop(core);
                         if outcome.duplicate {
                             m.report_replays.inc();
@@ -213,17 +319,26 @@ impl Writer {
                             m.reports.inc();
                             m.scans.inc_by(outcome.scans_applied);
                             m.confirmations.inc_by(outcome.confirmed.len() as u64);
-                            records.push(Record::Report { id, at_ms, report: req });
+                            records.push(Record::Report {
+                                id,
+                                at_ms,
+                                report: req,
+                            });
                         }
                         Ok(answer)
                     }
-                    Err(MissionError::UnknownAgent(id)) => {
-                        Err(AppError::NotFound(format!("agent {id} has not joined; POST /v1/agents/{id}/join first")))
-                    }
+                    Err(MissionError::UnknownAgent(id)) => Err(AppError::NotFound(format!(
+                        "agent {id} has not joined; POST /v1/agents/{id}/join first"
+                    ))),
                 };
                 replies.push(Pending::Report(reply, result));
             }
-            Command::Upload { id, decoded, body, reply } => {
+            Command::Upload {
+                id,
+                decoded,
+                body,
+                reply,
+            } => {
                 let mut core = shared.lock();
                 let rate = core.comm_rate(id);
                 let admitted = core.fed.admit(id, *decoded, body.clone(), rate, at_ms);
@@ -236,7 +351,11 @@ impl Writer {
                     }),
                     Ok(Admission::Accepted { round }) => {
                         m.uploads.inc();
-                        records.push(Record::Upload { agent: id, at_ms, body });
+                        records.push(Record::Upload {
+                            agent: id,
+                            at_ms,
+                            body,
+                        });
                         let active = core.active_ids();
                         let closed = if core.fed.due(&active, at_ms) {
                             self.close_round(core, records, at_ms)
@@ -255,10 +374,13 @@ impl Writer {
                     Err(e) => {
                         m.reject(e.label());
                         Err(match e {
-                            crate::federation::UploadError::Stale { .. } | crate::federation::UploadError::FutureRound { .. } => {
+                            crate::federation::UploadError::Stale { .. }
+                            | crate::federation::UploadError::FutureRound { .. } => {
                                 AppError::Conflict(e.to_string())
                             }
-                            crate::federation::UploadError::WrongAgent { .. } => AppError::Forbidden(e.to_string()),
+                            crate::federation::UploadError::WrongAgent { .. } => {
+                                AppError::Forbidden(e.to_string())
+                            }
                             _ => AppError::Invalid(e.to_string()),
                         })
                     }
@@ -285,7 +407,12 @@ impl Writer {
     /// Aggregates the open round; the `RoundClosed` record (with the model) joins the batch
     /// and the pending records are synced before the new model is published, so a served
     /// version is always durable. Returns whether a round closed.
-    fn close_round(&mut self, core: std::sync::MutexGuard<'_, crate::state::Core>, records: &mut Vec<Record>, at_ms: u64) -> bool {
+    fn close_round(
+        &mut self,
+        core: std::sync::MutexGuard<'_, crate::state::Core>,
+        records: &mut Vec<Record>,
+        at_ms: u64,
+    ) -> bool {
         let prepared = core.fed.prepare_close();
         drop(core);
         let closed = match prepared {
@@ -306,16 +433,13 @@ impl Writer {
             contributors: closed.contributors.clone(),
             model: closed.model.bytes.to_vec(),
         });
-        if self.shared.is_poisoned() {
+        // Everything before the close (earlier batches, this batch so far) and the close itself
+        // become durable together before the new model is published.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let _ = self.jobs.send(Job::Flush(std::mem::take(records), tx));
+        if !rx.recv().unwrap_or(false) {
             return false;
         }
-        if let Err(e) = self.journal.append(records) {
-            tracing::error!(error = %e, "journal append failed; refusing writes until restart");
-            self.shared.poisoned.store(true, Ordering::Release);
-            records.clear();
-            return false;
-        }
-        records.clear();
         tracing::info!(
             round = closed.round,
             version = closed.model.version,

@@ -107,6 +107,47 @@ impl DuelingSpec {
     }
 }
 
+impl DuelingSpec {
+    /// Recovers the layer sizes from an architecture written by [`DuelingSpec::architecture`]
+    /// (a model file), or `None` when it is not such a dueling network.
+    pub fn from_architecture(arch: &Architecture) -> Option<DuelingSpec> {
+        let weights: Vec<(&str, u32, u32)> = arch
+            .tensors
+            .iter()
+            .filter_map(|t| {
+                let name = t.name.strip_suffix(".weight")?;
+                match t.shape[..] {
+                    [out, fan_in] => Some((name, fan_in, out)),
+                    _ => None,
+                }
+            })
+            .collect();
+        let input = weights.first()?.1;
+        let hidden = |prefix: &str| -> Vec<u32> {
+            weights
+                .iter()
+                .filter(|(n, _, _)| {
+                    n.strip_prefix(prefix)
+                        .is_some_and(|rest| rest.parse::<u32>().is_ok())
+                })
+                .map(|&(_, _, out)| out)
+                .collect()
+        };
+        let actions = weights
+            .iter()
+            .find(|(n, _, _)| *n == "advantage.out")
+            .map(|&(_, _, out)| out)?;
+        let spec = DuelingSpec {
+            input,
+            trunk: hidden("trunk."),
+            value_hidden: hidden("value."),
+            advantage_hidden: hidden("advantage."),
+            actions,
+        };
+        (spec.architecture() == *arch && !spec.trunk.is_empty()).then_some(spec)
+    }
+}
+
 /// Why a set of values does not fit an architecture.
 #[derive(Debug, Error, PartialEq, Eq)]
 pub enum LayoutError {
@@ -223,6 +264,16 @@ mod tests {
         );
         // 605*128+128 + 128*64+64 + 64+1 + 64*5+5
         assert_eq!(arch.param_count(), 77_568 + 8_256 + 65 + 325);
+    }
+
+    #[test]
+    fn spec_is_recovered_from_its_architecture() {
+        let mut s = spec();
+        s.value_hidden = vec![32];
+        assert_eq!(DuelingSpec::from_architecture(&s.architecture()), Some(s.clone()));
+        let mut arch = s.architecture();
+        arch.tensors.pop();
+        assert_eq!(DuelingSpec::from_architecture(&arch), None);
     }
 
     #[test]

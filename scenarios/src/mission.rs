@@ -40,6 +40,7 @@ pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<M
         policy.decide(&obs, &mut actions);
         world.step(&actions);
         team.absorb(world.events(), world.agents());
+        policy.absorb(world.events());
     }
     Ok(metrics_of(world))
 }

@@ -21,7 +21,7 @@ struct Args {
     /// Scenario file(s) (TOML); comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     scenario: Vec<PathBuf>,
-    /// Policy name(s): random-walk, sweep, greedy, ddqn:PATH; comma-separated or repeated.
+    /// Policy name(s): random-walk, sweep, greedy, assigned, ddqn:PATH; comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     policy: Vec<String>,
     /// Missions per scenario and policy.
@@ -47,14 +47,12 @@ fn run() -> Result<()> {
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }
-    let specs: Vec<PolicySpec> = args
+    // Parse and load every policy before any work, so a bad name or model fails at once.
+    let specs: Vec<eval::LoadedPolicy> = args
         .policy
         .iter()
-        .map(|p| PolicySpec::parse(p))
+        .map(|p| PolicySpec::parse(p).and_then(|s| s.load()))
         .collect::<Result<_, _>>()?;
-    for s in &specs {
-        s.instantiate()?;
-    }
     let total = (args.runs * specs.len() * args.scenario.len()) as u64;
     let bar = ProgressBar::new(total).with_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs, eta {eta}")

@@ -1,4 +1,5 @@
-//! `xface-train`: model file tools (inspect, quantize, merge) and, later, federated training.
+//! `xface-train`: federated multi-grid training (`run`) and model file tools (inspect,
+//! quantize, merge).
 //!
 //! All format logic lives in `xface-protocol`; this binary only parses arguments, reads and
 //! writes files, and prints. Every failure is one line on stderr naming the file and the
@@ -37,6 +38,75 @@ enum Command {
     Quantize(QuantizeArgs),
     /// Eq. 3 over model files: sum(w_i theta_i) / sum(w_i).
     Merge(MergeArgs),
+    /// Federated multi-grid training: writes DIR/model.xfm, updates.csv, episodes.csv, plots.
+    Run(RunArgs),
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// Training configuration (TOML), e.g. scenarios/train/default.toml.
+    #[arg(long)]
+    config: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Override the configuration's episode count.
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// Override the configuration's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+fn run(args: &RunArgs) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use xface_agent::train::{config::TrainConfig, run as train};
+    let mut cfg = TrainConfig::load(&args.config)?;
+    if let Some(e) = args.episodes {
+        cfg.episodes = e.max(1);
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    let bar = ProgressBar::new(u64::from(cfg.episodes)).with_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] episode {pos}/{len}, eta {eta} {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    let output = train::train(&cfg, |e| {
+        bar.set_message(format!(
+            "{} found {}/{} audc {:.3}",
+            e.scenario, e.survivors_found, e.survivors_total, e.audc
+        ));
+        bar.inc(1);
+    })
+    .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
+    bar.finish_and_clear();
+    train::write_outputs(&output, &args.out)
+        .with_context(|| format!("{}", args.out.display()))?;
+    let plots = xface_agent::train::plots::write(&output, &args.out)
+        .with_context(|| format!("{}: plots", args.out.display()))?;
+    println!(
+        "trained {} episodes in {:.0} s: {} rounds ({} merged), {} uploads and {} downloads lost, {} bytes uploaded",
+        output.episodes.len(),
+        output.wall_s,
+        output.rounds,
+        output.merged_rounds,
+        output.uploads_lost,
+        output.downloads_lost,
+        output.upload_bytes
+    );
+    println!(
+        "model: {} ({} bytes, {} params)",
+        args.out.join("model.xfm").display(),
+        output.model_bytes.len(),
+        output.model.param_count()
+    );
+    for p in plots {
+        println!("plot: {}", p.display());
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -332,6 +402,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect(a),
         Command::Quantize(a) => quantize(a),
         Command::Merge(a) => merge(a),
+        Command::Run(a) => run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

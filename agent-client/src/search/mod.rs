@@ -2,6 +2,10 @@
 //!
 //! - [`observation`]: the egocentric window and scalars, identical offline and live.
 //! - [`reward`]: the paper's weighted reward.
+//! - [`brain`]: per-mission assignment, features, action mask and teacher.
+//! - [`policy`]: the trained model as a team policy for evaluation.
 
+pub mod brain;
 pub mod observation;
+pub mod policy;
 pub mod reward;

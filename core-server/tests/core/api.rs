@@ -2,9 +2,9 @@
 
 use std::time::Duration;
 
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 
-use crate::harness::{free_cells, token, Fixture, TestApp};
+use crate::harness::{Fixture, TestApp, free_cells, token};
 
 #[tokio::test]
 async fn read_routes_answer() {
@@ -12,11 +12,27 @@ async fn read_routes_answer() {
     let app = TestApp::spawn(fx.settings()).await;
     assert_eq!(app.get_json("/health").await["status"], "ok");
     let status = app.get_json("/status").await;
-    for key in ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"] {
+    for key in [
+        "agents",
+        "agents_active",
+        "confirmed_survivors",
+        "coverage_ratio",
+        "model_version",
+        "rounds",
+        "sim_time_s",
+    ] {
         assert!(status.get(key).is_some(), "status lacks {key}");
     }
     let cov = app.get_json("/coverage").await;
-    for key in ["width", "height", "obstacles", "scans", "heatmap", "sectors", "confirmed"] {
+    for key in [
+        "width",
+        "height",
+        "obstacles",
+        "scans",
+        "heatmap",
+        "sectors",
+        "confirmed",
+    ] {
         assert!(cov.get(key).is_some(), "coverage lacks {key}");
     }
     assert_eq!(cov["heatmap"].as_array().unwrap().len(), 100);
@@ -28,17 +44,40 @@ async fn read_routes_answer() {
     for (method, path) in xface_core::openapi::ROUTES {
         let url = app.url(&path.replace("{id}", "1"));
         let r = match *method {
-            "get" => app.http.get(url).bearer_auth(token(1)).send().await.unwrap(),
-            _ => app.http.post(url).bearer_auth(token(1)).send().await.unwrap(),
+            "get" => app
+                .http
+                .get(url)
+                .bearer_auth(token(1))
+                .send()
+                .await
+                .unwrap(),
+            _ => app
+                .http
+                .post(url)
+                .bearer_auth(token(1))
+                .send()
+                .await
+                .unwrap(),
         };
         assert_ne!(r.status(), 405, "{method} {path}");
         if *path != "/v1/model" {
             assert_ne!(r.status(), 404, "{method} {path}");
         }
     }
-    let metrics = app.http.get(app.url("/metrics")).send().await.unwrap().text().await.unwrap();
+    let metrics = app
+        .http
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
     assert!(metrics.contains("xface_reports_total"), "{metrics}");
-    assert!(metrics.contains("xface_http_request_duration_seconds"), "{metrics}");
+    assert!(
+        metrics.contains("xface_http_request_duration_seconds"),
+        "{metrics}"
+    );
     app.stop().await;
 }
 
@@ -55,7 +94,11 @@ async fn join_report_heatmap_and_confirmation() {
     let prior = 5.0 / 80.0;
     let (a, b) = (free[3], free[4]);
     let (s, r) = app
-        .report(1, 1, json!([{"cell": a, "detected": false}, {"cell": b, "detected": true}]))
+        .report(
+            1,
+            1,
+            json!([{"cell": a, "detected": false}, {"cell": b, "detected": true}]),
+        )
         .await;
     assert_eq!(s, 200, "{r}");
     assert_eq!(r["duplicate"], false);
@@ -68,7 +111,9 @@ async fn join_report_heatmap_and_confirmation() {
     let got = cov["heatmap"][ia].as_f64().unwrap();
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
     // Agent 2's positive on b confirms it (scan_requirement = 2), with both agents credited.
-    let (s, r) = app.report(2, 1, json!([{"cell": b, "detected": true}])).await;
+    let (s, r) = app
+        .report(2, 1, json!([{"cell": b, "detected": true}]))
+        .await;
     assert_eq!(s, 200, "{r}");
     assert_eq!(r["confirmed"], json!([b]));
     let cov = app.get_json("/coverage").await;
@@ -89,7 +134,10 @@ async fn replays_are_answered_but_applied_once() {
     let (s1, r1) = app.report(1, 1, scans.clone()).await;
     let (s2, r2) = app.report(1, 1, scans.clone()).await;
     assert_eq!((s1, s2), (200, 200));
-    assert_eq!((r1["duplicate"].clone(), r2["duplicate"].clone()), (json!(false), json!(true)));
+    assert_eq!(
+        (r1["duplicate"].clone(), r2["duplicate"].clone()),
+        (json!(false), json!(true))
+    );
     let cov = app.get_json("/coverage").await;
     assert_eq!(cov["scans"][0], 1);
     // A rejoin tells the agent where its numbering stands.
@@ -100,7 +148,10 @@ async fn replays_are_answered_but_applied_once() {
 async fn expect_error(resp: reqwest::Response, status: u16) {
     assert_eq!(resp.status().as_u16(), status);
     let body: Value = resp.json().await.unwrap();
-    assert!(body["error"].is_string() && body["detail"].is_string(), "{body}");
+    assert!(
+        body["error"].is_string() && body["detail"].is_string(),
+        "{body}"
+    );
 }
 
 #[tokio::test]
@@ -115,21 +166,63 @@ async fn bad_input_is_refused_with_json_errors() {
     let c = &app.http;
     // 401: missing and wrong token.
     expect_error(c.post(&url).json(&good).send().await.unwrap(), 401).await;
-    expect_error(c.post(&url).bearer_auth("nope-nope-nope").json(&good).send().await.unwrap(), 401).await;
+    expect_error(
+        c.post(&url)
+            .bearer_auth("nope-nope-nope")
+            .json(&good)
+            .send()
+            .await
+            .unwrap(),
+        401,
+    )
+    .await;
     expect_error(c.get(app.url("/v1/model")).send().await.unwrap(), 401).await;
     // 403: writing as another agent.
-    expect_error(c.post(&url).bearer_auth(token(2)).json(&good).send().await.unwrap(), 403).await;
+    expect_error(
+        c.post(&url)
+            .bearer_auth(token(2))
+            .json(&good)
+            .send()
+            .await
+            .unwrap(),
+        403,
+    )
+    .await;
     // 400: not JSON; bad id.
     expect_error(
-        c.post(&url).bearer_auth(token(1)).header("content-type", "application/json").body("{nope").send().await.unwrap(),
+        c.post(&url)
+            .bearer_auth(token(1))
+            .header("content-type", "application/json")
+            .body("{nope")
+            .send()
+            .await
+            .unwrap(),
         400,
     )
     .await;
-    expect_error(c.post(app.url("/v1/agents/x/report")).bearer_auth(token(1)).json(&good).send().await.unwrap(), 400).await;
+    expect_error(
+        c.post(app.url("/v1/agents/x/report"))
+            .bearer_auth(token(1))
+            .json(&good)
+            .send()
+            .await
+            .unwrap(),
+        400,
+    )
+    .await;
     // 413: body over the limit.
     let big = json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5,
         "scans": vec![json!({"cell": [0, 0], "detected": false}); 400]});
-    expect_error(c.post(&url).bearer_auth(token(1)).json(&big).send().await.unwrap(), 413).await;
+    expect_error(
+        c.post(&url)
+            .bearer_auth(token(1))
+            .json(&big)
+            .send()
+            .await
+            .unwrap(),
+        413,
+    )
+    .await;
     // 422: shape, range, off-grid, unknown field, seq 0.
     for bad in [
         json!({"seq": 1, "step": 1, "position": [0, 0]}),
@@ -140,7 +233,13 @@ async fn bad_input_is_refused_with_json_errors() {
         json!({"seq": 0, "step": 1, "position": [0, 0], "battery": 0.5}),
         json!({"seq": -1, "step": 1, "position": [0, 0], "battery": 0.5}),
     ] {
-        let r = c.post(&url).bearer_auth(token(1)).json(&bad).send().await.unwrap();
+        let r = c
+            .post(&url)
+            .bearer_auth(token(1))
+            .json(&bad)
+            .send()
+            .await
+            .unwrap();
         assert_eq!(r.status(), 422, "{bad}");
     }
     let r = c
@@ -163,7 +262,12 @@ async fn bad_input_is_refused_with_json_errors() {
     assert!(matches!(r.status().as_u16(), 400 | 422));
     // 404: report before join.
     expect_error(
-        c.post(app.url("/v1/agents/3/report")).bearer_auth(token(3)).json(&good).send().await.unwrap(),
+        c.post(app.url("/v1/agents/3/report"))
+            .bearer_auth(token(3))
+            .json(&good)
+            .send()
+            .await
+            .unwrap(),
         404,
     )
     .await;
@@ -185,7 +289,11 @@ async fn rate_bound_and_protected_reads() {
     let mut codes = Vec::new();
     for _ in 0..5 {
         let (s, _) = app
-            .post("/v1/agents/1/join", 1, &json!({"kind": "drone", "position": [0, 0], "battery": 1.0}))
+            .post(
+                "/v1/agents/1/join",
+                1,
+                &json!({"kind": "drone", "position": [0, 0], "battery": 1.0}),
+            )
             .await;
         codes.push(s);
     }
@@ -193,9 +301,23 @@ async fn rate_bound_and_protected_reads() {
     assert_eq!(codes[4], 429);
     let r = app.http.get(app.url("/status")).send().await.unwrap();
     assert_eq!(r.status(), 401);
-    let r = app.http.get(app.url("/status")).bearer_auth(token(5)).send().await.unwrap();
+    let r = app
+        .http
+        .get(app.url("/status"))
+        .bearer_auth(token(5))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
-    assert_eq!(app.http.get(app.url("/health")).send().await.unwrap().status(), 200);
+    assert_eq!(
+        app.http
+            .get(app.url("/health"))
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
     app.stop().await;
 }
 
@@ -242,7 +364,9 @@ async fn sixty_four_agents_lose_no_scan() {
             app.join(id).await;
             for seq in 1..=reports {
                 let cell = free[(id as usize * 7 + seq as usize) % free.len()];
-                let (s, v) = app.report(id, seq, json!([{"cell": cell, "detected": false}])).await;
+                let (s, v) = app
+                    .report(id, seq, json!([{"cell": cell, "detected": false}]))
+                    .await;
                 assert_eq!(s, 200, "{v}");
             }
         }));
@@ -251,7 +375,12 @@ async fn sixty_four_agents_lose_no_scan() {
         t.await.unwrap();
     }
     let cov = app.get_json("/coverage").await;
-    let total: u64 = cov["scans"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).sum();
+    let total: u64 = cov["scans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
     assert_eq!(total, 64 * reports);
     let status = app.get_json("/status").await;
     assert_eq!(status["reports"], 64 * reports);

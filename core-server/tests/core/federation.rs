@@ -3,12 +3,12 @@
 use std::time::Duration;
 
 use xface_protocol::aggregate::ReliabilityInputs;
-use xface_protocol::envelope::{idempotency_key, UploadEnvelope};
-use xface_protocol::model::{decode_params, ModelMeta, QuantModel};
+use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
 use xface_protocol::params::{DuelingSpec, ParamSet};
 use xface_protocol::wire::MODEL_VERSION_HEADER;
 
-use crate::harness::{token, Fixture, TestApp};
+use crate::harness::{Fixture, TestApp, token};
 
 pub fn params(value: f32) -> ParamSet {
     let arch = DuelingSpec {
@@ -24,10 +24,16 @@ pub fn params(value: f32) -> ParamSet {
 }
 
 pub fn model_bytes(p: &ParamSet, version: u64) -> Vec<u8> {
-    QuantModel::f32(p, ModelMeta { model_version: version, ..ModelMeta::default() })
-        .unwrap()
-        .to_bytes()
-        .unwrap()
+    QuantModel::f32(
+        p,
+        ModelMeta {
+            model_version: version,
+            ..ModelMeta::default()
+        },
+    )
+    .unwrap()
+    .to_bytes()
+    .unwrap()
 }
 
 pub fn envelope(agent: u32, round: u64, base: u64, p: &ParamSet) -> Vec<u8> {
@@ -36,7 +42,11 @@ pub fn envelope(agent: u32, round: u64, base: u64, p: &ParamSet) -> Vec<u8> {
         round,
         base_model_version: base,
         steps_since_sync: 1000,
-        reliability: ReliabilityInputs { comm_success_rate: 1.0, battery: 1.0, recent_return: 1.0 },
+        reliability: ReliabilityInputs {
+            comm_success_rate: 1.0,
+            battery: 1.0,
+            recent_return: 1.0,
+        },
         idempotency_key: idempotency_key(agent, round, base),
         model: model_bytes(p, base),
     }
@@ -59,9 +69,19 @@ pub async fn upload(app: &TestApp, as_agent: u32, body: Vec<u8>) -> (u16, serde_
 }
 
 pub async fn global(app: &TestApp) -> (u64, ParamSet) {
-    let r = app.http.get(app.url("/v1/model")).bearer_auth(token(1)).send().await.unwrap();
+    let r = app
+        .http
+        .get(app.url("/v1/model"))
+        .bearer_auth(token(1))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
-    let v: u64 = r.headers()[MODEL_VERSION_HEADER].to_str().unwrap().parse().unwrap();
+    let v: u64 = r.headers()[MODEL_VERSION_HEADER]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
     let bytes = r.bytes().await.unwrap();
     (v, decode_params(&bytes, None).unwrap())
 }
@@ -93,9 +113,16 @@ async fn round_closes_on_quorum_of_active_agents() {
     let (version, p) = global(&app).await;
     assert_eq!(version, 1);
     // Equal reliability: the plain mean.
-    assert!(p.flat().all(|x| (x - 1.3).abs() < 1e-5), "{:?}", p.values[0][0]);
+    assert!(
+        p.flat().all(|x| (x - 1.3).abs() < 1e-5),
+        "{:?}",
+        p.values[0][0]
+    );
     let status = app.get_json("/status").await;
-    assert_eq!((status["rounds"].as_u64(), status["model_version"].as_u64()), (Some(1), Some(1)));
+    assert_eq!(
+        (status["rounds"].as_u64(), status["model_version"].as_u64()),
+        (Some(1), Some(1))
+    );
     // A retry of a closed round's upload is still a duplicate, not an error.
     let (s, v) = upload(&app, 2, envelope(2, 0, 0, &params(1.4))).await;
     assert_eq!((s, v["duplicate"].as_bool()), (200, Some(true)));
@@ -132,10 +159,23 @@ async fn bad_uploads_are_refused() {
     app.join(2).await;
     // Garbage, wrong agent, future round, wrong shape, non-finite.
     assert_eq!(upload(&app, 1, b"not an envelope".to_vec()).await.0, 422);
-    assert_eq!(upload(&app, 1, envelope(2, 0, 0, &params(1.0))).await.0, 403);
-    assert_eq!(upload(&app, 1, envelope(1, 5, 0, &params(1.0))).await.0, 409);
+    assert_eq!(
+        upload(&app, 1, envelope(2, 0, 0, &params(1.0))).await.0,
+        403
+    );
+    assert_eq!(
+        upload(&app, 1, envelope(1, 5, 0, &params(1.0))).await.0,
+        409
+    );
     let other = ParamSet::zeros(
-        DuelingSpec { input: 3, trunk: vec![2], value_hidden: vec![], advantage_hidden: vec![], actions: 5 }.architecture(),
+        DuelingSpec {
+            input: 3,
+            trunk: vec![2],
+            value_hidden: vec![],
+            advantage_hidden: vec![],
+            actions: 5,
+        }
+        .architecture(),
     );
     assert_eq!(upload(&app, 1, envelope(1, 0, 0, &other)).await.0, 422);
     let mut nan = params(1.0);
@@ -147,14 +187,29 @@ async fn bad_uploads_are_refused() {
             round: 0,
             base_model_version: 0,
             steps_since_sync: 1,
-            reliability: ReliabilityInputs { comm_success_rate: 1.0, battery: 1.0, recent_return: 0.0 },
+            reliability: ReliabilityInputs {
+                comm_success_rate: 1.0,
+                battery: 1.0,
+                recent_return: 0.0,
+            },
             idempotency_key: 99,
             model: bytes,
         };
         assert_eq!(upload(&app, 1, env.to_bytes().unwrap()).await.0, 422);
     }
-    let metrics = app.http.get(app.url("/metrics")).send().await.unwrap().text().await.unwrap();
-    assert!(metrics.contains("xface_upload_rejections_total{reason=\"future_round\"}"), "{metrics}");
+    let metrics = app
+        .http
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("xface_upload_rejections_total{reason=\"future_round\"}"),
+        "{metrics}"
+    );
     // No round moved.
     assert_eq!(global(&app).await.0, 0);
     app.stop().await;
@@ -179,6 +234,9 @@ async fn stale_uploads_follow_the_rule() {
     let (s, v) = upload(&app, 2, envelope(2, 2, 2, &params(1.0))).await;
     assert_eq!((s, v["round"].as_u64()), (200, Some(3)), "{v}");
     // From version 1: two behind, refused.
-    assert_eq!(upload(&app, 2, envelope(2, 1, 1, &params(1.0))).await.0, 409);
+    assert_eq!(
+        upload(&app, 2, envelope(2, 1, 1, &params(1.0))).await.0,
+        409
+    );
     app.stop().await;
 }

@@ -3,10 +3,10 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 use tokio::sync::oneshot;
-use xface_core::settings::Settings;
 use xface_core::Application;
+use xface_core::settings::Settings;
 
 pub const SCENARIO: &str = r#"
 name = "test"

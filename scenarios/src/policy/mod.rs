@@ -21,6 +21,7 @@ use xface_protocol::map::Map;
 use xface_protocol::scenario::Scenario;
 
 use crate::knowledge::Observation;
+use crate::world::Event;
 
 /// What a policy learns about the mission before it starts.
 #[derive(Clone, Copy, Debug)]
@@ -40,6 +41,8 @@ pub trait Policy: Send {
     /// Writes `actions[i]` for every agent with `obs.agents[i].needs_action()`; other entries
     /// are ignored by the world.
     fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]);
+    /// Sees the events of the tick just simulated (after the team knowledge absorbed them).
+    fn absorb(&mut self, _events: &[Event]) {}
 }
 
 /// The baseline names `by_name` knows.

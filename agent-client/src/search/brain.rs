@@ -1,0 +1,192 @@
+//! Per-mission search state around the learner: the core-style assignment (sectors and
+//! targets), the per-tick shared features, observation encoding, the action mask and the
+//! teacher action ("walk to the assigned target and scan there").
+//!
+//! One `Brain` serves a whole simulated team (training, evaluation) or a single live agent;
+//! the encoding and assignment rules are the same in both.
+//!
+//! Target rule (the core applies the same): an agent keeps its target until it completes a
+//! scan, anywhere, or the target is confirmed; then it is given the next one.
+
+use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::grid::{Action, Cell, Direction, Footprint};
+use xface_scenarios::knowledge::Observation;
+use xface_scenarios::policy::MissionStart;
+use xface_scenarios::policy::greedy::{SECTOR_PERIOD, seats};
+use xface_scenarios::world::Event;
+
+use super::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
+
+/// Search state of one mission.
+#[derive(Clone, Debug)]
+pub struct Brain {
+    encoder: Encoder,
+    shared: SharedFeatures,
+    assigner: Assigner,
+    footprint: Footprint,
+    targets: Vec<Option<Cell>>,
+    needs_target: Vec<bool>,
+    last_allocation: Option<u32>,
+    active: Vec<bool>,
+    positions: Vec<Cell>,
+    refreshed_at: Option<u32>,
+}
+
+impl Brain {
+    pub fn new(config: ObsConfig, m: &MissionStart<'_>) -> Self {
+        let n = m.scenario.agents.len();
+        Self {
+            encoder: Encoder::new(config, m.scenario.prior()),
+            shared: SharedFeatures::default(),
+            assigner: Assigner::new(
+                m.map,
+                m.scenario.prior(),
+                m.scenario.scan_range,
+                m.scenario.scan_ticks(),
+                AssignConfig::default(),
+            ),
+            footprint: Footprint::new(m.scenario.scan_range),
+            targets: vec![None; n],
+            needs_target: vec![true; n],
+            last_allocation: None,
+            active: vec![true; n],
+            positions: Vec::with_capacity(n),
+            refreshed_at: None,
+        }
+    }
+
+    pub fn config(&self) -> ObsConfig {
+        self.encoder.config
+    }
+
+    /// Once per tick before decisions: periodic sectors and the shared feature maps.
+    pub fn prepare(&mut self, obs: &Observation<'_>) {
+        if self.refreshed_at == Some(obs.tick) {
+            return;
+        }
+        self.refreshed_at = Some(obs.tick);
+        let lost = obs
+            .agents
+            .iter()
+            .zip(&self.active)
+            .any(|(a, &was)| was && !a.active);
+        let due = self
+            .last_allocation
+            .is_none_or(|t| obs.tick >= t + SECTOR_PERIOD);
+        if lost || due {
+            self.assigner
+                .allocate(obs.map, &obs.team.picture, &seats(obs));
+            self.last_allocation = Some(obs.tick);
+            for (was, a) in self.active.iter_mut().zip(obs.agents) {
+                *was = a.active;
+            }
+        }
+        self.positions.clear();
+        self.positions.extend(obs.agents.iter().map(|a| a.pos));
+        self.shared
+            .refresh(&obs.team.picture, &self.footprint, &self.positions);
+    }
+
+    /// Notes a tick's events: an agent that completed a scan gets a new target next time.
+    pub fn absorb(&mut self, events: &[Event]) {
+        for e in events {
+            if let Event::Scan { agent, .. } = *e
+                && let Some(flag) = self.needs_target.get_mut(agent)
+            {
+                *flag = true;
+            }
+        }
+    }
+
+    /// Agent `i`'s current target, choosing a new one when due.
+    pub fn target(&mut self, obs: &Observation<'_>, i: usize) -> Option<Cell> {
+        let pic = &obs.team.picture;
+        let stale = self.targets[i].is_none_or(|t| pic.confirmed[pic.dims.index(t)]);
+        if self.needs_target[i] || stale {
+            let a = &obs.agents[i];
+            let seat = Seat {
+                id: i as u32,
+                position: a.pos,
+                flying: a.flying(),
+                perf: a.battery.max(0.05),
+                pd: a.detection_prob(),
+            };
+            self.targets[i] = self.assigner.next_target(obs.map, pic, &seat);
+            self.needs_target[i] = false;
+        }
+        self.targets[i]
+    }
+
+    /// Writes agent `i`'s observation into `out`.
+    pub fn observe(&mut self, obs: &Observation<'_>, i: usize, out: &mut [f32]) {
+        let target = self.target(obs, i);
+        let assignment = Assignment {
+            owner: Some(self.assigner.owner()),
+            me: i as i64,
+            target,
+        };
+        self.encoder
+            .encode(obs, &self.shared, i, &assignment, out);
+    }
+
+    /// For a scan by agent `i` from where it stands: the expected detections (footprint sum of
+    /// `P * pd` over unconfirmed free cells, before the scan) and the share of the footprint
+    /// the team has already scanned three times or more.
+    pub fn scan_prospects(&self, obs: &Observation<'_>, i: usize, pd: f64) -> (f32, f32) {
+        let pic = &obs.team.picture;
+        let dims = pic.dims;
+        let pos = obs.agents[i].pos;
+        let value = self.shared.scan_value.get(dims.index(pos)).copied().unwrap_or(0.0);
+        let (mut cells, mut worn) = (0u32, 0u32);
+        for c in self.footprint.cells(dims, pos) {
+            let k = dims.index(c);
+            if !pic.obstacles[k] {
+                cells += 1;
+                worn += u32::from(pic.scans[k] >= 3);
+            }
+        }
+        let share = if cells == 0 { 0.0 } else { worn as f32 / cells as f32 };
+        (value * pd as f32, share)
+    }
+
+    /// Which of the five actions make sense for agent `i`: moves off the grid or, for a
+    /// walker, into an obstacle are masked out.
+    pub fn valid_actions(obs: &Observation<'_>, i: usize) -> [bool; Action::COUNT] {
+        let a = &obs.agents[i];
+        let mut mask = [true; Action::COUNT];
+        for d in Direction::ALL {
+            let ok = obs
+                .map
+                .dims
+                .step(a.pos, d)
+                .is_some_and(|c| a.flying() || obs.map.is_free(c));
+            mask[Action::Move(d).index()] = ok;
+        }
+        mask
+    }
+
+    /// The teacher: walk the shortest path to the assigned target and scan there.
+    pub fn teacher_action(&mut self, obs: &Observation<'_>, i: usize) -> Action {
+        let a = &obs.agents[i];
+        match self.target(obs, i) {
+            Some(t) if t != a.pos => {
+                match self.encoder.first_step(obs.map, a.pos, t, a.flying()).0 {
+                    Some(d) => Action::Move(d),
+                    None => Action::Scan,
+                }
+            }
+            _ => Action::Scan,
+        }
+    }
+}
+
+/// The index of the best valid action by `q`.
+pub fn masked_argmax(q: &[f32], mask: &[bool; Action::COUNT]) -> usize {
+    let mut best = (f32::NEG_INFINITY, Action::Scan.index());
+    for (k, (&v, &ok)) in q.iter().zip(mask).enumerate() {
+        if ok && v > best.0 {
+            best = (v, k);
+        }
+    }
+    best.1
+}
