@@ -50,14 +50,16 @@ pub enum PolicySpec {
 #[derive(Clone, Debug)]
 pub enum LoadedPolicy {
     Baseline(String),
-    Ddqn(DdqnPolicy),
+    Ddqn(Box<DdqnPolicy>),
 }
 
 impl LoadedPolicy {
     pub fn instantiate(&self) -> Box<dyn Policy> {
         match self {
-            LoadedPolicy::Baseline(n) => policy::baseline(n).unwrap_or_else(|| Box::new(policy::Greedy::anywhere())),
-            LoadedPolicy::Ddqn(p) => Box::new(p.clone()),
+            LoadedPolicy::Baseline(n) => {
+                policy::baseline(n).unwrap_or_else(|| Box::new(policy::Greedy::anywhere()))
+            }
+            LoadedPolicy::Ddqn(p) => Box::new((**p).clone()),
         }
     }
 }
@@ -88,7 +90,7 @@ impl PolicySpec {
                 policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
                 Ok(LoadedPolicy::Baseline(n.clone()))
             }
-            PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(DdqnPolicy::load(path)?)),
+            PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(Box::new(DdqnPolicy::load(path)?))),
         }
     }
 }
@@ -235,13 +237,54 @@ pub fn evaluate(
     ))
 }
 
+/// Writes the paper's Fig. 4-style charts for `reports` into `dir`: one bar per policy and
+/// scenario with 95 % CI bars, for `audc`, `audc_2h`, `ttfd_h`, `t90_h` and `survivors_found`.
+pub fn plot(reports: &[Report], dir: &Path) -> Result<Vec<PathBuf>, crate::plot::PlotError> {
+    type Pick = fn(&Report) -> Stat;
+    let metrics: [(&str, &str, Pick); 5] = [
+        ("AUDC per scenario", "audc", |r| r.audc),
+        ("AUDC over the first 2 h", "audc_2h", |r| r.audc_2h),
+        ("Time to first discovery (h)", "ttfd_h", |r| r.ttfd_h),
+        ("Time to 90 % of survivors (h)", "t90_h", |r| r.t90_h),
+        ("Survivors found", "survivors_found", |r| r.survivors_found),
+    ];
+    metrics
+        .iter()
+        .map(|(title, stem, pick)| {
+            let bars: Vec<crate::plot::Bar> = reports
+                .iter()
+                .map(|r| crate::plot::Bar {
+                    scenario: r.scenario.clone(),
+                    policy: short_policy_name(&r.policy),
+                    mean: pick(r).mean,
+                    ci95: pick(r).ci95,
+                })
+                .collect();
+            crate::plot::comparison_bars(title, stem, &bars, dir)
+        })
+        .collect()
+}
+
+/// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends.
+fn short_policy_name(name: &str) -> String {
+    match name.strip_prefix("ddqn:") {
+        Some(path) => {
+            let stem = Path::new(path)
+                .file_stem()
+                .map_or_else(|| path.to_string(), |s| s.to_string_lossy().into_owned());
+            format!("ddqn:{stem}")
+        }
+        None => name.to_string(),
+    }
+}
+
 /// A readable comparison table of reports.
 pub fn table(reports: &[Report]) -> String {
     use std::fmt::Write;
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<9} {:<12} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
+        "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
         "scenario", "policy", "runs", "audc", "audc_2h", "ttfd_h", "t90_h", "found", "coverage"
     );
     let cell = |s: &Stat, prec: usize| format!("{:.p$} ±{:.p$}", s.mean, s.ci95, p = prec);
@@ -252,9 +295,9 @@ pub fn table(reports: &[Report]) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<9} {:<12} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
+            "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
             r.scenario,
-            r.policy,
+            short_policy_name(&r.policy),
             r.runs,
             cell(&r.audc, 3),
             cell(&r.audc_2h, 3),

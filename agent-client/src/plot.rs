@@ -23,12 +23,14 @@
 //!   Vera licence, see `assets/fonts/LICENSE-DejaVu.txt`) and registered with plotters'
 //!   pure-Rust `ab_glyph` renderer, so no system font library is needed at build or run time.
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
-use plotters::coord::ranged1d::BindKeyPoints;
+use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint, Ranged};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
 /// The embedded chart font (DejaVu Sans 2.37).
@@ -250,12 +252,36 @@ fn format_value(v: f64) -> String {
     }
 }
 
+/// A y-axis tick: like [`format_value`], but a tick within rounding error of zero (relative to
+/// the axis `span`) reads "0" rather than "-5.6e-17".
+fn format_tick(v: f64, span: f64) -> String {
+    if v.abs() <= span.abs() * 1e-9 {
+        "0".to_owned()
+    } else {
+        format_value(v)
+    }
+}
+
+/// An x-axis tick of integer keys (steps, episodes): fractional ticks get no label.
 fn format_key(v: &f64) -> String {
     if (v - v.round()).abs() < 1e-9 {
         format!("{v:.0}")
     } else {
-        format!("{v:.1}")
+        String::new()
     }
+}
+
+/// Series of at most this many points also get a marker per point (so a single point shows).
+const MARKER_LIMIT: usize = 60;
+
+fn markers(points: &[(f64, f64)], color: RGBColor) -> Vec<Circle<(f64, f64), u32>> {
+    if points.len() > MARKER_LIMIT {
+        return Vec::new();
+    }
+    points
+        .iter()
+        .map(|&p| Circle::new(p, 3, color.filled()))
+        .collect()
 }
 
 /// One panel of raw points (thin, pale) under their moving average (bold), with a legend.
@@ -298,7 +324,7 @@ fn draw_curve_panel<DB: DrawingBackend>(
         .axis_desc_style(text(AXIS_DESC_SIZE))
         .label_style(text(LABEL_SIZE))
         .x_label_formatter(&format_key)
-        .y_label_formatter(&|v| format_value(*v))
+        .y_label_formatter(&|v| format_tick(*v, y1 - y0))
         .x_labels(10)
         .y_labels(6)
         .light_line_style(RGBColor(0xEE, 0xEE, 0xEE))
@@ -314,6 +340,7 @@ fn draw_curve_panel<DB: DrawingBackend>(
         .map_err(err)?
         .label("raw")
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], pale.stroke_width(2)));
+    chart.draw_series(markers(points, color)).map_err(err)?;
     chart
         .draw_series(LineSeries::new(smooth, color.stroke_width(3)))
         .map_err(err)?
@@ -355,7 +382,7 @@ pub fn training_curves(updates: &[UpdateRow], dir: &Path) -> Result<PathBuf, Plo
             return draw_message(root, Some(title), "no data");
         }
         let step = |r: &UpdateRow| r.step as f64;
-        let panels: [(&str, &str, Vec<(f64, f64)>); 3] = [
+        let panels = [
             (
                 "Loss",
                 "loss",
@@ -440,7 +467,7 @@ fn draw_episodes<DB: DrawingBackend>(
         .axis_desc_style(text(AXIS_DESC_SIZE))
         .label_style(text(LABEL_SIZE))
         .x_label_formatter(&format_key)
-        .y_label_formatter(&|v| format_value(*v))
+        .y_label_formatter(&|v| format_tick(*v, survivors_max))
         .x_labels(10)
         .y_labels(8)
         .light_line_style(RGBColor(0xEE, 0xEE, 0xEE))
@@ -478,6 +505,15 @@ fn draw_episodes<DB: DrawingBackend>(
             found.iter().copied(),
             found_color.mix(0.35).stroke_width(1),
         ))
+        .map_err(err)?;
+    chart
+        .draw_series(markers(&total, total_color))
+        .map_err(err)?;
+    chart
+        .draw_series(markers(&found, found_color))
+        .map_err(err)?;
+    chart
+        .draw_secondary_series(markers(&coverage, coverage_color))
         .map_err(err)?;
     chart
         .draw_series(LineSeries::new(
@@ -519,6 +555,32 @@ fn valid_stem(stem: &str) -> bool {
         && stem
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+}
+
+/// An x axis of `n` categories centred on 0, 1, ..., n-1, with one tick (and label) at each
+/// centre and none in between.
+struct CategoryAxis(usize);
+
+impl Ranged for CategoryAxis {
+    type FormatOption = DefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, value: &f64, limit: (i32, i32)) -> i32 {
+        let frac = (value + 0.5) / self.0.max(1) as f64;
+        limit.0 + (f64::from(limit.1 - limit.0) * frac).round() as i32
+    }
+
+    fn key_points<H: KeyPointHint>(&self, hint: H) -> Vec<f64> {
+        if hint.weight().allow_light_points() {
+            Vec::new()
+        } else {
+            (0..self.0).map(|i| i as f64).collect()
+        }
+    }
+
+    fn range(&self) -> Range<f64> {
+        -0.5..self.0 as f64 - 0.5
+    }
 }
 
 /// Names in order of first appearance.
@@ -605,12 +667,11 @@ fn draw_bars<DB: DrawingBackend>(
     let (plot_area, legend_area) = body.split_horizontally(body_w.saturating_sub(legend_w));
 
     let n = scenarios.len();
-    let centers: Vec<f64> = (0..n).map(|i| i as f64).collect();
     let mut chart = ChartBuilder::on(&plot_area)
         .margin(10)
         .x_label_area_size(60)
         .y_label_area_size(90)
-        .build_cartesian_2d((-0.5..n as f64 - 0.5).with_key_points(centers), y0..y1)
+        .build_cartesian_2d(CategoryAxis(n), y0..y1)
         .map_err(err)?;
     let scenario_label = |x: &f64| {
         let i = x.round();
@@ -631,7 +692,7 @@ fn draw_bars<DB: DrawingBackend>(
         .x_label_style(text(AXIS_DESC_SIZE))
         .y_label_style(text(LABEL_SIZE))
         .x_label_formatter(&scenario_label)
-        .y_label_formatter(&|v| format_value(*v))
+        .y_label_formatter(&|v| format_tick(*v, y1 - y0))
         .y_labels(8)
         .light_line_style(RGBColor(0xEE, 0xEE, 0xEE))
         .draw()
@@ -642,7 +703,6 @@ fn draw_bars<DB: DrawingBackend>(
     let bar_w = group_w / np;
     let (plot_w, _) = chart.plotting_area().dim_in_pixel();
     let bar_px = (f64::from(plot_w) / n as f64 * bar_w) as u32;
-    let whisker_px = (bar_px / 3).clamp(4, 16);
     let show_values = bar_px >= 36;
 
     for b in bars {
@@ -664,15 +724,17 @@ fn draw_bars<DB: DrawingBackend>(
             .map_err(err)?;
         let half = ci(b);
         if half > 0.0 {
+            // A whisker with caps a third of the bar wide (plotters' ErrorBar also draws a
+            // marker on the mean, which hides the bar's top).
+            let (lo, hi) = (b.mean - half, b.mean + half);
+            let cap = bar_w * 0.17;
+            let style = BLACK.stroke_width(2);
             chart
-                .draw_series(std::iter::once(ErrorBar::new_vertical(
-                    center,
-                    b.mean - half,
-                    b.mean,
-                    b.mean + half,
-                    BLACK.stroke_width(2),
-                    whisker_px,
-                )))
+                .draw_series([
+                    PathElement::new(vec![(center, lo), (center, hi)], style),
+                    PathElement::new(vec![(center - cap, lo), (center + cap, lo)], style),
+                    PathElement::new(vec![(center - cap, hi), (center + cap, hi)], style),
+                ])
                 .map_err(err)?;
         }
         if show_values {

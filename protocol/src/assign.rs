@@ -23,8 +23,9 @@
 //!
 //! The value of scanning from `c` is `sum over free, unconfirmed f in footprint(c) of
 //! P(f) * pd`, counting only cells no other agent's current target claims. The next target
-//! is the cell with the most value per tick of travel plus scan, looked for in the agent's
-//! sector first, anywhere else when the sector has nothing left. Cost: one BFS plus one
+//! is the cell with the most value per tick of travel plus scan, cells of the agent's own
+//! sector counted `sector_preference` times (1.5 by default: a hard "sector first" rule lost
+//! 8 % of `audc_2h` on scenario D against no sectors at all). Cost: one BFS plus one
 //! footprint sum per cell, `O(N * footprint)`.
 
 use std::collections::VecDeque;
@@ -32,6 +33,9 @@ use std::collections::VecDeque;
 use crate::grid::{Cell, Footprint};
 use crate::map::Map;
 use crate::picture::Picture;
+
+/// The default [`AssignConfig::sector_preference`], chosen by evaluation (see RESULTS.md).
+pub const SECTOR_PREFERENCE: f64 = 1.5;
 
 /// Balancing iterations of the sector allocation (times three).
 pub const ITERATIONS: usize = 10;
@@ -53,8 +57,11 @@ pub struct Seat {
 pub struct AssignConfig {
     /// Cells whose P fell below this share of the prior count as searched out.
     pub exhausted_ratio: f64,
-    /// Whether targets are looked for in the agent's sector first.
+    /// Whether targets favour the agent's sector.
     pub use_sectors: bool,
+    /// How much a cell in the agent's own sector is favoured: its rate is multiplied by this
+    /// before comparing with cells elsewhere (`f64::INFINITY`: the sector strictly first).
+    pub sector_preference: f64,
 }
 
 impl Default for AssignConfig {
@@ -62,6 +69,7 @@ impl Default for AssignConfig {
         Self {
             exhausted_ratio: 0.05,
             use_sectors: true,
+            sector_preference: SECTOR_PREFERENCE,
         }
     }
 }
@@ -226,8 +234,7 @@ impl Assigner {
         self.distances(map, seat.position, seat.flying);
         let me = i64::from(seat.id);
         let scan = f64::from(self.scan_ticks);
-        let mut in_sector: Option<(f64, usize)> = None;
-        let mut anywhere: Option<(f64, usize)> = None;
+        let mut best: Option<(f64, usize)> = None;
         for i in 0..dims.cells() {
             let d = self.dist[i];
             if d == u32::MAX || (!seat.flying && picture.obstacles[i]) {
@@ -241,17 +248,20 @@ impl Assigner {
             if value <= 0.0 {
                 continue;
             }
-            let rate = value / (f64::from(d) + scan);
-            let slot = if self.config.use_sectors && self.owner[i] == me {
-                &mut in_sector
-            } else {
-                &mut anywhere
-            };
-            if slot.is_none_or(|(r, _)| rate > r) {
-                *slot = Some((rate, i));
+            let mut rate = value / (f64::from(d) + scan);
+            if self.config.use_sectors && self.owner[i] == me {
+                rate = if self.config.sector_preference.is_finite() {
+                    rate * self.config.sector_preference
+                } else {
+                    // Strictly first: any in-sector rate beats any outside one.
+                    rate + 1e12
+                };
+            }
+            if best.is_none_or(|(r, _)| rate > r) {
+                best = Some((rate, i));
             }
         }
-        let (_, i) = in_sector.or(anywhere)?;
+        let (_, i) = best?;
         let target = dims.cell(i);
         for f in self.footprint.cells(dims, target) {
             self.claims[dims.index(f)] += 1;
@@ -432,7 +442,11 @@ mod tests {
     fn two_agents_split_an_open_grid_evenly() {
         let map = Map::open(Dims::new(20, 20), Cell::new(0, 0));
         let pic = Picture::new(&map, 0.01, 2);
-        let mut a = Assigner::new(&map, 0.01, 2, 6, AssignConfig::default());
+        let strict = AssignConfig {
+            sector_preference: f64::INFINITY,
+            ..AssignConfig::default()
+        };
+        let mut a = Assigner::new(&map, 0.01, 2, 6, strict);
         a.allocate(&map, &pic, &[seat(1, 0, 0), seat(2, 1, 0)]);
         let n1 = a.owner().iter().filter(|&&o| o == 1).count();
         let n2 = a.owner().iter().filter(|&&o| o == 2).count();

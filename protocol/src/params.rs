@@ -270,7 +270,10 @@ mod tests {
     fn spec_is_recovered_from_its_architecture() {
         let mut s = spec();
         s.value_hidden = vec![32];
-        assert_eq!(DuelingSpec::from_architecture(&s.architecture()), Some(s.clone()));
+        assert_eq!(
+            DuelingSpec::from_architecture(&s.architecture()),
+            Some(s.clone())
+        );
         let mut arch = s.architecture();
         arch.tensors.pop();
         assert_eq!(DuelingSpec::from_architecture(&arch), None);

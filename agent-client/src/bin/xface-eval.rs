@@ -33,6 +33,9 @@ struct Args {
     /// Print JSON: one object for one scenario and policy, else one object per line.
     #[arg(long)]
     json: bool,
+    /// Also write Fig. 4-style bar charts (one per metric, 95 % CI bars) into this folder.
+    #[arg(long)]
+    plot: Option<PathBuf>,
 }
 
 fn main() {
@@ -67,6 +70,11 @@ fn run() -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    if let Some(dir) = &args.plot {
+        for path in eval::plot(&reports, dir)? {
+            eprintln!("plot: {}", path.display());
+        }
+    }
     let mut out = std::io::stdout().lock();
     if args.json {
         if let [one] = reports.as_slice() {

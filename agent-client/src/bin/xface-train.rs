@@ -83,8 +83,7 @@ fn run(args: &RunArgs) -> Result<()> {
     })
     .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     bar.finish_and_clear();
-    train::write_outputs(&output, &args.out)
-        .with_context(|| format!("{}", args.out.display()))?;
+    train::write_outputs(&output, &args.out).with_context(|| format!("{}", args.out.display()))?;
     let plots = xface_agent::train::plots::write(&output, &args.out)
         .with_context(|| format!("{}: plots", args.out.display()))?;
     println!(

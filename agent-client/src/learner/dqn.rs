@@ -53,6 +53,27 @@ pub struct DqnConfig {
     pub learning_starts: usize,
     /// Seeds initialisation, exploration and replay sampling (separate ChaCha8 streams).
     pub seed: u64,
+    /// Large-margin imitation (DQfD): on transitions stored with a demonstrator's action
+    /// `e`, add `weight * (max_a [Q(s,a) + margin * (a != e)] - Q(s,e))` to the loss. The
+    /// weight is 0 (off) by default; [`Dqn::set_imitation_weight`] changes it during training.
+    #[serde(default)]
+    pub imitation: Imitation,
+}
+
+/// The large-margin imitation term's settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Imitation {
+    pub margin: f32,
+    pub weight: f32,
+}
+
+impl Default for Imitation {
+    fn default() -> Self {
+        Self {
+            margin: 0.8,
+            weight: 0.0,
+        }
+    }
 }
 
 impl DqnConfig {
@@ -71,6 +92,7 @@ impl DqnConfig {
             epsilon: EpsilonSchedule::default(),
             learning_starts: 1000,
             seed: 0,
+            imitation: Imitation::default(),
         }
     }
 
@@ -112,6 +134,8 @@ pub struct UpdateStats {
     pub td_abs_mean: f32,
     /// Global L2 norm of the gradient before clipping.
     pub grad_norm: f32,
+    /// Mean large-margin imitation loss over demonstrated transitions (0 without any).
+    pub imitation_loss: f32,
     /// Mean Q(s,a) of the batch (a cheap over-estimation monitor).
     pub q_mean: f32,
     /// False when the gradient was not finite and the step was skipped, so a bad batch
@@ -129,6 +153,7 @@ struct Workspace {
     actions: Vec<u8>,
     rewards: Vec<f32>,
     dones: Vec<f32>,
+    experts: Vec<u8>,
     online: BatchActs,
     target: BatchActs,
     dz: Vec<DMatrix<f32>>,
@@ -144,6 +169,7 @@ impl Workspace {
             actions: vec![0; batch],
             rewards: vec![0.0; batch],
             dones: vec![0.0; batch],
+            experts: vec![super::replay::NO_EXPERT; batch],
             online: BatchActs::new(topo, 2 * batch),
             target: BatchActs::new(topo, batch),
             dz: topo
@@ -300,6 +326,33 @@ impl Dqn {
         }
     }
 
+    /// Changes the weight of the large-margin imitation term (0 turns it off).
+    pub fn set_imitation_weight(&mut self, weight: f32) {
+        self.cfg.imitation.weight = weight.max(0.0);
+    }
+
+    /// Stores a transition with a demonstrator's action `expert` for its state.
+    pub fn push_demo(
+        &mut self,
+        state: &[f32],
+        action: usize,
+        reward: f32,
+        next_state: &[f32],
+        done: bool,
+        expert: usize,
+    ) -> Result<(), LearnerError> {
+        let actions = self.online.topo.actions;
+        let check = |x: usize| {
+            u8::try_from(x)
+                .ok()
+                .filter(|_| x < actions)
+                .ok_or(LearnerError::Action { action: x, actions })
+        };
+        let (a, e) = (check(action)?, check(expert)?);
+        self.replay
+            .push_with_expert(state, a, reward, next_state, done, e)
+    }
+
     /// Stores a transition. `done` means terminal (no bootstrap); pass `false` on a
     /// time-limit truncation.
     pub fn push(
@@ -335,6 +388,7 @@ impl Dqn {
             &mut ws.actions,
             &mut ws.rewards,
             &mut ws.dones,
+            &mut ws.experts,
         );
         Some(self.train_step())
     }
@@ -383,6 +437,7 @@ impl Dqn {
         for (o, &dn) in ws.dones.iter_mut().zip(dones) {
             *o = f32::from(u8::from(dn));
         }
+        ws.experts.fill(super::replay::NO_EXPERT);
         Ok(self.train_step())
     }
 
@@ -405,6 +460,7 @@ impl Dqn {
         let inv_b = 1.0 / b as f32;
         let inv_a = 1.0 / na as f32;
         let (mut loss, mut td_abs, mut q_sum) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut imitation, mut demos) = (0.0f64, 0u32);
         let q_on = ws.online.q.as_slice();
         let q_tg = ws.target.q.as_slice();
         for i in 0..b {
@@ -424,6 +480,28 @@ impl Dqn {
             for k in 0..na {
                 let onehot = if k == a { 1.0 } else { 0.0 };
                 ws.dz[topo.adv_out][(k, i)] = g * (onehot - inv_a);
+            }
+            // Large-margin term: push Q(s, e) above every other action by `margin`. Its dQ is
+            // +c at the violating action and -c at e; the two cancel in V and in mean(A).
+            let e = usize::from(ws.experts[i]);
+            let lambda = self.cfg.imitation.weight;
+            if lambda > 0.0 && e < na {
+                let q = &q_on[i * na..(i + 1) * na];
+                let margin = self.cfg.imitation.margin;
+                let mut best = (f32::NEG_INFINITY, e);
+                for (k, &qk) in q.iter().enumerate() {
+                    let v = qk + if k == e { 0.0 } else { margin };
+                    if v > best.0 {
+                        best = (v, k);
+                    }
+                }
+                demos += 1;
+                if best.1 != e {
+                    imitation += f64::from(best.0 - q[e]);
+                    let c = lambda * inv_b;
+                    ws.dz[topo.adv_out][(best.1, i)] += c;
+                    ws.dz[topo.adv_out][(e, i)] -= c;
+                }
             }
         }
         backward(
@@ -445,6 +523,11 @@ impl Dqn {
             loss: (loss / b as f64) as f32,
             td_abs_mean: (td_abs / b as f64) as f32,
             grad_norm: norm,
+            imitation_loss: if demos == 0 {
+                0.0
+            } else {
+                (imitation / f64::from(demos)) as f32
+            },
             q_mean: (q_sum / b as f64) as f32,
             applied: norm.is_finite(),
         };

@@ -22,7 +22,12 @@ pub struct ReplayBuffer {
     actions: Vec<u8>,
     rewards: Vec<f32>,
     dones: Vec<u8>,
+    /// A demonstrator's action for the state, [`NO_EXPERT`] when there is none.
+    experts: Vec<u8>,
 }
+
+/// The `expert` value of a transition without a demonstration.
+pub const NO_EXPERT: u8 = u8::MAX;
 
 impl ReplayBuffer {
     pub fn new(capacity: usize, dim: usize) -> Result<Self, LearnerError> {
@@ -44,6 +49,7 @@ impl ReplayBuffer {
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             dones: vec![0; capacity],
+            experts: vec![NO_EXPERT; capacity],
         })
     }
 
@@ -77,6 +83,20 @@ impl ReplayBuffer {
         next_state: &[f32],
         done: bool,
     ) -> Result<(), LearnerError> {
+        self.push_with_expert(state, action, reward, next_state, done, NO_EXPERT)
+    }
+
+    /// Stores one transition with a demonstrator's action for its state (for the
+    /// large-margin imitation term), overwriting the oldest when full.
+    pub fn push_with_expert(
+        &mut self,
+        state: &[f32],
+        action: u8,
+        reward: f32,
+        next_state: &[f32],
+        done: bool,
+        expert: u8,
+    ) -> Result<(), LearnerError> {
         for s in [state, next_state] {
             if s.len() != self.dim {
                 return Err(LearnerError::StateLen {
@@ -92,6 +112,7 @@ impl ReplayBuffer {
         self.actions[i] = action;
         self.rewards[i] = reward;
         self.dones[i] = u8::from(done);
+        self.experts[i] = expert;
         self.next = (i + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         Ok(())
@@ -100,6 +121,7 @@ impl ReplayBuffer {
     /// Draws `actions.len()` transitions uniformly with replacement. Sample `j`'s state goes
     /// to `states[j*dim..]` and its next state to `next_states[j*dim..]`.
     /// Precondition (checked by the caller): not empty, slices sized for the batch.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn sample_into(
         &self,
         rng: &mut ChaCha8Rng,
@@ -108,12 +130,14 @@ impl ReplayBuffer {
         actions: &mut [u8],
         rewards: &mut [f32],
         dones: &mut [f32],
+        experts: &mut [u8],
     ) {
         let d = self.dim;
-        for (j, ((a, r), dn)) in actions
+        for (j, (((a, r), dn), e)) in actions
             .iter_mut()
             .zip(rewards.iter_mut())
             .zip(dones.iter_mut())
+            .zip(experts.iter_mut())
             .enumerate()
         {
             let i = rng.random_range(0..self.len);
@@ -122,6 +146,7 @@ impl ReplayBuffer {
             *a = self.actions[i];
             *r = self.rewards[i];
             *dn = f32::from(self.dones[i]);
+            *e = self.experts[i];
         }
     }
 }
@@ -144,7 +169,9 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let (mut s, mut s2) = (vec![0.0; 16], vec![0.0; 16]);
         let (mut a, mut r, mut d) = (vec![0u8; 8], vec![0.0; 8], vec![0.0; 8]);
-        rb.sample_into(&mut rng, &mut s, &mut s2, &mut a, &mut r, &mut d);
+        let mut e = vec![0u8; 8];
+        rb.sample_into(&mut rng, &mut s, &mut s2, &mut a, &mut r, &mut d, &mut e);
+        assert!(e.iter().all(|&x| x == NO_EXPERT));
         for j in 0..8 {
             // Only transitions 2, 3, 4 survive; every field of a sample belongs together.
             assert!((2..=4).contains(&a[j]));

@@ -419,6 +419,42 @@ fn learns_a_tiny_bandit() {
     assert_eq!(dqn.greedy_action(&s).unwrap(), 2);
 }
 
+#[test]
+fn imitation_margin_overrides_a_reward_it_cannot_see() {
+    // Two states, rewards that favour action 2 everywhere, and a demonstrator that picks
+    // action 0 in state A. With the margin term on, Q(A, 0) must beat every other action
+    // by about the margin, while state B (no demonstration) keeps following the reward.
+    let spec = DuelingSpec {
+        input: 2,
+        trunk: vec![16],
+        value_hidden: vec![],
+        advantage_hidden: vec![],
+        actions: 3,
+    };
+    let mut cfg = DqnConfig::new(spec);
+    cfg.batch_size = 16;
+    cfg.learning_starts = 16;
+    cfg.lr = 1e-2;
+    cfg.imitation = crate::learner::dqn::Imitation {
+        margin: 0.8,
+        weight: 5.0,
+    };
+    let mut dqn = Dqn::new(cfg).unwrap();
+    let (sa, sb) = ([1.0, 0.0], [0.0, 1.0]);
+    for i in 0..600 {
+        let a = i % 3;
+        let r = if a == 2 { 0.3 } else { 0.0 };
+        dqn.push_demo(&sa, a, r, &sa, true, 0).unwrap();
+        dqn.push(&sb, a, r, &sb, true).unwrap();
+        dqn.update();
+    }
+    assert_eq!(dqn.greedy_action(&sa).unwrap(), 0);
+    assert_eq!(dqn.greedy_action(&sb).unwrap(), 2);
+    let q = dqn.q_values(&sa).unwrap().to_vec();
+    assert!(q[0] > q[1] + 0.5 && q[0] > q[2] + 0.5, "{q:?}");
+    assert!(dqn.push_demo(&sa, 0, 0.0, &sa, true, 7).is_err());
+}
+
 #[derive(Deserialize)]
 struct CpStep {
     action: usize,

@@ -125,8 +125,7 @@ impl Brain {
             me: i as i64,
             target,
         };
-        self.encoder
-            .encode(obs, &self.shared, i, &assignment, out);
+        self.encoder.encode(obs, &self.shared, i, &assignment, out);
     }
 
     /// For a scan by agent `i` from where it stands: the expected detections (footprint sum of
@@ -136,7 +135,12 @@ impl Brain {
         let pic = &obs.team.picture;
         let dims = pic.dims;
         let pos = obs.agents[i].pos;
-        let value = self.shared.scan_value.get(dims.index(pos)).copied().unwrap_or(0.0);
+        let value = self
+            .shared
+            .scan_value
+            .get(dims.index(pos))
+            .copied()
+            .unwrap_or(0.0);
         let (mut cells, mut worn) = (0u32, 0u32);
         for c in self.footprint.cells(dims, pos) {
             let k = dims.index(c);
@@ -145,7 +149,11 @@ impl Brain {
                 worn += u32::from(pic.scans[k] >= 3);
             }
         }
-        let share = if cells == 0 { 0.0 } else { worn as f32 / cells as f32 };
+        let share = if cells == 0 {
+            0.0
+        } else {
+            worn as f32 / cells as f32
+        };
         (value * pd as f32, share)
     }
 

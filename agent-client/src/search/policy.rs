@@ -36,7 +36,7 @@ pub fn window_for_input(input: u32) -> Option<ObsConfig> {
         return None;
     }
     let side = (cells / CHANNELS).isqrt();
-    (side * side * CHANNELS == cells && side % 2 == 1 && side <= 99).then(|| ObsConfig {
+    (side * side * CHANNELS == cells && side % 2 == 1 && side <= 99).then_some(ObsConfig {
         window: side as u16,
     })
 }

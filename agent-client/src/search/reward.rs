@@ -60,7 +60,8 @@ pub struct Outcome {
 
 impl RewardWeights {
     pub fn reward(&self, o: &Outcome) -> f32 {
-        self.confirm * o.confirmations as f32 + self.detect * o.detections as f32
+        self.confirm * o.confirmations as f32
+            + self.detect * o.detections as f32
             + self.expected * o.expected_detections
             - self.time * o.ticks as f32
             - self.revisit * o.revisited_share
@@ -95,6 +96,12 @@ mod tests {
             bumped: true,
             ..Outcome::default()
         };
-        assert!(w.reward(&bump) < w.reward(&Outcome { ticks: 1, ..Outcome::default() }));
+        assert!(
+            w.reward(&bump)
+                < w.reward(&Outcome {
+                    ticks: 1,
+                    ..Outcome::default()
+                })
+        );
     }
 }

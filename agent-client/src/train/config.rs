@@ -84,6 +84,17 @@ pub struct TrainConfig {
     pub epsilon_end: f64,
     #[serde(default = "d_teacher_episodes")]
     pub epsilon_episodes: u32,
+    /// Weight of the large-margin imitation term towards the teacher's action (DQfD), decaying
+    /// linearly from `imitation_start` to `imitation_end` over `imitation_episodes`.
+    #[serde(default = "d_imitation_start")]
+    pub imitation_start: f32,
+    #[serde(default)]
+    pub imitation_end: f32,
+    #[serde(default = "d_teacher_episodes")]
+    pub imitation_episodes: u32,
+    /// Margin of the imitation term.
+    #[serde(default = "d_margin")]
+    pub imitation_margin: f32,
     #[serde(default = "d_lr")]
     pub lr: f32,
     #[serde(default = "d_gamma")]
@@ -137,6 +148,12 @@ fn d_eps_start() -> f64 {
 }
 fn d_eps_end() -> f64 {
     0.02
+}
+fn d_imitation_start() -> f32 {
+    1.0
+}
+fn d_margin() -> f32 {
+    0.8
 }
 fn d_lr() -> f32 {
     5e-4
@@ -225,6 +242,12 @@ impl TrainConfig {
         }
         if self.sync_every == 0 || self.train_every == 0 || self.target_every == 0 {
             return Err("`sync_every`, `train_every` and `target_every` must be at least 1".into());
+        }
+        if !(0.0..=100.0).contains(&self.imitation_start)
+            || !(0.0..=100.0).contains(&self.imitation_end)
+            || !(0.0..=100.0).contains(&self.imitation_margin)
+        {
+            return Err("`imitation_*` values must be in [0, 100]".into());
         }
         if self.max_agents == 0 || self.max_agents > 64 {
             return Err("`max_agents` must be in [1, 64]".into());

@@ -29,6 +29,7 @@ use xface_scenarios::policy::MissionStart;
 use xface_scenarios::world::{Event, World};
 
 use super::config::{Aggregation, Mode, Scheme, TrainConfig, linear};
+use crate::learner::dqn::Imitation;
 use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
 use crate::search::brain::{Brain, masked_argmax};
 use crate::search::observation::ObsConfig;
@@ -113,6 +114,7 @@ struct Member {
 struct Pending {
     state: Vec<f32>,
     action: usize,
+    expert: usize,
     outcome: Outcome,
     start_tick: u32,
     start_battery: f64,
@@ -152,6 +154,10 @@ pub fn train(
             dc.epsilon = EpsilonSchedule::Constant { eps: 0.0 };
             dc.learning_starts = cfg.batch_size * 4;
             dc.seed = seed::derive(cfg.seed, 1000 + k as u64);
+            dc.imitation = Imitation {
+                margin: cfg.imitation_margin,
+                weight: cfg.imitation_start,
+            };
             Ok(Member {
                 dqn: Dqn::new(dc)?,
                 activity: LayerActivityWindow::for_dueling(&spec, 512)
@@ -217,10 +223,20 @@ pub fn train(
             cfg.epsilon_episodes,
             episode,
         );
+        let imitation = linear(
+            f64::from(cfg.imitation_start),
+            f64::from(cfg.imitation_end),
+            cfg.imitation_episodes,
+            episode,
+        ) as f32;
+        for m in &mut members {
+            m.dqn.set_imitation_weight(imitation);
+        }
         let mut pending: Vec<Pending> = (0..world.agents().len())
             .map(|_| Pending {
                 state: vec![0.0; obs_cfg.input_len()],
                 action: 0,
+                expert: 0,
                 outcome: Outcome::default(),
                 start_tick: 0,
                 start_battery: 1.0,
@@ -266,15 +282,18 @@ pub fn train(
                     returns[i] += f64::from(r);
                     member.round_return += f64::from(r);
                     member.round_decisions += 1;
-                    member.dqn.push(&p.state, p.action, r, &state, false)?;
+                    member
+                        .dqn
+                        .push_demo(&p.state, p.action, r, &state, false, p.expert)?;
                 }
                 let mask = Brain::valid_actions(&obs, i);
                 let q = member.dqn.q_values(&state)?;
                 let greedy = masked_argmax(q, &mask);
                 push_activity(&mut member.activity, member.dqn.online());
+                let teacher = brain.teacher_action(&obs, i).index();
                 let u: f64 = explore.random();
                 let action = if u < teacher_p {
-                    brain.teacher_action(&obs, i).index()
+                    teacher
                 } else if u < teacher_p + (1.0 - teacher_p) * eps {
                     random_valid(&mut explore, &mask)
                 } else {
@@ -290,6 +309,7 @@ pub fn train(
                 *p = Pending {
                     state: std::mem::take(&mut p.state),
                     action,
+                    expert: teacher,
                     outcome,
                     start_tick: obs.tick,
                     start_battery: a.battery,
@@ -318,7 +338,13 @@ pub fn train(
             world.step(&actions);
             team.absorb(world.events(), world.agents());
             brain.absorb(world.events());
-            credit(world.events(), &mut pending, &team, &actions, world.agents());
+            credit(
+                world.events(),
+                &mut pending,
+                &team,
+                &actions,
+                world.agents(),
+            );
             if cfg.mode == Mode::Federated && team_steps_since_sync >= cfg.sync_every {
                 team_steps_since_sync = 0;
                 let battery: Vec<f64> = world.agents().iter().map(|a| a.battery).collect();
