@@ -1,5 +1,6 @@
 //! Learner speed: one batch-128 double-DQN update (Adam, Huber, clipping, double target) of
-//! the default net (605 -> [128, 64] -> V 1 / A 5, 86k params), single-state action
+//! the default net (355 -> [128, 64] -> V 1 / A 5, 54k params; `XFACE_BENCH_INPUT=605` for the
+//! issue's 86k reference net), single-state action
 //! selection, and the nalgebra products the update is built from.
 //!
 //! `cargo bench -p xface-agent --bench learner`; the PyTorch counterpart is
@@ -15,9 +16,18 @@ use rand_chacha::ChaCha8Rng;
 use xface_agent::learner::{Dqn, DqnConfig};
 use xface_protocol::params::DuelingSpec;
 
+/// Input width: `XFACE_BENCH_INPUT`, default 355 (the shipped default model's 7x7 window);
+/// 605 is the reference net.
+fn input() -> usize {
+    std::env::var("XFACE_BENCH_INPUT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(355)
+}
+
 fn spec() -> DuelingSpec {
     DuelingSpec {
-        input: 605,
+        input: input() as u32,
         trunk: vec![128, 64],
         value_hidden: vec![],
         advantage_hidden: vec![],
@@ -32,9 +42,9 @@ fn filled_learner() -> Dqn {
     cfg.replay_capacity = 10_000;
     let mut dqn = Dqn::new(cfg).expect("valid config");
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut s: Vec<f32> = (0..605).map(|_| rng.random::<f32>()).collect();
+    let mut s: Vec<f32> = (0..input()).map(|_| rng.random::<f32>()).collect();
     for i in 0..10_000 {
-        let s2: Vec<f32> = (0..605).map(|_| rng.random::<f32>()).collect();
+        let s2: Vec<f32> = (0..input()).map(|_| rng.random::<f32>()).collect();
         let r = rng.random_range(-1.0f32..1.0);
         dqn.push(&s, i % 5, r, &s2, i % 50 == 0)
             .expect("valid transition");
@@ -82,27 +92,25 @@ fn cpu_summary() {
         .unwrap_or(5.0);
     let mut dqn = filled_learner();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let state: Vec<f32> = (0..605).map(|_| rng.random::<f32>()).collect();
+    let state: Vec<f32> = (0..input()).map(|_| rng.random::<f32>()).collect();
     println!("-- wall vs on-CPU time, {secs} s each --");
-    cpu_report("update_b128_605_128_64", secs, || {
+    cpu_report("update_b128", secs, || {
         black_box(dqn.update());
     });
-    cpu_report("forward_one_605_128_64", secs, || {
+    cpu_report("forward_one", secs, || {
         black_box(dqn.q_values(black_box(&state)).map(|q| q[0]).ok());
     });
 }
 
 fn bench_learner(c: &mut Criterion) {
     let mut dqn = filled_learner();
-    c.bench_function("update_b128_605_128_64", |b| {
-        b.iter(|| black_box(dqn.update()))
-    });
+    c.bench_function("update_b128", |b| b.iter(|| black_box(dqn.update())));
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let state: Vec<f32> = (0..605).map(|_| rng.random::<f32>()).collect();
-    c.bench_function("forward_one_605_128_64", |b| {
+    let state: Vec<f32> = (0..input()).map(|_| rng.random::<f32>()).collect();
+    c.bench_function("forward_one", |b| {
         b.iter(|| black_box(dqn.q_values(black_box(&state)).map(|q| q[0]).ok()))
     });
-    c.bench_function("act_greedy_605_128_64", |b| {
+    c.bench_function("act_greedy", |b| {
         b.iter(|| black_box(dqn.greedy_action(black_box(&state)).ok()))
     });
 }
@@ -112,13 +120,14 @@ fn bench_learner(c: &mut Criterion) {
 fn bench_nalgebra(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut m = |r: usize, k: usize| DMatrix::from_fn(r, k, |_, _| rng.random::<f32>());
-    let w = m(128, 605);
+    let n = input();
+    let w = m(128, n);
     let w_t = w.transpose();
-    let x = m(605, 256);
+    let x = m(n, 256);
     let dz = m(128, 128);
     let mut z = DMatrix::<f32>::zeros(128, 256);
-    let mut dw = DMatrix::<f32>::zeros(128, 605);
-    let mut g = c.benchmark_group("nalgebra_605x128");
+    let mut dw = DMatrix::<f32>::zeros(128, n);
+    let mut g = c.benchmark_group("nalgebra_first_layer");
     g.bench_function("gemm_fwd_W_x256", |b| {
         b.iter(|| z.gemm(1.0, &w, black_box(&x), 0.0))
     });
@@ -129,7 +138,7 @@ fn bench_nalgebra(c: &mut Criterion) {
     g.bench_function("gemm_dW_dz_xT_via_transposed_copy", |b| {
         b.iter(|| dw.gemm(1.0, &dz, &black_box(&x128).transpose(), 0.0))
     });
-    let v = DVector::from_fn(605, |i, _| i as f32 * 1e-3);
+    let v = DVector::from_fn(n, |i, _| i as f32 * 1e-3);
     let mut y = DVector::<f32>::zeros(128);
     g.bench_function("gemv_single_state", |b| {
         b.iter(|| y.gemv(1.0, &w, black_box(&v), 0.0))

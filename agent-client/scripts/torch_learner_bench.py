@@ -52,14 +52,15 @@ def timed(fn, seconds):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--input", type=int, default=355)
     args = ap.parse_args()
     torch.manual_seed(0)
-    online, target = Dueling(), Dueling()
+    online, target = Dueling(args.input), Dueling(args.input)
     target.load_state_dict(online.state_dict())
     opt = torch.optim.Adam(online.parameters(), lr=5e-4)
     cap, batch, gamma = 10_000, 128, 0.95
-    states = torch.rand(cap, 605)
-    next_states = torch.rand(cap, 605)
+    states = torch.rand(cap, args.input)
+    next_states = torch.rand(cap, args.input)
     actions = torch.randint(0, 5, (cap,))
     rewards = torch.rand(cap) * 2 - 1
     dones = (torch.arange(cap) % 50 == 0).float()
@@ -78,7 +79,7 @@ def main():
         nn.utils.clip_grad_norm_(online.parameters(), 10.0)
         opt.step()
 
-    x = torch.rand(1, 605)
+    x = torch.rand(1, args.input)
 
     def act():
         with torch.no_grad():
@@ -91,7 +92,7 @@ def main():
     u_wall, u_cpu = timed(update, args.seconds)
     f_wall, f_cpu = timed(act, args.seconds)
     i_wall, i_cpu = timed(act_inference, args.seconds)
-    print(f"torch {torch.__version__}, 1 thread, 605-[128,64]-(1,5) dueling, batch 128")
+    print(f"torch {torch.__version__}, 1 thread, {args.input}-[128,64]-(1,5) dueling, batch 128")
     print(f"torch update:            wall {u_wall * 1e3:7.3f} ms ({1 / u_wall:6.0f}/s)   "
           f"cpu {u_cpu * 1e3:7.3f} ms ({1 / u_cpu:6.0f}/s)")
     print(f"torch act (no_grad):     wall {f_wall * 1e6:7.1f} us             cpu {f_cpu * 1e6:7.1f} us")

@@ -11,6 +11,23 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow, bail};
+
+/// `println!` that never panics: a closed stdout (`| head`) ends the output quietly.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `print!` that never panics.
+#[allow(unused_macros)]
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde_json::json;
 use xface_protocol::aasq::{self, AasqConfig};
@@ -86,7 +103,7 @@ fn run(args: &RunArgs) -> Result<()> {
     train::write_outputs(&output, &args.out).with_context(|| format!("{}", args.out.display()))?;
     let plots = xface_agent::train::plots::write(&output, &args.out)
         .with_context(|| format!("{}: plots", args.out.display()))?;
-    println!(
+    outln!(
         "trained {} episodes in {:.0} s: {} rounds ({} merged), {} uploads and {} downloads lost, {} bytes uploaded",
         output.episodes.len(),
         output.wall_s,
@@ -96,14 +113,14 @@ fn run(args: &RunArgs) -> Result<()> {
         output.downloads_lost,
         output.upload_bytes
     );
-    println!(
+    outln!(
         "model: {} ({} bytes, {} params)",
         args.out.join("model.xfm").display(),
         output.model_bytes.len(),
         output.model.param_count()
     );
     for p in plots {
-        println!("plot: {}", p.display());
+        outln!("plot: {}", p.display());
     }
     Ok(())
 }
@@ -290,10 +307,10 @@ fn inspect(args: &InspectArgs) -> Result<()> {
             "created_by": model.meta.created_by,
             "layers": layers,
         });
-        println!("{out}");
+        outln!("{out}");
         return Ok(());
     }
-    println!(
+    outln!(
         "{}: {size} bytes, {} params, scheme {:?}, model version {}, created by {:?}",
         args.model.display(),
         model.param_count(),
@@ -302,14 +319,14 @@ fn inspect(args: &InspectArgs) -> Result<()> {
         model.meta.created_by
     );
     for (i, (spec, t)) in model.arch.tensors.iter().zip(&model.tensors).enumerate() {
-        println!(
+        outln!(
             "  {:<24} {:<12} {:>2} bits",
             spec.name,
             format!("{:?}", spec.shape),
             t.bits()
         );
         if let Some(p) = &params {
-            println!("    {:?}", p.values[i]);
+            outln!("    {:?}", p.values[i]);
         }
     }
     Ok(())
@@ -318,9 +335,12 @@ fn inspect(args: &InspectArgs) -> Result<()> {
 fn quantize(args: &QuantizeArgs) -> Result<()> {
     let (model, _) = read_model(&args.input)?;
     let params = dequantize(&model, &args.input)?;
+    // Keep the learner's recorded sigmas through any scheme, so f32 -> aasq reproduces the
+    // bit allocation the learner chose.
     let meta = ModelMeta {
         model_version: model.meta.model_version,
         created_by: "xface-train quantize".into(),
+        layer_sigmas: model.meta.layer_sigmas.clone(),
         ..ModelMeta::default()
     };
     let out = requantize(
@@ -332,7 +352,7 @@ fn quantize(args: &QuantizeArgs) -> Result<()> {
     )
     .with_context(|| format!("{}", args.input.display()))?;
     let n = write_model(&args.output, &out)?;
-    println!("{}: {n} bytes ({})", args.output.display(), out.meta.scheme);
+    outln!("{}: {n} bytes ({})", args.output.display(), out.meta.scheme);
     Ok(())
 }
 
@@ -386,7 +406,7 @@ fn merge(args: &MergeArgs) -> Result<()> {
     let out = requantize(&merged, scheme, &sigmas, &args.aasq.config(), meta)
         .with_context(|| format!("{}", args.out.display()))?;
     let n = write_model(&args.out, &out)?;
-    println!(
+    outln!(
         "{}: {n} bytes ({}), merged {} models",
         args.out.display(),
         out.meta.scheme,
