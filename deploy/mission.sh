@@ -1,13 +1,113 @@
 #!/usr/bin/env bash
-# The main job: a whole local X-FACE run on scenario A.
+# The main job: a whole local X-FACE mission on scenario A, in about a minute.
 #
-# Until the core daemon and the agent runtime land (issues 5 and 6), this runs the three
-# baseline searchers on scenario A in the simulated world, 30 seeded missions each, and
-# prints the comparison table. Extra arguments go to xface-eval (e.g. --runs 100 --json).
+# Builds in release, starts xface-core and four agents of mixed kinds (2 responders, a drone,
+# a robot: deploy/mission-A.toml) as separate processes on loopback with 10 % injected link
+# loss, prints live progress from /status, then a summary table and the URLs. The core stays
+# up until Ctrl-C; every child is stopped on exit.
+#
+# Environment: PORT (default 8080), LOSS (0.1), TICK_MS (55: 1080 ticks in about a minute),
+# SEED (7), MODEL (default agent-client/models/default.xfm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --quiet -p xface-agent --bin xface-eval
-exec ./target/release/xface-eval \
-  --scenario scenarios/eval/A.toml \
-  --policy random-walk,sweep,greedy \
-  --runs 30 --seed 7 "$@"
+
+PORT="${PORT:-8080}"
+LOSS="${LOSS:-0.1}"
+TICK_MS="${TICK_MS:-55}"
+SEED="${SEED:-7}"
+SCENARIO=deploy/mission-A.toml
+MODEL="${MODEL:-agent-client/models/default.xfm}"
+URL="http://127.0.0.1:${PORT}"
+RUN_DIR="$(mktemp -d "${TMPDIR:-/tmp}/xface-mission.XXXXXX")"
+TARGET="${CARGO_TARGET_DIR:-target}"
+
+PIDS=()
+cleanup() {
+  for pid in "${PIDS[@]}"; do kill "$pid" 2>/dev/null || true; done
+  wait 2>/dev/null || true
+  echo "stopped; logs and data in $RUN_DIR"
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+echo "building (release)..."
+cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent
+if [[ ! -f "$MODEL" ]]; then
+  echo "no model at $MODEL: training a quick one (a few minutes)..."
+  cargo build --release --quiet -p xface-agent --bin xface-train
+  "$TARGET/release/xface-train" run --config scenarios/train/quick.toml --out "$RUN_DIR/quick" >/dev/null
+  MODEL="$RUN_DIR/quick/model.xfm"
+fi
+
+"$TARGET/release/xface-core" --bind "127.0.0.1:${PORT}" --data-dir "$RUN_DIR/core" \
+  --scenario "$SCENARIO" --seed "$SEED" --model "$MODEL" \
+  --round-deadline-s 5 --agent-timeout-s 10 >"$RUN_DIR/core.log" 2>&1 &
+PIDS+=("$!")
+for _ in $(seq 100); do
+  curl -sf "$URL/health" >/dev/null 2>&1 && break
+  sleep 0.1
+done
+curl -sf "$URL/health" >/dev/null || { echo "the core did not start; see $RUN_DIR/core.log"; exit 1; }
+
+AGENT_PIDS=()
+for id in 1 2 3 4; do
+  "$TARGET/release/xface-agent" --id "$id" --core "$URL" --scenario "$SCENARIO" --seed "$SEED" \
+    --loss "$LOSS" --tick-ms "$TICK_MS" --data-dir "$RUN_DIR/agent-$id" --settle-s 6 --json \
+    >"$RUN_DIR/agent-$id.json" 2>"$RUN_DIR/agent-$id.log" &
+  PIDS+=("$!")
+  AGENT_PIDS+=("$!")
+done
+echo "core on $URL, 4 agents (2 responders, drone, robot), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
+
+cat >"$RUN_DIR/progress.py" <<'EOF'
+import json, sys
+d = json.loads(sys.stdin.read() or "{}")
+if not d:
+    print("  (core not answering)")
+    sys.exit()
+h = d.get("sim_time_s", 0) / 3600
+print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d/15  rounds %d  model v%s  agents active %d" % (
+    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), d.get("rounds", 0),
+    d.get("model_version"), d.get("agents_active", 0)))
+EOF
+cat >"$RUN_DIR/summary.py" <<'EOF'
+import json, os, sys
+d = json.load(sys.stdin)
+run = sys.argv[1]
+print("%5s %9s %7s %6s %7s %7s %9s %5s" % ("agent", "kind", "reports", "scans", "battery", "link ok", "KiB/h", "model"))
+for a in d.get("agents", []):
+    try:
+        s = json.load(open(os.path.join(run, "agent-%d.json" % a["id"])))
+    except Exception:
+        s = {}
+    link = s.get("link", {})
+    ok = link.get("ok", 0) / max(link.get("requests", 1), 1)
+    print("%5d %9s %7d %6d %7.2f %6.0f%% %9.1f %5s" % (
+        a["id"], a["kind"], a["reports"], s.get("acked_scans", 0), a["battery"], 100 * ok,
+        s.get("bytes_per_mission_hour", 0) / 1024, s.get("model_version")))
+print()
+print("coverage %.1f%%, confirmed survivors %d/15, federation rounds %d, global model v%s, mission time %.1f h" % (
+    100 * d["coverage_ratio"], d["confirmed_survivors"], d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+EOF
+status() { curl -sf "$URL/status" 2>/dev/null || echo '{}'; }
+progress() { python3 "$RUN_DIR/progress.py"; }
+while true; do
+  running=0
+  for pid in "${AGENT_PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && running=$((running + 1)); done
+  [[ $running -eq 0 ]] && break
+  status | progress
+  sleep 3
+done
+
+failed=0
+for pid in "${AGENT_PIDS[@]}"; do wait "$pid" || failed=$((failed + 1)); done
+
+echo
+echo "mission over ($failed agent(s) failed)"
+status | python3 "$RUN_DIR/summary.py" "$RUN_DIR"
+echo
+echo "status:   $URL/status"
+echo "coverage: $URL/coverage"
+echo "metrics:  $URL/metrics"
+echo "the core stays up; Ctrl-C to stop"
+wait "${PIDS[0]}"

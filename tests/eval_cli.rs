@@ -104,5 +104,5 @@ fn bad_input_gives_a_one_line_error_and_nonzero_exit() {
     let out = eval(&["--scenario", bad, "--policy", "greedy"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains(":15:"), "names the line: {err}");
+    assert!(err.contains(":12:"), "names the line: {err}");
 }

@@ -1,3 +1,4 @@
 //! X-FACE end-to-end tests: one binary, one module per area.
 
 mod eval_cli;
+mod mission;

@@ -187,9 +187,29 @@ impl Report {
     }
 }
 
+/// How run seeds follow from the base seed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SeedPlan {
+    /// Run k uses `seed::derive(seed, k)`: unrelated seeds (the default).
+    #[default]
+    Derived,
+    /// Run k uses `seed + k`, the mission seed as given to `xface-core --seed` and
+    /// `xface-agent --seed`, to compare with live missions seed by seed.
+    Consecutive,
+}
+
 /// The mission seed of run `k` under base seed `seed`.
 pub fn run_seed(seed: u64, k: usize) -> u64 {
     seed::derive(seed, k as u64)
+}
+
+impl SeedPlan {
+    pub fn seed(self, base: u64, k: usize) -> u64 {
+        match self {
+            SeedPlan::Derived => run_seed(base, k),
+            SeedPlan::Consecutive => base.wrapping_add(k as u64),
+        }
+    }
 }
 
 /// Evaluates `spec` on the scenario file at `path` over `runs` seeded missions, calling
@@ -199,6 +219,7 @@ pub fn evaluate(
     spec: &LoadedPolicy,
     runs: usize,
     seed: u64,
+    plan: SeedPlan,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Report, EvalError> {
     if runs == 0 {
@@ -213,7 +234,7 @@ pub fn evaluate(
     let results: Result<Vec<Metrics>, EvalError> = (0..runs)
         .into_par_iter()
         .map(|k| {
-            let s = run_seed(seed, k);
+            let s = plan.seed(seed, k);
             let scenario = file.resolve_seeded(s);
             let mut policy = spec.instantiate();
             let m = mission::run(&scenario, s, policy.as_mut()).map_err(|e| EvalError::Run {

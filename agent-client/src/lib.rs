@@ -6,6 +6,8 @@
 //!   buffer. Pure computation: no IO, no clocks, no HTTP.
 //! - [`search`]: the search agent's observation and reward, shared by training and the live
 //!   agent.
+//! - [`runtime`]: the live agent (`xface-agent`): its body, the lossy HTTP link with retries,
+//!   the on-disk report queue, and the loop of sensing, reporting, deciding, learning, syncing.
 //! - [`train`]: offline federated multi-grid training (`xface-train run`).
 //! - [`eval`]: offline evaluation of search policies over seeded runs (`xface-eval`).
 //! - [`plot`]: PNG charts of training curves and policy comparisons (plotters).
@@ -15,5 +17,6 @@
 pub mod eval;
 pub mod learner;
 pub mod plot;
+pub mod runtime;
 pub mod search;
 pub mod train;

@@ -3,7 +3,9 @@
 //! `cargo run --release -p xface-core --example loadgen -- [--secs S] [--clients N]
 //! [--data-dir DIR] [--core-bin PATH]`
 //!
-//! 1. Report throughput: N concurrent clients (default 64, one agent id each) post reports to
+//! 1. Report throughput: N concurrent clients (default 64, one agent id each) post reports
+//!    (each with two scans; `XFACE_BENCH_SCAN_EVERY=k`: scans in one report of k, moves in the
+//!    others; `XFACE_BENCH_KNOWN=1`: claim to know every change) to
 //!    a real core (journal on, durable acks) for S seconds; the same load loop then hits a bare
 //!    axum handler returning a small fixed JSON, in the same process and runtime. Prints
 //!    requests/s, p50, p99 of both and the ratio.
@@ -106,9 +108,21 @@ async fn load(
             // XFACE_BENCH_KNOWN=max: claim to know every change (isolates the cost of the
             // `changes` list in the answer).
             let known: Option<u64> = std::env::var("XFACE_BENCH_KNOWN").ok().map(|_| u64::MAX / 2);
+            // XFACE_BENCH_SCAN_EVERY=k: only one report in k carries scans (a completed scan,
+            // which makes the core choose a new target); the others are moves. Default 1.
+            let every: u64 = std::env::var("XFACE_BENCH_SCAN_EVERY")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(1)
+                .max(1);
             while Instant::now() < stop {
+                let scans = if seq % every == 0 {
+                    json!([{"cell": cell, "detected": false}, {"cell": [cell[0], cell[1] + 1], "detected": false}])
+                } else {
+                    json!([])
+                };
                 let body = json!({"seq": seq, "step": seq, "position": [0, 0], "battery": 0.9, "known_version": known,
-                    "scans": [{"cell": cell, "detected": false}, {"cell": [cell[0], cell[1] + 1], "detected": false}]});
+                    "scans": scans});
                 let t = Instant::now();
                 let r = client.post(&url).bearer_auth(format!("token-{id:04}")).json(&body).send().await.unwrap();
                 assert!(r.status().is_success(), "{}", r.status());

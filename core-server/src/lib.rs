@@ -12,8 +12,8 @@
 //! - [`writer`]: the single writer thread, group commit, "an answer means durable".
 //! - [`store`]: the append-only journal, snapshots and torn-tail recovery.
 //! - [`state`]: mission plus federation behind one std `Mutex`, and replay.
-//! - [`mission`]: agents, heatmap (via [`xface_protocol::picture`]), confirmations, sectors;
-//!   [`sectors`]: the allocation algorithm and the next-target choice.
+//! - [`mission`]: agents, heatmap (via [`xface_protocol::picture`]), confirmations, and the
+//!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
 //!
@@ -29,7 +29,6 @@ pub mod http;
 pub mod metrics;
 pub mod mission;
 pub mod openapi;
-pub mod sectors;
 pub mod settings;
 pub mod state;
 pub mod store;
@@ -124,6 +123,7 @@ impl Application {
             agent_timeout_ms: (settings.agent_timeout_s * 1000.0) as u64,
             exhausted_ratio: settings.exhausted_ratio,
             sector_period_ms: (settings.sector_period_s * 1000.0) as u64,
+            max_changes: settings.max_changes,
         };
         let dims = map.dims;
         let scenario_name = scenario.name.clone();

@@ -1,13 +1,47 @@
 //! The mission state: map, heatmap, scans, confirmations, agents and sectors.
 //!
+//! # Sectors and targets: [`xface_protocol::assign`]
+//!
+//! The core computes assignments with the same [`Assigner`] that offline training and
+//! evaluation use (`agent-client/src/search/brain.rs`), so a model trained in simulation sees
+//! the same sector and target inputs in the field. See the `protocol::assign` docs for the
+//! algorithms and their cost; in short:
+//!
+//! - **Sectors** (`Assigner::allocate`): mass-balanced k-means regions over the open cells,
+//!   matched to agents by walking distance and balanced to each agent's performance share,
+//!   `O(k N)` per pass (about a millisecond for 40x40 with 8 agents). Recomputed on a join, on
+//!   a loss (the sweep), when a lost agent reports again, and on the periodic sweep when new
+//!   scans arrived since the last allocation ([`MissionConfig::sector_period_ms`]); never per
+//!   report. Each agent's sector cell list is cached at allocation time.
+//! - **Seats**: `Seat { id, position, flying, perf, pd }` with `flying` from the agent kind,
+//!   `pd = scenario.detection_prob_of(kind)` and `perf = battery * comm_success_rate` floored
+//!   at 0.05. (Offline, `Brain` uses the battery alone: the simulated link is not measured
+//!   there; the core measures the real one, so it uses it.)
+//! - **Targets** (`Assigner::next_target`): the cell with the most expected detections per
+//!   tick of travel plus scan, own-sector cells favoured (`AssignConfig::sector_preference`,
+//!   the offline default), de-conflicted by claimed footprints,
+//!   `O(N * footprint)` plus one BFS. The rule is the offline one: an agent keeps its target
+//!   until it sends a report with a completed scan (non-empty `scans`) or its target is
+//!   confirmed; only then is `next_target` run. Replays change nothing. Targets are derived
+//!   state (not journaled): after a restart every agent gets a fresh one on its next answer.
+//!
+//! # Changes in answers
+//!
+//! Every answer lists the cells changed after the agent's known version. A change log (cells
+//! in the order of their last change) makes that `O(changes)` rather than `O(N)`, and the list
+//! is bounded by [`MissionConfig::max_changes`] (cut at a version boundary): when cut, the
+//! answer says `truncated` and `changes_through`, and the agent's default known version
+//! advances only that far, so the next answers page through the rest.
+//!
 //! Pure state with no IO: [`Mission`] folds journal records ([`crate::store::Record`]) in order,
 //! so replaying the journal after a restart rebuilds exactly the acknowledged state. Wall-clock
 //! time enters only through the `at_ms` stamp carried by each record and the `now_ms` handed to
 //! [`Mission::sweep`].
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
+use xface_protocol::assign::{AssignConfig, Assigner, Seat};
 use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
@@ -16,8 +50,6 @@ use xface_protocol::wire::{
     AgentStatus, Assignment, CellChange, Confirmation, CoverageResponse, JoinRequest,
     ReportRequest, ReportResponse,
 };
-
-use crate::sectors::{self, Scratch, Seat};
 
 /// Tunables of the mission state.
 #[derive(Clone, Debug)]
@@ -29,6 +61,9 @@ pub struct MissionConfig {
     /// Sectors are recomputed at most this often on the periodic sweep (and always on join and
     /// loss).
     pub sector_period_ms: u64,
+    /// Most changed cells one answer lists (more are paged, see the module docs). An answer
+    /// may exceed it by the cells of one report, since it is cut at version boundaries only.
+    pub max_changes: usize,
 }
 
 impl Default for MissionConfig {
@@ -37,9 +72,13 @@ impl Default for MissionConfig {
             agent_timeout_ms: 30_000,
             exhausted_ratio: 0.05,
             sector_period_ms: 5_000,
+            max_changes: DEFAULT_MAX_CHANGES,
         }
     }
 }
+
+/// Default of [`MissionConfig::max_changes`]: about 40 kB of JSON.
+pub const DEFAULT_MAX_CHANGES: usize = 512;
 
 /// One agent as the core knows it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -113,13 +152,18 @@ pub struct Mission {
     pub map: Map,
     pub config: MissionConfig,
     state: MissionSnapshot,
-    /// Owner agent id per cell, `-1` for none. Derived, never persisted.
-    sectors: Vec<i64>,
+    /// Sectors (owner per cell) and claimed targets. Derived, never persisted.
+    assigner: Assigner,
+    /// Each agent's sector cells in row-major order, cached at allocation.
+    sector_cells: BTreeMap<u32, Vec<Cell>>,
+    /// Agents due a new target (completed a scan or (re)joined since their last answer).
+    needs_target: BTreeSet<u32>,
+    /// `(version, cell index)` in the order of the cells' last changes; entries superseded by a
+    /// later change of the same cell are skipped on read and dropped on compaction.
+    change_log: Vec<(u64, u32)>,
     sector_version: u64,
     sectors_at_ms: u64,
     sectors_at_version: u64,
-    threshold: f64,
-    scratch: Scratch,
 }
 
 impl Mission {
@@ -137,19 +181,34 @@ impl Mission {
             scans_total: 0,
             max_step: 0,
         };
-        let threshold = scenario.prior() * config.exhausted_ratio;
+        let assigner = Self::new_assigner(&scenario, &map, &config);
         Self {
             scenario,
             map,
             config,
             state,
-            sectors: vec![-1; n],
+            assigner,
+            sector_cells: BTreeMap::new(),
+            needs_target: BTreeSet::new(),
+            change_log: Vec::new(),
             sector_version: 0,
             sectors_at_ms: 0,
             sectors_at_version: 0,
-            threshold,
-            scratch: Scratch::default(),
         }
+    }
+
+    fn new_assigner(scenario: &Scenario, map: &Map, config: &MissionConfig) -> Assigner {
+        Assigner::new(
+            map,
+            scenario.prior(),
+            scenario.scan_range,
+            scenario.scan_ticks(),
+            // The offline defaults (what training uses), but the configured exhaustion.
+            AssignConfig {
+                exhausted_ratio: config.exhausted_ratio,
+                ..AssignConfig::default()
+            },
+        )
     }
 
     /// Replaces the state with a snapshot; `false` when it does not fit this map.
@@ -160,6 +219,15 @@ impl Mission {
             && snap.changed_at.len() == n;
         if fits {
             self.state = snap;
+            self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
+            self.sector_cells.clear();
+            self.needs_target.clear();
+            let mut log: Vec<(u64, u32)> = (0..n)
+                .filter(|&i| self.state.changed_at[i] > 0)
+                .map(|i| (self.state.changed_at[i], i as u32))
+                .collect();
+            log.sort_unstable();
+            self.change_log = log;
         }
         fits
     }
@@ -221,6 +289,7 @@ impl Mission {
         rec.battery = req.battery;
         rec.last_seen_ms = rec.last_seen_ms.max(at_ms);
         rec.active = true;
+        self.needs_target.insert(id);
         self.reallocate(at_ms);
     }
 
@@ -276,7 +345,10 @@ impl Mission {
             }
             applied += 1;
             let i = st.picture.dims.index(scan.cell);
-            st.changed_at[i] = st.version;
+            if st.changed_at[i] != st.version {
+                st.changed_at[i] = st.version;
+                self.change_log.push((st.version, i as u32));
+            }
             let key = i as u32;
             match effect {
                 ScanEffect::Pending(_) => st.pending_agents.entry(key).or_default().push(id),
@@ -294,6 +366,15 @@ impl Mission {
             }
         }
         st.scans_total += applied;
+        if !req.scans.is_empty() {
+            // A completed scan: the next answer chooses a new target (the offline rule).
+            self.needs_target.insert(id);
+        }
+        if self.change_log.len() > 2 * self.state.changed_at.len() + 1024 {
+            let changed_at = &self.state.changed_at;
+            self.change_log
+                .retain(|&(v, i)| changed_at[i as usize] == v);
+        }
         if !was_active {
             self.reallocate(at_ms);
         }
@@ -305,7 +386,8 @@ impl Mission {
     }
 
     /// The answer to agent `id`'s report: assignment and the cells changed after
-    /// `known_version` (default: what the core last told this agent).
+    /// `known_version` (default: how far the core's last answer to this agent got), at most
+    /// about [`MissionConfig::max_changes`] of them.
     pub fn answer(
         &mut self,
         id: u32,
@@ -318,25 +400,10 @@ impl Mission {
         let since = known_version
             .or_else(|| self.state.agents.get(&id).map(|a| a.synced_version))
             .unwrap_or(0);
-        let dims = self.map.dims;
-        let pic = &self.state.picture;
-        let changes = self
-            .state
-            .changed_at
-            .iter()
-            .enumerate()
-            .filter(|&(_, &v)| v > since)
-            .map(|(i, _)| CellChange {
-                cell: dims.cell(i),
-                heat: pic.heat[i],
-                scans: pic.scans[i],
-                positives: pic.positives[i],
-                confirmed: pic.confirmed[i],
-            })
-            .collect();
+        let (changes, through) = self.changes_since(since);
         let version = self.state.version;
         if let Some(a) = self.state.agents.get_mut(&id) {
-            a.synced_version = version;
+            a.synced_version = through;
         }
         ReportResponse {
             seq,
@@ -346,40 +413,73 @@ impl Mission {
             changes,
             confirmed: outcome.confirmed.clone(),
             model_version,
+            truncated: through < version,
+            changes_through: Some(through),
         }
     }
 
-    /// Agent `id`'s sector and next target, now.
+    /// The cells changed after version `since`, oldest change first, and the version the list
+    /// is complete through: the current version, or less when it was cut at
+    /// [`MissionConfig::max_changes`] (always at a version boundary).
+    pub fn changes_since(&self, since: u64) -> (Vec<CellChange>, u64) {
+        let version = self.state.version;
+        let st = &self.state;
+        let dims = self.map.dims;
+        let pic = &st.picture;
+        let start = self.change_log.partition_point(|&(v, _)| v <= since);
+        let mut out = Vec::new();
+        let mut last = since.min(version);
+        for &(v, i) in &self.change_log[start..] {
+            let i = i as usize;
+            if st.changed_at[i] != v {
+                continue;
+            }
+            if v != last && out.len() >= self.config.max_changes {
+                return (out, last);
+            }
+            last = v;
+            out.push(CellChange {
+                cell: dims.cell(i),
+                heat: pic.heat[i],
+                scans: pic.scans[i],
+                positives: pic.positives[i],
+                confirmed: pic.confirmed[i],
+            });
+        }
+        (out, version)
+    }
+
+    /// Agent `id`'s sector and target. The target is kept until the agent completes a scan
+    /// (or (re)joins) or the target is confirmed; then [`Assigner::next_target`] chooses and
+    /// claims the next one.
     pub fn assignment(&mut self, id: u32) -> Assignment {
         let Some(rec) = self.state.agents.get(&id) else {
             return Assignment::default();
         };
-        let me = i64::from(id);
-        let dims = self.map.dims;
-        let sector = self
-            .sectors
-            .iter()
-            .enumerate()
-            .filter(|&(_, &o)| o == me)
-            .map(|(i, _)| dims.cell(i))
-            .collect();
-        let flying = self.scenario.kind_params(rec.kind).flying;
-        let next_target = sectors::next_target(
-            &self.map,
-            &self.state.picture,
-            &self.sectors,
-            id,
-            rec.position,
-            flying,
-            self.scenario.detection_prob_of(rec.kind),
-            self.scenario.scan_ticks(),
-            self.threshold,
-            &mut self.scratch,
-        );
+        let pic = &self.state.picture;
+        let current = self.assigner.target_of(id);
+        let stale = current.is_none_or(|t| pic.confirmed[pic.dims.index(t)]);
+        let next_target = if self.needs_target.remove(&id) || stale {
+            let seat = self.seat(rec);
+            self.assigner.next_target(&self.map, pic, &seat)
+        } else {
+            current
+        };
         Assignment {
             sector_version: self.sector_version,
-            sector,
+            sector: self.sector_cells.get(&id).cloned().unwrap_or_default(),
             next_target,
+        }
+    }
+
+    /// What the assigner knows of agent `a`.
+    fn seat(&self, a: &AgentRecord) -> Seat {
+        Seat {
+            id: a.id,
+            position: a.position,
+            flying: self.scenario.kind_params(a.kind).flying,
+            perf: (a.battery.clamp(0.0, 1.0) * a.comm_success_rate()).max(0.05),
+            pd: self.scenario.detection_prob_of(a.kind),
         }
     }
 
@@ -403,28 +503,38 @@ impl Mission {
         lost
     }
 
-    /// Recomputes every sector over the active agents.
+    /// Recomputes every sector over the active agents (releasing the targets of inactive
+    /// ones).
     pub fn reallocate(&mut self, now_ms: u64) {
         let seats: Vec<Seat> = self
             .state
             .agents
             .values()
             .filter(|a| a.active)
-            .map(|a| Seat {
-                id: a.id,
-                position: a.position,
-                flying: self.scenario.kind_params(a.kind).flying,
-                perf: (a.battery.clamp(0.0, 1.0) * a.comm_success_rate()).max(0.05),
-            })
+            .map(|a| self.seat(a))
             .collect();
-        self.sectors = sectors::allocate(&self.map, &self.state.picture, self.threshold, &seats);
+        self.assigner
+            .allocate(&self.map, &self.state.picture, &seats);
+        self.sector_cells.clear();
+        let dims = self.map.dims;
+        for (i, &o) in self.assigner.owner().iter().enumerate() {
+            if let Ok(id) = u32::try_from(o) {
+                self.sector_cells.entry(id).or_default().push(dims.cell(i));
+            }
+        }
         self.sector_version += 1;
         self.sectors_at_ms = now_ms;
         self.sectors_at_version = self.state.version;
     }
 
+    /// Owner agent id per cell, `-1` for none.
     pub fn sectors(&self) -> &[i64] {
-        &self.sectors
+        self.assigner.owner()
+    }
+
+    /// Agent `id`'s current target, if it holds one.
+    pub fn target_of(&self, id: u32) -> Option<Cell> {
+        self.assigner.target_of(id)
     }
 
     /// Agent rows for `/status`.
@@ -432,22 +542,19 @@ impl Mission {
         self.state
             .agents
             .values()
-            .map(|a| {
-                let me = i64::from(a.id);
-                AgentStatus {
-                    id: a.id,
-                    kind: a.kind,
-                    position: a.position,
-                    battery: a.battery,
-                    active: a.active,
-                    last_seen_s: now_ms.saturating_sub(a.last_seen_ms) as f64 / 1000.0,
-                    comm_success_rate: a.comm_success_rate(),
-                    reports: a.reports,
-                    last_seq: a.last_seq,
-                    step: a.step,
-                    sector_size: self.sectors.iter().filter(|&&o| o == me).count(),
-                    next_target: None,
-                }
+            .map(|a| AgentStatus {
+                id: a.id,
+                kind: a.kind,
+                position: a.position,
+                battery: a.battery,
+                active: a.active,
+                last_seen_s: now_ms.saturating_sub(a.last_seen_ms) as f64 / 1000.0,
+                comm_success_rate: a.comm_success_rate(),
+                reports: a.reports,
+                last_seq: a.last_seq,
+                step: a.step,
+                sector_size: self.sector_cells.get(&a.id).map_or(0, Vec::len),
+                next_target: self.assigner.target_of(a.id),
             })
             .collect()
     }
@@ -461,10 +568,220 @@ impl Mission {
             obstacles: pic.obstacles.clone(),
             scans: pic.scans.clone(),
             heatmap: pic.heat.clone(),
-            sectors: self.sectors.clone(),
+            sectors: self.assigner.owner().to_vec(),
             confirmed: pic.confirmed.clone(),
             confirmations: self.state.confirmations.clone(),
             map_version: self.state.version,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use xface_protocol::scenario::ScenarioFile;
+    use xface_protocol::wire::ScanReport;
+
+    use super::*;
+
+    const SCENARIO: &str = r#"
+name = "unit"
+width = 10
+height = 10
+hours = 6.0
+survivors = 5
+detection_prob = 0.8
+scan_requirement = 2
+scan_range = 1
+obstacle_ratio = 0.0
+base = [0, 0]
+[agents]
+responder = 2
+"#;
+
+    fn mission(config: MissionConfig) -> Mission {
+        let scenario = ScenarioFile::parse(SCENARIO, "unit.toml")
+            .unwrap()
+            .resolve_seeded(1);
+        let map = Map::generate(&scenario, 1).unwrap();
+        Mission::new(scenario, map, config)
+    }
+
+    fn join(m: &mut Mission, id: u32, at_ms: u64) {
+        let req = JoinRequest {
+            kind: AgentKind::Responder,
+            position: Cell::new(0, 0),
+            battery: 1.0,
+        };
+        m.apply_join(id, &req, at_ms);
+    }
+
+    fn report(
+        m: &mut Mission,
+        id: u32,
+        seq: u64,
+        pos: Cell,
+        scans: &[(Cell, bool)],
+    ) -> ReportResponse {
+        let req = ReportRequest {
+            seq,
+            step: seq,
+            position: pos,
+            battery: 1.0,
+            scans: scans
+                .iter()
+                .map(|&(cell, detected)| ScanReport { cell, detected })
+                .collect(),
+            known_version: None,
+        };
+        let outcome = m.apply_report(id, &req, seq).unwrap();
+        m.answer(id, seq, &outcome, None, None)
+    }
+
+    fn footprint(m: &Mission, c: Cell) -> Vec<(Cell, bool)> {
+        xface_protocol::grid::Footprint::new(m.scenario.scan_range)
+            .cells(m.map.dims, c)
+            .map(|f| (f, false))
+            .collect()
+    }
+
+    #[test]
+    fn a_target_is_kept_until_a_completed_scan() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let t0 = m.assignment(1).next_target.unwrap();
+        // Moving (no scans) keeps the target, even from a place where another would be better.
+        let r = report(&mut m, 1, 1, Cell::new(9, 9), &[]);
+        assert_eq!(r.assignment.next_target, Some(t0));
+        let r = report(&mut m, 1, 2, Cell::new(5, 0), &[]);
+        assert_eq!(r.assignment.next_target, Some(t0));
+        // A replay of a scan report changes nothing either.
+        let scans = footprint(&m, t0);
+        let r = report(&mut m, 1, 3, t0, &scans);
+        let t1 = r.assignment.next_target.unwrap();
+        assert_ne!(
+            t1, t0,
+            "a completed scan there makes the target choose anew"
+        );
+        let r = report(&mut m, 1, 3, t0, &scans);
+        assert!(r.duplicate);
+        assert_eq!(r.assignment.next_target, Some(t1));
+        assert_eq!(m.target_of(1), Some(t1));
+        assert_eq!(m.agent_statuses(0)[0].next_target, Some(t1));
+    }
+
+    #[test]
+    fn a_confirmed_target_is_replaced_and_teammates_are_deconflicted() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        join(&mut m, 2, 0);
+        let t1 = m.assignment(1).next_target.unwrap();
+        let t2 = m.assignment(2).next_target.unwrap();
+        assert!(
+            t1.manhattan(t2) > 2,
+            "claimed footprints overlap: {t1} {t2}"
+        );
+        // Agent 2 confirms agent 1's target (two positives).
+        report(&mut m, 2, 1, t1, &[(t1, true)]);
+        report(&mut m, 2, 2, t1, &[(t1, true)]);
+        assert!(m.picture().confirmed[m.map.dims.index(t1)]);
+        let r = report(&mut m, 1, 1, Cell::new(0, 0), &[]);
+        assert_ne!(r.assignment.next_target, Some(t1));
+        assert!(r.assignment.next_target.is_some());
+    }
+
+    #[test]
+    fn sectors_follow_joins_and_losses() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let v1 = m.assignment(1).sector_version;
+        assert_eq!(m.assignment(1).sector.len(), 100);
+        join(&mut m, 2, 0);
+        let a1 = m.assignment(1);
+        let a2 = m.assignment(2);
+        assert!(a1.sector_version > v1);
+        assert_eq!(a1.sector.len() + a2.sector.len(), 100);
+        assert!(a1.sector.len().abs_diff(a2.sector.len()) < 30);
+        assert!(m.target_of(2).is_some());
+        // Agent 1 keeps reporting, agent 2 falls silent: lost, sector and claim handed over.
+        report(&mut m, 1, 1, Cell::new(0, 0), &[]);
+        let timeout = m.config.agent_timeout_ms;
+        m.state.agents.get_mut(&1).unwrap().last_seen_ms = timeout + 1;
+        assert_eq!(m.sweep(timeout + 1), vec![2]);
+        assert!(m.sectors().iter().all(|&o| o != 2));
+        assert_eq!(m.target_of(2), None);
+        assert_eq!(m.assignment(1).sector.len(), 100);
+        // It comes back: a report from a lost agent reallocates.
+        let before = m.assignment(1).sector_version;
+        let r = report(&mut m, 2, 1, Cell::new(0, 0), &[]);
+        assert!(r.assignment.sector_version > before);
+        assert!(!r.assignment.sector.is_empty());
+        assert!(r.assignment.next_target.is_some());
+    }
+
+    #[test]
+    fn changes_are_bounded_and_paged() {
+        let mut m = mission(MissionConfig {
+            max_changes: 3,
+            ..MissionConfig::default()
+        });
+        join(&mut m, 1, 0);
+        join(&mut m, 2, 0);
+        // Agent 2 makes 5 reports of 2 cells each; cell (0, 0) is scanned again in the last.
+        for seq in 1..=5u64 {
+            let x = seq as u16;
+            let second = if seq == 5 {
+                Cell::new(0, 0)
+            } else {
+                Cell::new(x, 1)
+            };
+            let cells = [(Cell::new(x, 0), false), (second, false)];
+            report(&mut m, 2, seq, Cell::new(x, 0), &cells);
+        }
+        assert_eq!(m.changes_since(0).1, 2, "cut after two whole versions");
+        m.config.max_changes = 1000;
+        let (all, through) = m.changes_since(0);
+        m.config.max_changes = 3;
+        assert_eq!(through, 5);
+        assert_eq!(all.len(), 10, "every changed cell once");
+        assert_eq!(all.last().unwrap().cell, Cell::new(0, 0));
+        // Agent 1 pages through them by default: 4 cells (whole versions), 4, then the rest.
+        let mut seen = Vec::new();
+        let mut pages = 0;
+        for seq in 1..=4u64 {
+            let r = report(&mut m, 1, seq, Cell::new(0, 0), &[]);
+            pages += 1;
+            assert!(r.changes.len() <= 4);
+            seen.extend(r.changes.iter().map(|c| c.cell));
+            assert_eq!(r.truncated, r.changes_through != Some(r.map_version));
+            if !r.truncated {
+                break;
+            }
+        }
+        assert_eq!(pages, 3);
+        seen.sort_unstable();
+        let mut want: Vec<Cell> = all.iter().map(|c| c.cell).collect();
+        want.sort_unstable();
+        assert_eq!(seen, want);
+        let r = report(&mut m, 1, 5, Cell::new(0, 0), &[]);
+        assert!(r.changes.is_empty() && !r.truncated);
+    }
+
+    #[test]
+    fn the_change_log_survives_a_snapshot_and_compaction() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        for seq in 1..=1300u64 {
+            let c = Cell::new((seq % 3) as u16, 0);
+            report(&mut m, 1, seq, c, &[(c, false)]);
+        }
+        assert!(m.change_log.len() <= 2 * 100 + 1024);
+        let (before, v) = m.changes_since(0);
+        assert_eq!(before.len(), 3);
+        let mut back = mission(MissionConfig::default());
+        assert!(back.restore(m.snapshot()));
+        assert_eq!(back.changes_since(0), (before, v));
+        assert_eq!(back.changes_since(1299).0.len(), 1);
     }
 }

@@ -35,6 +35,8 @@ pub struct Settings {
     pub request_timeout_s: f64,
     pub sector_period_s: f64,
     pub exhausted_ratio: f64,
+    /// Most changed cells listed in one report answer (more are paged).
+    pub max_changes: usize,
 }
 
 impl Settings {
@@ -62,6 +64,7 @@ impl Settings {
             request_timeout_s: 30.0,
             sector_period_s: 5.0,
             exhausted_ratio: 0.05,
+            max_changes: crate::mission::DEFAULT_MAX_CHANGES,
         }
     }
 
@@ -91,9 +94,13 @@ impl Settings {
                 "must be in [0, 1)".into(),
             ));
         }
-        if self.keep_models == 0 || self.snapshot_every == 0 || self.quorum == Some(0) {
+        if self.keep_models == 0
+            || self.snapshot_every == 0
+            || self.quorum == Some(0)
+            || self.max_changes == 0
+        {
             return Err(SettingsError::Invalid(
-                "keep_models/snapshot_every/quorum",
+                "keep_models/snapshot_every/quorum/max_changes",
                 "must be at least 1".into(),
             ));
         }
@@ -187,6 +194,7 @@ pub struct FileSettings {
     pub request_timeout_s: Option<f64>,
     pub sector_period_s: Option<f64>,
     pub exhausted_ratio: Option<f64>,
+    pub max_changes: Option<usize>,
 }
 
 impl FileSettings {
@@ -236,7 +244,8 @@ impl Cli {
             max_upload_bytes,
             request_timeout_s,
             sector_period_s,
-            exhausted_ratio
+            exhausted_ratio,
+            max_changes
         );
         s.token_file = self.token_file.or(file.token_file);
         s.model = self.model.or(file.model);
@@ -245,5 +254,23 @@ impl Cli {
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);
         s.validate()?;
         Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    #[test]
+    fn the_shipped_example_config_parses_and_validates() {
+        let src = include_str!("../../deploy/xface-core.toml");
+        let file: FileSettings = toml::from_str(src).unwrap();
+        let mut s = Settings::new(file.data_dir.unwrap(), file.scenario.unwrap());
+        s.max_changes = file.max_changes.unwrap();
+        s.exhausted_ratio = file.exhausted_ratio.unwrap();
+        s.validate().unwrap();
+        assert_eq!(s.max_changes, crate::mission::DEFAULT_MAX_CHANGES);
     }
 }

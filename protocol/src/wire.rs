@@ -68,7 +68,7 @@ pub struct ReportRequest {
     #[serde(default)]
     pub scans: Vec<ScanReport>,
     /// The map version the agent already holds: the answer lists the cells changed after it.
-    /// Absent: the version of the core's last answer to this agent.
+    /// Absent: how far the core's last answer to this agent got (its `changes_through`).
     #[serde(default)]
     pub known_version: Option<u64>,
 }
@@ -115,6 +115,16 @@ pub struct ReportResponse {
     /// The newest global model's version, so the agent knows when to fetch it.
     #[serde(default)]
     pub model_version: Option<u64>,
+    /// `true` when `changes` was cut at the core's bound: it then lists only the cells changed
+    /// after the known version through [`Self::changes_through`]. Ask again from there (the
+    /// core does so by default when `known_version` is omitted) or resync from
+    /// `GET /coverage`.
+    #[serde(default)]
+    pub truncated: bool,
+    /// The map version `changes` is complete through: `map_version` unless `truncated`.
+    /// Absent (an older core): `map_version`.
+    #[serde(default)]
+    pub changes_through: Option<u64>,
 }
 
 /// The answer to `POST /v1/model`.

@@ -33,6 +33,10 @@ struct Args {
     /// Print JSON: one object for one scenario and policy, else one object per line.
     #[arg(long)]
     json: bool,
+    /// Run k uses mission seed `seed + k` (as `xface-core --seed`), instead of a seed derived
+    /// from the base seed; for seed-by-seed comparison with live missions.
+    #[arg(long)]
+    consecutive_seeds: bool,
     /// Also write Fig. 4-style bar charts (one per metric, 95 % CI bars) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -65,7 +69,12 @@ fn run() -> Result<()> {
     let mut reports = Vec::new();
     for path in &args.scenario {
         for spec in &specs {
-            let r = eval::evaluate(path, spec, args.runs, args.seed, &|| bar.inc(1))?;
+            let plan = if args.consecutive_seeds {
+                eval::SeedPlan::Consecutive
+            } else {
+                eval::SeedPlan::Derived
+            };
+            let r = eval::evaluate(path, spec, args.runs, args.seed, plan, &|| bar.inc(1))?;
             reports.push(r);
         }
     }

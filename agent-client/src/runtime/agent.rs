@@ -1,0 +1,968 @@
+//! The agent loop: sense, report, fold the answer, decide, learn, sync (see the module doc of
+//! [`crate::runtime`]).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use thiserror::Error;
+use xface_protocol::aasq::{self, AasqConfig, LayerActivityWindow};
+use xface_protocol::aggregate::ReliabilityInputs;
+use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::grid::{Action, Cell, Footprint};
+use xface_protocol::map::Map;
+use xface_protocol::model::{ModelMeta, QuantModel};
+use xface_protocol::params::{Architecture, DuelingSpec, ParamSet};
+use xface_protocol::picture::{Picture, ScanEffect};
+use xface_protocol::scenario::{AgentKind, Scenario, ScenarioFile};
+use xface_protocol::seed::{self, Stream};
+use xface_protocol::wire::{CellChange, JoinRequest, ReportRequest, ReportResponse, ScanReport};
+use xface_scenarios::World;
+use xface_scenarios::knowledge::{Observation, TeamKnowledge};
+use xface_scenarios::sensor::{Reading, Sensor, SimSensor};
+use xface_scenarios::world::AgentState;
+
+use super::body::Body;
+use super::link::{Backoff, Link, LinkConfig, LinkError, LinkStats};
+use super::queue::{QueueError, ReportQueue};
+use crate::learner::{Dqn, DqnConfig, DuelingNet, EpsilonSchedule, TargetUpdate};
+use crate::search::brain::{Brain, masked_argmax};
+use crate::search::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
+use crate::search::policy::net_from_params;
+use crate::search::reward::{Outcome, RewardWeights};
+
+/// Reports sent per tick at most while catching up.
+const FLUSH_BUDGET: usize = 32;
+/// An agent with an empty battery still reports every this many ticks, so the core keeps
+/// counting it (its radio is assumed to outlive its drive).
+const HEARTBEAT_TICKS: u32 = 10;
+
+/// Everything `xface-agent` is told.
+#[derive(Clone, Debug)]
+pub struct AgentConfig {
+    pub id: u32,
+    /// Base URL of the core.
+    pub core: String,
+    pub scenario: PathBuf,
+    pub token: Option<String>,
+    /// Default: the scenario's kind for this agent's index (`id - 1`).
+    pub kind: Option<AgentKind>,
+    /// Start from this model instead of the core's global one.
+    pub model: Option<PathBuf>,
+    pub loss: f64,
+    pub delay: Duration,
+    pub jitter: Duration,
+    /// Wall time of one tick; `None`: the scenario's real tick (20 s).
+    pub tick: Option<Duration>,
+    /// The team's mission seed (the core's `--seed`).
+    pub seed: u64,
+    pub data_dir: PathBuf,
+    /// Decisions between model uploads; `None`: 1000 team steps shared over the scenario's
+    /// team (DESIGN.md: "every 1000 agent steps").
+    pub sync_every: Option<u64>,
+    /// Exploration rate of the live agent.
+    pub epsilon: f32,
+    /// One learner update every this many decisions.
+    pub train_every: u64,
+    /// How long the agent waits at start for a model and at the end for its queue to drain
+    /// and the last round to close.
+    pub wait: Duration,
+    pub timeout: Duration,
+    pub queue_capacity: usize,
+    /// At the end, how long the global version must stay unchanged (with every agent done)
+    /// before the agent takes it as final; longer than the core's round deadline.
+    pub settle: Duration,
+}
+
+impl AgentConfig {
+    /// Defaults for everything but the identity, the core and the scenario.
+    pub fn new(id: u32, core: impl Into<String>, scenario: impl Into<PathBuf>) -> Self {
+        Self {
+            id,
+            core: core.into(),
+            scenario: scenario.into(),
+            token: None,
+            kind: None,
+            model: None,
+            loss: 0.0,
+            delay: Duration::ZERO,
+            jitter: Duration::ZERO,
+            tick: None,
+            seed: 0,
+            data_dir: PathBuf::from(format!("xface-agent-{id}")),
+            sync_every: None,
+            epsilon: 0.02,
+            train_every: 4,
+            wait: Duration::from_secs(120),
+            settle: Duration::from_secs(35),
+            timeout: Duration::from_secs(5),
+            queue_capacity: 4096,
+        }
+    }
+}
+
+/// Why the agent stopped before the end of its mission.
+#[derive(Debug, Error)]
+pub enum RuntimeError {
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Scenario(#[from] xface_protocol::scenario::ScenarioError),
+    #[error("model: {0}")]
+    Model(String),
+    #[error(transparent)]
+    Queue(#[from] QueueError),
+    #[error("link: {0}")]
+    Link(#[from] LinkError),
+    #[error("learner: {0}")]
+    Learner(String),
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// What the agent did, written to `DATA_DIR/summary.json` at the end.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub id: u32,
+    pub kind: AgentKind,
+    /// Ticks run in this process (a restarted agent resumes at its last report's tick).
+    pub ticks: u32,
+    pub start_tick: u32,
+    pub decisions: u64,
+    pub acked_seq: u64,
+    pub acked_reports: u64,
+    pub acked_scans: u64,
+    pub pending_reports: usize,
+    pub model_version: Option<u64>,
+    pub uploads: u64,
+    pub uploads_ok: u64,
+    pub fetches: u64,
+    pub learner_updates: u64,
+    pub last_upload_bytes: usize,
+    pub coverage_local: f64,
+    pub link: LinkStats,
+    pub wall_s: f64,
+    /// Bytes sent plus received per simulated mission hour.
+    pub bytes_per_mission_hour: f64,
+}
+
+/// The open decision, closed (rewarded) at the next one.
+struct Pending {
+    state: Vec<f32>,
+    action: usize,
+    outcome: Outcome,
+    start_tick: u32,
+    start_battery: f64,
+}
+
+struct Agent {
+    cfg: AgentConfig,
+    scenario: Scenario,
+    map: Map,
+    kind: AgentKind,
+    pd: f64,
+    fa: f64,
+    sensor: SimSensor,
+    body: Body,
+    template: AgentState,
+    team: TeamKnowledge,
+    encoder: Encoder,
+    shared: SharedFeatures,
+    footprint: Footprint,
+    owner: Vec<i64>,
+    have_sector: bool,
+    target: Option<Cell>,
+    map_version: u64,
+    core_model: Option<u64>,
+    base_version: u64,
+    arch: Architecture,
+    dqn: Dqn,
+    activity: LayerActivityWindow,
+    explore: ChaCha8Rng,
+    weights: RewardWeights,
+    link: Link,
+    queue: ReportQueue,
+    joined: bool,
+    gate: Instant,
+    flush_backoff: Backoff,
+    fetch_gate: Instant,
+    fetch_backoff: Backoff,
+    obs_buf: Vec<f32>,
+    readings: Vec<Reading>,
+    prev: Option<Pending>,
+    scan_buf: Vec<ScanReport>,
+    sync_every: u64,
+    decisions: u64,
+    since_sync: u64,
+    round_return: f64,
+    round_decisions: u64,
+    uploads: u64,
+    uploads_ok: u64,
+    fetches: u64,
+    updates: u64,
+    last_upload_bytes: usize,
+}
+
+fn decode_model(bytes: &[u8], expected: Option<&Architecture>) -> Result<(ParamSet, u64), String> {
+    let m = QuantModel::from_bytes(bytes, expected).map_err(|e| e.to_string())?;
+    let v = m.meta.model_version;
+    let p = m.dequantize().map_err(|e| e.to_string())?;
+    Ok((p, v))
+}
+
+fn learner_for(params: &ParamSet, seed: u64) -> Result<(Dqn, ObsConfig, DuelingSpec), String> {
+    let (_, obs) = net_from_params(params)?;
+    let spec = DuelingSpec::from_architecture(&params.arch).ok_or("not a dueling network")?;
+    let mut dc = DqnConfig::new(spec.clone());
+    // Online fine-tuning of a trained model: small steps from a small, fresh replay.
+    dc.lr = 1e-4;
+    dc.batch_size = 32;
+    dc.learning_starts = 64;
+    dc.replay_capacity = 20_000;
+    dc.target_update = TargetUpdate::Hard { every: 250 };
+    dc.epsilon = EpsilonSchedule::Constant { eps: 0.0 };
+    dc.seed = seed;
+    let mut dqn = Dqn::new(dc).map_err(|e| e.to_string())?;
+    dqn.import_params(params).map_err(|e| e.to_string())?;
+    Ok((dqn, obs, spec))
+}
+
+fn push_activity(window: &mut LayerActivityWindow, net: &DuelingNet) {
+    let mut refs: [&[f32]; 16] = [&[]; 16];
+    let mut n = 0;
+    for (slot, (_, out)) in refs.iter_mut().zip(net.layer_outputs()) {
+        *slot = out;
+        n += 1;
+    }
+    // Built from the same spec, so the shapes match; a mismatch only skips one sample.
+    let _ = window.push(&refs[..n]);
+}
+
+fn random_valid(rng: &mut ChaCha8Rng, mask: &[bool; Action::COUNT]) -> usize {
+    let valid: Vec<usize> = (0..Action::COUNT).filter(|&k| mask[k]).collect();
+    if valid.is_empty() {
+        return Action::Scan.index();
+    }
+    valid[rng.random_range(0..valid.len())]
+}
+
+/// Makes the local picture agree with the core's state of one cell. `Picture` keeps its
+/// coverage and confirmation counters private, so the first scan and the confirmation go
+/// through [`Picture::apply`] (with no effect on P), then the fields are set.
+fn overwrite(pic: &mut Picture, ch: &CellChange) {
+    if !pic.dims.contains(ch.cell) || !ch.heat.is_finite() {
+        return;
+    }
+    let i = pic.dims.index(ch.cell);
+    if pic.obstacles[i] {
+        return;
+    }
+    if pic.confirmed[i] && !ch.confirmed {
+        // Confirmed here by our own scans the core has not applied yet: keep.
+        return;
+    }
+    if ch.scans > 0 && pic.scans[i] == 0 {
+        pic.apply(ch.cell, false, 0.0, 0.0);
+    }
+    if ch.confirmed && !pic.confirmed[i] {
+        for _ in 0..=pic.scan_requirement {
+            if pic.apply(ch.cell, true, 1.0, 0.0) == ScanEffect::Confirmed {
+                break;
+            }
+        }
+    }
+    pic.scans[i] = ch.scans;
+    pic.positives[i] = ch.positives;
+    pic.heat[i] = if ch.confirmed {
+        0.0
+    } else {
+        ch.heat.clamp(0.0, 1.0)
+    };
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RuntimeError> {
+    let tmp = path.with_extension("tmp");
+    let err = |source| RuntimeError::Io {
+        file: path.display().to_string(),
+        source,
+    };
+    std::fs::write(&tmp, bytes).map_err(err)?;
+    std::fs::rename(&tmp, path).map_err(err)
+}
+
+impl Agent {
+    async fn start(cfg: AgentConfig) -> Result<(Self, u32), RuntimeError> {
+        if !(0.0..=1.0).contains(&cfg.loss) {
+            return Err(RuntimeError::Config(format!(
+                "--loss {} is not a probability in [0, 1]",
+                cfg.loss
+            )));
+        }
+        let scenario = ScenarioFile::load(&cfg.scenario)?.resolve_seeded(cfg.seed);
+        let map = Map::generate(&scenario, cfg.seed)
+            .map_err(|e| RuntimeError::Config(format!("{}: map: {e}", cfg.scenario.display())))?;
+        let kind = cfg.kind.unwrap_or_else(|| {
+            let n = scenario.agents.len().max(1);
+            let k = (cfg.id as usize).saturating_sub(1) % n;
+            scenario
+                .agents
+                .get(k)
+                .copied()
+                .unwrap_or(AgentKind::Responder)
+        });
+        let mut queue = ReportQueue::open(&cfg.data_dir, cfg.queue_capacity)?;
+        let mut body = Body::new(&scenario, kind, map.base);
+        let mut start_tick = 0;
+        if let Some((step, pos, battery)) = queue.counters().resume {
+            start_tick = u32::try_from(step)
+                .unwrap_or(u32::MAX)
+                .min(scenario.mission_ticks());
+            if map.dims.contains(pos) {
+                body.pos = pos;
+            }
+            body.battery = battery.clamp(0.0, 1.0);
+            body.active = body.battery > 0.0;
+            tracing::info!(
+                id = cfg.id,
+                tick = start_tick,
+                pending = queue.len(),
+                "resuming from the report queue"
+            );
+        }
+        let sensor_index = u64::from(cfg.id) | (u64::from(start_tick) << 32);
+        let sensor = SimSensor::new(&scenario, cfg.seed, kind, sensor_index)
+            .map_err(|e| RuntimeError::Config(format!("sensor: {e}")))?;
+        let mut link = Link::new(LinkConfig {
+            core: cfg.core.clone(),
+            token: cfg.token.clone(),
+            loss: cfg.loss,
+            delay: cfg.delay,
+            jitter: cfg.jitter,
+            timeout: cfg.timeout,
+            seed: seed::derive(cfg.seed, 7000 + u64::from(cfg.id)),
+        })?;
+        // The starting model: the file, or the core's global model (waited for).
+        let (params, version) = match &cfg.model {
+            Some(path) => {
+                let bytes = std::fs::read(path).map_err(|source| RuntimeError::Io {
+                    file: path.display().to_string(),
+                    source,
+                })?;
+                decode_model(&bytes, None)
+                    .map_err(|e| RuntimeError::Model(format!("{}: {e}", path.display())))?
+            }
+            None => {
+                let deadline = Instant::now() + cfg.wait;
+                let mut b = Backoff::new(Duration::from_millis(50), Duration::from_secs(2));
+                loop {
+                    match link.fetch_model(1, &mut b).await {
+                        Ok(Some((_, bytes))) => {
+                            break decode_model(&bytes, None)
+                                .map_err(|e| RuntimeError::Model(format!("global model: {e}")))?;
+                        }
+                        Ok(None) => {
+                            return Err(RuntimeError::Model(
+                                "the core has no global model: pass --model FILE (or start the \
+                                 core with --model)"
+                                    .into(),
+                            ));
+                        }
+                        Err(e) if Instant::now() < deadline => {
+                            tracing::debug!(error = %e, "waiting for the core's model");
+                            let d = b.next_delay(link.rng());
+                            tokio::time::sleep(d).await;
+                        }
+                        Err(e) => return Err(e.into()),
+                    }
+                }
+            }
+        };
+        let learner_seed = seed::derive(cfg.seed, 5000 + u64::from(cfg.id));
+        let (dqn, obs_cfg, spec) =
+            learner_for(&params, learner_seed).map_err(RuntimeError::Model)?;
+        let activity = LayerActivityWindow::for_dueling(&spec, 512)
+            .map_err(|e| RuntimeError::Learner(e.to_string()))?;
+        let mut one = scenario.clone();
+        one.agents = vec![kind];
+        let template = World::new(one, cfg.seed)
+            .map_err(|e| RuntimeError::Config(e.to_string()))?
+            .agents()
+            .first()
+            .copied()
+            .ok_or_else(|| RuntimeError::Config("no agent state".into()))?;
+        let team = TeamKnowledge::new(&scenario, &map);
+        let team_size = scenario.agents.len().max(1) as u64;
+        let sync_every = cfg.sync_every.unwrap_or(1000 / team_size).max(1);
+        let now = Instant::now();
+        queue.compact()?;
+        let agent = Self {
+            pd: scenario.detection_prob_of(kind),
+            fa: scenario.false_alarm_prob,
+            encoder: Encoder::new(obs_cfg, scenario.prior()),
+            shared: SharedFeatures::default(),
+            footprint: Footprint::new(scenario.scan_range),
+            owner: vec![-1; map.dims.cells()],
+            have_sector: false,
+            target: None,
+            map_version: 0,
+            core_model: None,
+            base_version: version,
+            arch: params.arch.clone(),
+            dqn,
+            activity,
+            explore: seed::rng(learner_seed, Stream::Policy),
+            weights: RewardWeights::default(),
+            link,
+            queue,
+            joined: false,
+            gate: now,
+            flush_backoff: Backoff::new(Duration::from_millis(10), Duration::from_secs(2)),
+            fetch_gate: now,
+            fetch_backoff: Backoff::new(Duration::from_millis(50), Duration::from_secs(5)),
+            obs_buf: vec![0.0; obs_cfg.input_len()],
+            readings: Vec::new(),
+            prev: None,
+            scan_buf: Vec::new(),
+            sync_every,
+            decisions: 0,
+            since_sync: 0,
+            round_return: 0.0,
+            round_decisions: 0,
+            uploads: 0,
+            uploads_ok: 0,
+            fetches: 0,
+            updates: 0,
+            last_upload_bytes: 0,
+            sensor,
+            body,
+            template,
+            team,
+            kind,
+            map,
+            scenario,
+            cfg,
+        };
+        Ok((agent, start_tick))
+    }
+
+    fn id(&self) -> u32 {
+        self.cfg.id
+    }
+
+    async fn try_join(&mut self) -> Result<bool, RuntimeError> {
+        let req = JoinRequest {
+            kind: self.kind,
+            position: self.body.pos,
+            battery: self.body.battery,
+        };
+        let mut b = Backoff::new(Duration::from_millis(5), Duration::from_millis(50));
+        match self.link.join(self.id(), &req, 2, &mut b).await {
+            Ok(ans) => {
+                // Everything up to last_seq is in the core's state: acknowledged.
+                self.queue.ack(ans.last_seq)?;
+                self.queue.ensure_after(ans.last_seq);
+                self.set_assignment(&ans.assignment);
+                self.note_model(ans.model_version);
+                self.joined = true;
+                self.flush_backoff.reset();
+                tracing::info!(id = self.id(), last_seq = ans.last_seq, "joined the core");
+                Ok(true)
+            }
+            Err(e) => {
+                tracing::debug!(id = self.id(), error = %e, "join failed");
+                self.gate = Instant::now() + self.flush_backoff.next_delay(self.link.rng());
+                Ok(false)
+            }
+        }
+    }
+
+    fn note_model(&mut self, v: Option<u64>) {
+        if let Some(v) = v {
+            self.core_model = Some(self.core_model.map_or(v, |c| c.max(v)));
+        }
+    }
+
+    fn set_assignment(&mut self, a: &xface_protocol::wire::Assignment) {
+        let dims = self.map.dims;
+        let me = i64::from(self.id());
+        self.owner.fill(-1);
+        for &c in &a.sector {
+            if dims.contains(c) {
+                self.owner[dims.index(c)] = me;
+            }
+        }
+        self.have_sector = true;
+        self.target = a.next_target.filter(|&c| dims.contains(c));
+    }
+
+    fn fold(&mut self, ans: &ReportResponse) {
+        if ans.map_version < self.map_version {
+            // The core's map went back (its state was reset): resync from scratch.
+            self.map_version = 0;
+        } else {
+            self.map_version = ans.map_version;
+        }
+        for ch in &ans.changes {
+            overwrite(&mut self.team.picture, ch);
+            if ch.confirmed {
+                self.sensor.mark_confirmed(ch.cell);
+            }
+        }
+        for &c in &ans.confirmed {
+            self.sensor.mark_confirmed(c);
+        }
+        self.set_assignment(&ans.assignment);
+        self.note_model(ans.model_version);
+    }
+
+    /// Sends queued reports, head first, while they are acknowledged.
+    async fn flush(&mut self, force: bool) -> Result<(), RuntimeError> {
+        if !force && Instant::now() < self.gate {
+            return Ok(());
+        }
+        if !self.joined && !self.try_join().await? {
+            return Ok(());
+        }
+        for _ in 0..FLUSH_BUDGET {
+            let Some(head) = self.queue.head() else {
+                break;
+            };
+            let mut req = head.clone();
+            req.known_version = Some(self.map_version);
+            let mut b = Backoff::new(Duration::from_millis(5), Duration::from_millis(50));
+            match self.link.report(self.id(), &req, 2, &mut b).await {
+                Ok(ans) if ans.seq == req.seq => {
+                    self.queue.ack(req.seq)?;
+                    self.fold(&ans);
+                    self.flush_backoff.reset();
+                }
+                Ok(ans) => {
+                    tracing::warn!(sent = req.seq, got = ans.seq, "answer for another seq");
+                    self.gate = Instant::now() + self.flush_backoff.next_delay(self.link.rng());
+                    break;
+                }
+                Err(e) if e.status() == Some(404) => {
+                    // The core does not know us (a fresh core): join again first.
+                    self.joined = false;
+                    break;
+                }
+                Err(e) if matches!(e.status(), Some(400 | 413 | 422)) => {
+                    tracing::error!(seq = req.seq, error = %e, "the core refused a report for good; dropped");
+                    self.queue.discard_head()?;
+                }
+                Err(e) => {
+                    tracing::debug!(seq = req.seq, error = %e, "report not acknowledged");
+                    self.gate = Instant::now() + self.flush_backoff.next_delay(self.link.rng());
+                    break;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    async fn report_now(&mut self, tick: u32) -> Result<(), RuntimeError> {
+        let r = ReportRequest {
+            seq: self.queue.next_seq(),
+            step: u64::from(tick),
+            position: self.body.pos,
+            battery: self.body.battery,
+            scans: std::mem::take(&mut self.scan_buf),
+            known_version: None,
+        };
+        self.queue.push(r)?;
+        self.flush(false).await
+    }
+
+    /// Reads the sensor after a finished scan: local picture, the open decision's outcome,
+    /// and the scans for the next report.
+    fn sense(&mut self) {
+        self.readings.clear();
+        self.sensor.scan(self.body.pos, &mut self.readings);
+        let pic = &mut self.team.picture;
+        for r in &self.readings {
+            let i = pic.dims.index(r.cell);
+            if pic.confirmed[i] {
+                continue; // nothing left to learn there; the core would ignore it
+            }
+            let effect = pic.apply(r.cell, r.detected, self.pd, self.fa);
+            if let Some(p) = self.prev.as_mut() {
+                match effect {
+                    ScanEffect::Pending(_) => p.outcome.detections += 1,
+                    ScanEffect::Confirmed => {
+                        p.outcome.detections += 1;
+                        p.outcome.confirmations += 1;
+                    }
+                    ScanEffect::Negative | ScanEffect::Ignored => {}
+                }
+            }
+            if effect == ScanEffect::Confirmed {
+                self.sensor.mark_confirmed(r.cell);
+            }
+            self.scan_buf.push(ScanReport {
+                cell: r.cell,
+                detected: r.detected,
+            });
+        }
+    }
+
+    /// Encodes the observation, closes the previous decision, picks the next action, learns.
+    fn decide(&mut self, tick: u32) -> Result<Action, RuntimeError> {
+        let mut me = self.template;
+        me.pos = self.body.pos;
+        me.battery = self.body.battery;
+        me.busy = 0;
+        me.active = true;
+        me.steps = self.body.steps;
+        let agents = [me];
+        let obs = Observation {
+            tick,
+            mission_ticks: self.scenario.mission_ticks(),
+            map: &self.map,
+            agents: &agents,
+            team: &self.team,
+        };
+        self.shared
+            .refresh(&self.team.picture, &self.footprint, &[self.body.pos]);
+        let assignment = Assignment {
+            owner: self.have_sector.then_some(&self.owner[..]),
+            me: i64::from(self.cfg.id),
+            target: self.target,
+        };
+        self.encoder
+            .encode(&obs, &self.shared, 0, &assignment, &mut self.obs_buf);
+        let learn = |e: crate::learner::LearnerError| RuntimeError::Learner(e.to_string());
+        if let Some(mut p) = self.prev.take() {
+            p.outcome.ticks = tick.saturating_sub(p.start_tick);
+            p.outcome.battery_used = (p.start_battery - self.body.battery) as f32;
+            let r = self.weights.reward(&p.outcome);
+            self.round_return += f64::from(r);
+            self.round_decisions += 1;
+            self.dqn
+                .push(&p.state, p.action, r, &self.obs_buf, false)
+                .map_err(learn)?;
+        }
+        let mask = Brain::valid_actions(&obs, 0);
+        let q = self.dqn.q_values(&self.obs_buf).map_err(learn)?;
+        let greedy = masked_argmax(q, &mask);
+        push_activity(&mut self.activity, self.dqn.online());
+        let action = if self.explore.random::<f32>() < self.cfg.epsilon {
+            random_valid(&mut self.explore, &mask)
+        } else {
+            greedy
+        };
+        let act = Action::from_index(action).unwrap_or(Action::Scan);
+        let mut outcome = Outcome::default();
+        if act == Action::Scan {
+            let pic = &self.team.picture;
+            let dims = pic.dims;
+            let here = dims.index(self.body.pos);
+            outcome.expected_detections =
+                self.shared.scan_value.get(here).copied().unwrap_or(0.0) * self.pd as f32;
+            let (mut cells, mut worn) = (0u32, 0u32);
+            for c in self.footprint.cells(dims, self.body.pos) {
+                let k = dims.index(c);
+                if !pic.obstacles[k] {
+                    cells += 1;
+                    worn += u32::from(pic.scans[k] >= 3);
+                }
+            }
+            outcome.revisited_share = if cells == 0 {
+                0.0
+            } else {
+                worn as f32 / cells as f32
+            };
+        }
+        self.prev = Some(Pending {
+            state: self.obs_buf.clone(),
+            action,
+            outcome,
+            start_tick: tick,
+            start_battery: self.body.battery,
+        });
+        self.decisions += 1;
+        self.since_sync += 1;
+        if self.decisions % self.cfg.train_every.max(1) == 0 && self.dqn.update().is_some() {
+            self.updates += 1;
+        }
+        Ok(act)
+    }
+
+    /// Uploads the AASQ-quantized online parameters; the answer, when the core took it.
+    async fn upload(&mut self, attempts: u32) -> Option<xface_protocol::wire::UploadResponse> {
+        let params = self.dqn.export_params();
+        let sigmas = self
+            .activity
+            .sigmas()
+            .unwrap_or_else(|| aasq::sigmas_from_weights(&params));
+        let meta = ModelMeta {
+            model_version: self.base_version,
+            created_by: format!("xface-agent {}", self.id()),
+            ..ModelMeta::default()
+        };
+        let bytes = match aasq::quantize(&params, &sigmas, &AasqConfig::default(), meta)
+            .map_err(|e| e.to_string())
+            .and_then(|m| m.to_bytes().map_err(|e| e.to_string()))
+        {
+            Ok(b) => b,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot quantize the model; upload skipped");
+                return None;
+            }
+        };
+        let round = self
+            .core_model
+            .unwrap_or(self.base_version)
+            .max(self.base_version);
+        let mean_return = if self.round_decisions == 0 {
+            0.0
+        } else {
+            self.round_return / self.round_decisions as f64
+        };
+        let env = UploadEnvelope {
+            agent_id: self.id(),
+            round,
+            base_model_version: self.base_version,
+            steps_since_sync: self.since_sync,
+            reliability: ReliabilityInputs {
+                comm_success_rate: self.link.stats.success_rate() as f32,
+                battery: self.body.battery as f32,
+                recent_return: mean_return as f32,
+            },
+            idempotency_key: idempotency_key(self.id(), round, self.base_version),
+            model: bytes,
+        };
+        let Ok(env_bytes) = env.to_bytes() else {
+            return None;
+        };
+        self.last_upload_bytes = env_bytes.len();
+        self.uploads += 1;
+        self.since_sync = 0;
+        self.round_return = 0.0;
+        self.round_decisions = 0;
+        let mut b = Backoff::new(Duration::from_millis(20), Duration::from_millis(500));
+        match self.link.upload(&env_bytes, attempts, &mut b).await {
+            Ok(ans) => {
+                self.uploads_ok += 1;
+                self.note_model(ans.model_version);
+                if let Some(p) = self.prev.as_mut() {
+                    p.outcome.syncs_ok += 1;
+                }
+                tracing::info!(
+                    id = self.id(),
+                    round = ans.round,
+                    bytes = env_bytes.len(),
+                    closed = ans.round_closed,
+                    "uploaded parameters"
+                );
+                Some(ans)
+            }
+            Err(e) => {
+                tracing::warn!(id = self.id(), error = %e, "upload failed");
+                if e.status() == Some(409) {
+                    // Stale or ahead: take the newest global model.
+                    self.fetch_gate = Instant::now();
+                    self.core_model = Some(self.core_model.unwrap_or(0).max(self.base_version + 1));
+                }
+                None
+            }
+        }
+    }
+
+    /// Fetches the global model when the core has a newer one than ours.
+    async fn maybe_fetch(&mut self, force: bool) -> Result<(), RuntimeError> {
+        let newer = self.core_model.is_some_and(|v| v > self.base_version);
+        if !newer || (!force && Instant::now() < self.fetch_gate) {
+            return Ok(());
+        }
+        let mut b = Backoff::new(Duration::from_millis(20), Duration::from_millis(500));
+        match self.link.fetch_model(3, &mut b).await {
+            Ok(Some((v, bytes))) if v > self.base_version => {
+                match decode_model(&bytes, Some(&self.arch)) {
+                    Ok((params, _)) => {
+                        self.dqn
+                            .import_params(&params)
+                            .map_err(|e| RuntimeError::Learner(e.to_string()))?;
+                        self.base_version = v;
+                        self.fetches += 1;
+                        self.fetch_backoff.reset();
+                        tracing::info!(id = self.id(), version = v, "took the global model");
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "global model refused");
+                        self.fetch_gate =
+                            Instant::now() + self.fetch_backoff.next_delay(self.link.rng());
+                    }
+                }
+            }
+            Ok(Some((v, _))) => {
+                self.core_model = Some(v.max(self.base_version));
+            }
+            Ok(None) => {
+                self.core_model = None;
+            }
+            Err(e) => {
+                tracing::debug!(error = %e, "model fetch failed");
+                self.fetch_gate = Instant::now() + self.fetch_backoff.next_delay(self.link.rng());
+            }
+        }
+        Ok(())
+    }
+
+    /// The end of the mission: last report, drain the queue, last upload, wait for its round
+    /// to close, take the newest global model.
+    async fn finish(&mut self, tick: u32) -> Result<(), RuntimeError> {
+        let deadline = Instant::now() + self.cfg.wait;
+        let r = ReportRequest {
+            seq: self.queue.next_seq(),
+            step: u64::from(tick),
+            position: self.body.pos,
+            battery: self.body.battery,
+            scans: std::mem::take(&mut self.scan_buf),
+            known_version: None,
+        };
+        self.queue.push(r)?;
+        while !self.queue.is_empty() && Instant::now() < deadline {
+            self.flush(true).await?;
+            if !self.queue.is_empty() {
+                let d = self.flush_backoff.next_delay(self.link.rng());
+                tokio::time::sleep(d.min(Duration::from_millis(500))).await;
+            }
+        }
+        if !self.queue.is_empty() {
+            tracing::warn!(
+                id = self.id(),
+                pending = self.queue.len(),
+                "core unreachable at the end: reports stay queued on disk"
+            );
+            return Ok(());
+        }
+        self.upload(8).await;
+        // Wait until every agent of the team is done and the global version has stayed put
+        // for `settle` (longer than the core's round deadline): then no round is left open
+        // and the newest global model is the last one.
+        let mut b = Backoff::new(Duration::from_millis(50), Duration::from_millis(200));
+        let mut seen: Option<Option<u64>> = None;
+        let mut stable_since = Instant::now();
+        let mission_ticks = u64::from(self.scenario.mission_ticks());
+        while Instant::now() < deadline {
+            if let Ok(s) = self.link.status(2, &mut b).await {
+                self.note_model(s.model_version);
+                if seen != Some(s.model_version) {
+                    seen = Some(s.model_version);
+                    stable_since = Instant::now();
+                }
+                let all_done = s
+                    .agents
+                    .iter()
+                    .all(|a| !a.active || a.step >= mission_ticks);
+                if all_done && stable_since.elapsed() >= self.cfg.settle {
+                    break;
+                }
+            }
+            self.maybe_fetch(false).await?;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        while self.core_model.is_some_and(|v| v > self.base_version) && Instant::now() < deadline {
+            self.maybe_fetch(true).await?;
+            if self.core_model.is_some_and(|v| v > self.base_version) {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+        Ok(())
+    }
+
+    fn summary(&self, start_tick: u32, end_tick: u32, wall_s: f64) -> Summary {
+        let c = self.queue.counters();
+        let hours =
+            f64::from(end_tick.saturating_sub(start_tick)) * self.scenario.tick_s() / 3600.0;
+        let bytes = (self.link.stats.bytes_sent + self.link.stats.bytes_received) as f64;
+        Summary {
+            id: self.id(),
+            kind: self.kind,
+            ticks: end_tick.saturating_sub(start_tick),
+            start_tick,
+            decisions: self.decisions,
+            acked_seq: c.acked_seq,
+            acked_reports: c.acked_reports,
+            acked_scans: c.acked_scans,
+            pending_reports: self.queue.len(),
+            model_version: Some(self.base_version),
+            uploads: self.uploads,
+            uploads_ok: self.uploads_ok,
+            fetches: self.fetches,
+            learner_updates: self.updates,
+            last_upload_bytes: self.last_upload_bytes,
+            coverage_local: self.team.picture.coverage(),
+            link: self.link.stats,
+            wall_s,
+            bytes_per_mission_hour: if hours > 0.0 { bytes / hours } else { 0.0 },
+        }
+    }
+}
+
+/// Runs one agent's mission to its end; the summary is also written to
+/// `DATA_DIR/summary.json`.
+pub async fn run(cfg: AgentConfig) -> Result<Summary, RuntimeError> {
+    let started = Instant::now();
+    let (mut agent, start_tick) = Agent::start(cfg).await?;
+    agent.flush(true).await?;
+    let mission_ticks = agent.scenario.mission_ticks();
+    let tick = agent
+        .cfg
+        .tick
+        .unwrap_or_else(|| Duration::from_secs_f64(agent.scenario.tick_s()));
+    let t0 = tokio::time::Instant::now();
+    for t in start_tick..mission_ticks {
+        let mut action = Action::Scan;
+        if agent.body.needs_action() {
+            agent.report_now(t).await?;
+            action = agent.decide(t)?;
+            if agent.since_sync >= agent.sync_every {
+                agent.upload(4).await;
+            }
+        } else if !agent.body.active && t % HEARTBEAT_TICKS == 0 {
+            agent.report_now(t).await?;
+        } else if !agent.queue.is_empty() {
+            agent.flush(false).await?;
+        }
+        let out = {
+            let sensor = &agent.sensor;
+            agent.body.tick(action, |c| sensor.passable(c))
+        };
+        if out.bumped
+            && let Some(p) = agent.prev.as_mut()
+        {
+            p.outcome.bumped = true;
+        }
+        if out.scan_finished {
+            agent.sense();
+        }
+        agent.maybe_fetch(false).await?;
+        if t % 100 == 0 {
+            tracing::info!(
+                id = agent.id(),
+                tick = t,
+                pos = %agent.body.pos,
+                battery = agent.body.battery,
+                queued = agent.queue.len(),
+                coverage = agent.team.picture.coverage(),
+                model = agent.base_version,
+                "progress"
+            );
+        }
+        let due = t0 + tick * (t - start_tick + 1);
+        tokio::time::sleep_until(due).await;
+    }
+    agent.finish(mission_ticks).await?;
+    let summary = agent.summary(start_tick, mission_ticks, started.elapsed().as_secs_f64());
+    let json = serde_json::to_vec_pretty(&summary)
+        .map_err(|e| RuntimeError::Config(format!("summary: {e}")))?;
+    write_atomic(&agent.cfg.data_dir.join("summary.json"), &json)?;
+    Ok(summary)
+}

@@ -1,0 +1,417 @@
+//! The agent's HTTP link to the core: typed calls over reqwest, an injector that makes the
+//! link lossy on purpose (tests, demos, measurements), retries with exponential backoff and
+//! jitter, and byte counters for the bandwidth figures.
+//!
+//! Loss model (`--loss P`): each exchange is lost with probability `P`, half the time before
+//! the request leaves (the core never sees it), half the time after the core processed it (the
+//! answer is dropped). The second kind is what makes idempotency necessary: a retried report
+//! carries its `seq`, a retried upload its idempotency key, so the core applies each once. A
+//! lost exchange fails immediately (no timeout is waited out) after the injected delay.
+
+use std::time::Duration;
+
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use reqwest::header::HeaderMap;
+use thiserror::Error;
+use xface_protocol::seed::{self, Stream};
+use xface_protocol::wire::{
+    JoinRequest, JoinResponse, MODEL_VERSION_HEADER, ReportRequest, ReportResponse, StatusResponse,
+    UploadResponse,
+};
+
+/// Why one exchange failed.
+#[derive(Debug, Error)]
+pub enum LinkError {
+    #[error("request dropped by the injected link loss")]
+    DroppedRequest,
+    #[error("answer dropped by the injected link loss")]
+    DroppedAnswer,
+    #[error("transport: {0}")]
+    Transport(String),
+    #[error("core answered {status}: {body}")]
+    Status { status: u16, body: String },
+    #[error("unreadable answer: {0}")]
+    Decode(String),
+}
+
+impl LinkError {
+    /// Worth trying again: losses, transport failures, timeouts, overload and server errors.
+    /// A 4xx other than 408/429 is the caller's fault and will not heal by retrying.
+    pub fn retryable(&self) -> bool {
+        match self {
+            Self::Status { status, .. } => matches!(*status, 408 | 429) || *status >= 500,
+            _ => true,
+        }
+    }
+
+    /// The HTTP status of a refused call.
+    pub fn status(&self) -> Option<u16> {
+        match self {
+            Self::Status { status, .. } => Some(*status),
+            _ => None,
+        }
+    }
+}
+
+/// Link settings.
+#[derive(Clone, Debug)]
+pub struct LinkConfig {
+    /// Base URL of the core, e.g. `http://127.0.0.1:8080`.
+    pub core: String,
+    pub token: Option<String>,
+    /// Probability that an exchange is lost, in `[0, 1]`.
+    pub loss: f64,
+    /// Added one-way delay per exchange.
+    pub delay: Duration,
+    /// Uniform extra delay in `[0, jitter]`.
+    pub jitter: Duration,
+    /// Per-request timeout.
+    pub timeout: Duration,
+    /// Seeds the injector (the `Link` stream of it).
+    pub seed: u64,
+}
+
+/// Exponential backoff with jitter: attempt `k` waits a uniform time in `[d/2, d]` with
+/// `d = min(cap, base * 2^k)`.
+#[derive(Clone, Debug)]
+pub struct Backoff {
+    pub base: Duration,
+    pub cap: Duration,
+    attempt: u32,
+}
+
+impl Backoff {
+    pub fn new(base: Duration, cap: Duration) -> Self {
+        Self {
+            base,
+            cap,
+            attempt: 0,
+        }
+    }
+
+    /// The next wait; grows the exponent.
+    pub fn next_delay(&mut self, rng: &mut ChaCha8Rng) -> Duration {
+        let d = self
+            .base
+            .saturating_mul(1u32 << self.attempt.min(20))
+            .min(self.cap);
+        self.attempt = self.attempt.saturating_add(1);
+        let half = d / 2;
+        half + d.saturating_sub(half).mul_f64(rng.random::<f64>())
+    }
+
+    pub fn reset(&mut self) {
+        self.attempt = 0;
+    }
+
+    pub fn attempts(&self) -> u32 {
+        self.attempt
+    }
+}
+
+/// Counters of the link's traffic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LinkStats {
+    /// Exchanges attempted (each retry counts).
+    pub requests: u64,
+    pub ok: u64,
+    pub failed: u64,
+    /// Exchanges lost by the injector.
+    pub injected_losses: u64,
+    /// Bytes put on the wire (request line, headers, body; dropped-before-send requests count
+    /// nothing).
+    pub bytes_sent: u64,
+    /// Bytes received (status line, headers, body).
+    pub bytes_received: u64,
+}
+
+impl LinkStats {
+    /// Successful exchanges over attempted ones (1 before any).
+    pub fn success_rate(&self) -> f64 {
+        if self.requests == 0 {
+            1.0
+        } else {
+            self.ok as f64 / self.requests as f64
+        }
+    }
+}
+
+/// A raw answer.
+struct Answer {
+    headers: HeaderMap,
+    body: Vec<u8>,
+}
+
+/// The agent's lossy HTTP link.
+pub struct Link {
+    cfg: LinkConfig,
+    http: reqwest::Client,
+    rng: ChaCha8Rng,
+    pub stats: LinkStats,
+}
+
+impl Link {
+    pub fn new(cfg: LinkConfig) -> Result<Self, LinkError> {
+        let http = reqwest::Client::builder()
+            .timeout(cfg.timeout)
+            .connect_timeout(cfg.timeout)
+            .build()
+            .map_err(|e| LinkError::Transport(e.to_string()))?;
+        Ok(Self {
+            rng: seed::rng(cfg.seed, Stream::Link),
+            cfg: LinkConfig {
+                core: cfg.core.trim_end_matches('/').to_string(),
+                ..cfg
+            },
+            http,
+            stats: LinkStats::default(),
+        })
+    }
+
+    /// The injector's and the backoff's random stream.
+    pub fn rng(&mut self) -> &mut ChaCha8Rng {
+        &mut self.rng
+    }
+
+    async fn injected_delay(&mut self) {
+        let jitter = self.cfg.jitter.mul_f64(self.rng.random::<f64>());
+        let d = self.cfg.delay + jitter;
+        if !d.is_zero() {
+            tokio::time::sleep(d).await;
+        }
+    }
+
+    /// One exchange through the injector.
+    async fn exchange(
+        &mut self,
+        post: Option<(&[u8], &'static str)>,
+        path: &str,
+    ) -> Result<Answer, LinkError> {
+        self.stats.requests += 1;
+        let roll: f64 = self.rng.random();
+        let loss = self.cfg.loss.clamp(0.0, 1.0);
+        self.injected_delay().await;
+        if roll < loss / 2.0 {
+            self.stats.injected_losses += 1;
+            self.stats.failed += 1;
+            return Err(LinkError::DroppedRequest);
+        }
+        let drop_answer = roll < loss;
+        let url = format!("{}{path}", self.cfg.core);
+        let mut req = match post {
+            Some((body, ctype)) => self
+                .http
+                .post(&url)
+                .header(reqwest::header::CONTENT_TYPE, ctype)
+                .body(body.to_vec()),
+            None => self.http.get(&url),
+        };
+        if let Some(t) = &self.cfg.token {
+            req = req.bearer_auth(t);
+        }
+        // Request line + Host + the headers set here + body: HTTP/1.1 framing as sent.
+        let body_len = post.map_or(0, |(b, _)| b.len());
+        let auth = self.cfg.token.as_ref().map_or(0, |t| t.len() + 24);
+        let header_len = path.len() + 16 + self.cfg.core.len() + 10 + auth + 13;
+        let framing = if post.is_some() { 50 } else { 0 };
+        self.stats.bytes_sent += (header_len + framing + body_len) as u64;
+        let result = async {
+            let resp = req
+                .send()
+                .await
+                .map_err(|e| LinkError::Transport(e.to_string()))?;
+            let status = resp.status();
+            let headers = resp.headers().clone();
+            let body = resp
+                .bytes()
+                .await
+                .map_err(|e| LinkError::Transport(e.to_string()))?
+                .to_vec();
+            Ok::<_, LinkError>((status, headers, body))
+        }
+        .await;
+        let (status, headers, body) = match result {
+            Ok(r) => r,
+            Err(e) => {
+                self.stats.failed += 1;
+                return Err(e);
+            }
+        };
+        let head: usize = headers
+            .iter()
+            .map(|(k, v)| k.as_str().len() + v.len() + 4)
+            .sum();
+        self.stats.bytes_received += (17 + head + body.len()) as u64;
+        if drop_answer {
+            self.stats.injected_losses += 1;
+            self.stats.failed += 1;
+            return Err(LinkError::DroppedAnswer);
+        }
+        if !status.is_success() {
+            self.stats.failed += 1;
+            return Err(LinkError::Status {
+                status: status.as_u16(),
+                body: String::from_utf8_lossy(&body).chars().take(300).collect(),
+            });
+        }
+        self.stats.ok += 1;
+        Ok(Answer { headers, body })
+    }
+
+    /// An exchange retried up to `attempts` times with backoff while the error is retryable.
+    async fn exchange_retrying(
+        &mut self,
+        post: Option<(&[u8], &'static str)>,
+        path: &str,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<Answer, LinkError> {
+        let mut tries = 0;
+        loop {
+            tries += 1;
+            match self.exchange(post, path).await {
+                Ok(a) => return Ok(a),
+                Err(e) if e.retryable() && tries < attempts.max(1) => {
+                    let d = backoff.next_delay(&mut self.rng);
+                    tokio::time::sleep(d).await;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    fn json<T: serde::de::DeserializeOwned>(a: &Answer) -> Result<T, LinkError> {
+        serde_json::from_slice(&a.body).map_err(|e| LinkError::Decode(e.to_string()))
+    }
+
+    fn body<T: serde::Serialize>(v: &T) -> Result<Vec<u8>, LinkError> {
+        serde_json::to_vec(v).map_err(|e| LinkError::Decode(e.to_string()))
+    }
+
+    /// `POST /v1/agents/{id}/join`.
+    pub async fn join(
+        &mut self,
+        id: u32,
+        req: &JoinRequest,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<JoinResponse, LinkError> {
+        let body = Self::body(req)?;
+        let path = format!("/v1/agents/{id}/join");
+        let a = self
+            .exchange_retrying(Some((&body, "application/json")), &path, attempts, backoff)
+            .await?;
+        Self::json(&a)
+    }
+
+    /// `POST /v1/agents/{id}/report`.
+    pub async fn report(
+        &mut self,
+        id: u32,
+        req: &ReportRequest,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<ReportResponse, LinkError> {
+        let body = Self::body(req)?;
+        let path = format!("/v1/agents/{id}/report");
+        let a = self
+            .exchange_retrying(Some((&body, "application/json")), &path, attempts, backoff)
+            .await?;
+        Self::json(&a)
+    }
+
+    /// `POST /v1/model` with an upload envelope.
+    pub async fn upload(
+        &mut self,
+        envelope: &[u8],
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<UploadResponse, LinkError> {
+        let a = self
+            .exchange_retrying(
+                Some((envelope, "application/octet-stream")),
+                "/v1/model",
+                attempts,
+                backoff,
+            )
+            .await?;
+        Self::json(&a)
+    }
+
+    /// `GET /v1/model`: the global model's version and `.xfm` bytes; `None` when the core has
+    /// no model yet.
+    pub async fn fetch_model(
+        &mut self,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<Option<(u64, Vec<u8>)>, LinkError> {
+        match self
+            .exchange_retrying(None, "/v1/model", attempts, backoff)
+            .await
+        {
+            Ok(a) => {
+                let version = a
+                    .headers
+                    .get(MODEL_VERSION_HEADER)
+                    .and_then(|v| v.to_str().ok())
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .ok_or_else(|| {
+                        LinkError::Decode(format!("missing or bad {MODEL_VERSION_HEADER} header"))
+                    })?;
+                Ok(Some((version, a.body)))
+            }
+            Err(e) if e.status() == Some(404) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// `GET /status`.
+    pub async fn status(
+        &mut self,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<StatusResponse, LinkError> {
+        let a = self
+            .exchange_retrying(None, "/status", attempts, backoff)
+            .await?;
+        Self::json(&a)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn backoff_grows_to_its_cap_with_jitter() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut b = Backoff::new(Duration::from_millis(10), Duration::from_millis(100));
+        let waits: Vec<Duration> = (0..8).map(|_| b.next_delay(&mut rng)).collect();
+        assert!(waits[0] >= Duration::from_millis(5) && waits[0] <= Duration::from_millis(10));
+        assert!(waits[3] >= Duration::from_millis(40) && waits[3] <= Duration::from_millis(80));
+        assert!(waits.iter().all(|w| *w <= Duration::from_millis(100)));
+        b.reset();
+        assert_eq!(b.attempts(), 0);
+    }
+
+    #[test]
+    fn only_transient_errors_are_retried() {
+        assert!(LinkError::DroppedAnswer.retryable());
+        assert!(
+            LinkError::Status {
+                status: 503,
+                body: String::new()
+            }
+            .retryable()
+        );
+        assert!(
+            !LinkError::Status {
+                status: 422,
+                body: String::new()
+            }
+            .retryable()
+        );
+    }
+}

@@ -1,0 +1,24 @@
+//! The live agent (`xface-agent`): one responder, drone or robot searching with the core.
+//!
+//! Per tick the agent advances its own [`body::Body`] by the world's rules; at each decision
+//! it queues a report (position, battery, the scans since the last one) on disk, sends the
+//! queue head-first through the lossy [`link::Link`], folds the core's answer (assignment and
+//! map changes) into its local picture, encodes the observation with the core's assignment,
+//! chooses an action with its DDQN (small masked epsilon), stores the transition and learns
+//! online, and every `sync_every` decisions uploads its AASQ-quantized parameters and fetches
+//! the global model when a newer version exists. When the core cannot be reached it keeps
+//! searching on its local picture (the last map plus its own scans) and catches up later.
+//!
+//! # Layout
+//!
+//! - [`body`]: position, scan dwell and battery (pure; the world's rules).
+//! - [`link`]: HTTP calls, the loss injector, backoff, byte counters.
+//! - [`queue`]: the on-disk store-and-forward queue of unacknowledged reports.
+//! - [`agent`]: the loop tying them to the sensor and the learner.
+
+pub mod agent;
+pub mod body;
+pub mod link;
+pub mod queue;
+
+pub use agent::{AgentConfig, RuntimeError, Summary, run};

@@ -1,0 +1,168 @@
+//! Whole missions from outside: a real `xface-core` and real `xface-agent` processes on
+//! loopback sockets with injected link loss.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use xface_agent::learner::{Dqn, DqnConfig};
+use xface_agent::search::observation::ObsConfig;
+use xface_protocol::model::{ModelMeta, QuantModel};
+use xface_protocol::params::DuelingSpec;
+use xface_tests::{Core, free_port, start_agent, summary, trained_model, workspace_root};
+
+fn scenario_a() -> PathBuf {
+    workspace_root().join("scenarios/eval/A.toml")
+}
+
+/// An untrained model of the live agent's shape (for tests that check plumbing, not skill).
+fn random_model(dir: &Path) -> PathBuf {
+    let spec = DuelingSpec {
+        input: ObsConfig::default().input_len() as u32,
+        trunk: vec![32],
+        value_hidden: vec![],
+        advantage_hidden: vec![],
+        actions: 5,
+    };
+    let dqn = Dqn::new(DqnConfig::new(spec)).expect("learner");
+    let model = QuantModel::f32(&dqn.export_params(), ModelMeta::default()).expect("model");
+    let path = dir.join("random.xfm");
+    std::fs::write(&path, model.to_bytes().expect("bytes")).expect("write model");
+    path
+}
+
+fn wait_all(children: &mut [std::process::Child], limit: Duration) -> Vec<i32> {
+    let deadline = Instant::now() + limit;
+    let mut codes = vec![None; children.len()];
+    while codes.iter().any(Option::is_none) {
+        for (c, code) in children.iter_mut().zip(codes.iter_mut()) {
+            if code.is_none()
+                && let Ok(Some(s)) = c.try_wait()
+            {
+                *code = Some(s.code().unwrap_or(-1));
+            }
+        }
+        if Instant::now() > deadline {
+            for c in children.iter_mut() {
+                let _ = c.kill();
+            }
+            panic!("agents did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    codes.into_iter().map(|c| c.unwrap_or(-1)).collect()
+}
+
+fn agent_row(status: &Value, id: u32) -> Value {
+    status["agents"]
+        .as_array()
+        .and_then(|a| a.iter().find(|r| r["id"] == id).cloned())
+        .unwrap_or_else(|| panic!("the core does not know agent {id}"))
+}
+
+/// Every report an agent holds as acknowledged is in the core's state, exactly.
+fn assert_acknowledged_match(status: &Value, dirs: &[(u32, PathBuf)]) {
+    let mut total = 0;
+    for (id, dir) in dirs {
+        let s = summary(dir);
+        let row = agent_row(status, *id);
+        assert_eq!(s["pending_reports"], 0, "agent {id} left reports queued");
+        assert_eq!(s["acked_seq"], row["last_seq"], "agent {id}: last seq");
+        assert_eq!(
+            s["acked_reports"], row["reports"],
+            "agent {id}: report count"
+        );
+        total += s["acked_reports"].as_u64().unwrap_or(0);
+    }
+    assert_eq!(Some(total), status["reports"].as_u64(), "core report total");
+}
+
+#[test]
+fn four_agents_with_20pc_loss_complete_scenario_a() {
+    let Some(model) = trained_model() else {
+        panic!(
+            "no trained model: agent-client/models/default.xfm is missing (or set XFACE_TEST_MODEL)"
+        );
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let core = Core::start(
+        free_port(),
+        &dir.path().join("core"),
+        &scenario_a(),
+        7,
+        &model,
+    );
+    let dirs: Vec<(u32, PathBuf)> = (1..=4)
+        .map(|id| (id, dir.path().join(format!("agent-{id}"))))
+        .collect();
+    let mut agents: Vec<_> = dirs
+        .iter()
+        .map(|(id, d)| {
+            start_agent(
+                &core.url(),
+                *id,
+                &scenario_a(),
+                7,
+                d,
+                &["--loss", "0.2", "--tick-ms", "5"],
+            )
+        })
+        .collect();
+    let codes = wait_all(&mut agents, Duration::from_secs(100));
+    assert_eq!(codes, vec![0, 0, 0, 0]);
+    let status = core.get("/status").expect("status");
+    assert_eq!(status["agents"].as_array().map(Vec::len), Some(4));
+    assert!(
+        status["rounds"].as_u64() >= Some(1),
+        "no round closed: {status}"
+    );
+    assert!(status["coverage_ratio"].as_f64() >= Some(0.9), "{status}");
+    assert!(
+        status["confirmed_survivors"].as_u64() >= Some(12),
+        "{status}"
+    );
+    assert_acknowledged_match(&status, &dirs);
+    for (id, d) in &dirs {
+        assert_eq!(
+            summary(d)["model_version"],
+            status["model_version"],
+            "agent {id} did not end on the newest global model"
+        );
+    }
+}
+
+#[test]
+fn core_and_agent_restarts_lose_nothing_acknowledged() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let model = random_model(dir.path());
+    let port = free_port();
+    let core_dir = dir.path().join("core");
+    let mut core = Core::start(port, &core_dir, &scenario_a(), 3, &model);
+    let dirs: Vec<(u32, PathBuf)> = (1..=2)
+        .map(|id| (id, dir.path().join(format!("agent-{id}"))))
+        .collect();
+    let args = ["--loss", "0.1", "--tick-ms", "8", "--sync-every", "100"];
+    let mut agents: Vec<_> = dirs
+        .iter()
+        .map(|(id, d)| start_agent(&core.url(), *id, &scenario_a(), 3, d, &args))
+        .collect();
+    std::thread::sleep(Duration::from_millis(2500));
+    // The core dies mid-mission; the agents keep searching and queue their reports.
+    core.kill();
+    std::thread::sleep(Duration::from_millis(1000));
+    // Agent 2 dies too and is restarted on its queue.
+    let _ = agents[1].kill();
+    let _ = agents[1].wait();
+    core = Core::start(port, &core_dir, &scenario_a(), 3, &model);
+    agents[1] = start_agent(&core.url(), 2, &scenario_a(), 3, &dirs[1].1, &args);
+    let codes = wait_all(&mut agents, Duration::from_secs(100));
+    assert_eq!(codes, vec![0, 0]);
+    let status = core.get("/status").expect("status");
+    assert_acknowledged_match(&status, &dirs);
+    let resumed = summary(&dirs[1].1);
+    assert!(
+        resumed["start_tick"].as_u64() > Some(0),
+        "agent 2 did not resume: {resumed}"
+    );
+    assert!(status["sim_time_s"].as_f64() >= Some(21_000.0), "{status}");
+}
