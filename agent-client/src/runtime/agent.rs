@@ -27,8 +27,8 @@ use xface_scenarios::world::AgentState;
 use super::body::Body;
 use super::link::{Backoff, Link, LinkConfig, LinkError, LinkStats};
 use super::queue::{QueueError, ReportQueue};
-use crate::learner::{Dqn, DqnConfig, DuelingNet, EpsilonSchedule, TargetUpdate};
-use crate::search::brain::{Brain, masked_argmax};
+use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
+use crate::search::brain::{Brain, masked_argmax, push_activity, random_valid};
 use crate::search::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
 use crate::search::policy::net_from_params;
 use crate::search::reward::{Outcome, RewardWeights};
@@ -231,25 +231,6 @@ fn learner_for(params: &ParamSet, seed: u64) -> Result<(Dqn, ObsConfig, DuelingS
     let mut dqn = Dqn::new(dc).map_err(|e| e.to_string())?;
     dqn.import_params(params).map_err(|e| e.to_string())?;
     Ok((dqn, obs, spec))
-}
-
-fn push_activity(window: &mut LayerActivityWindow, net: &DuelingNet) {
-    let mut refs: [&[f32]; 16] = [&[]; 16];
-    let mut n = 0;
-    for (slot, (_, out)) in refs.iter_mut().zip(net.layer_outputs()) {
-        *slot = out;
-        n += 1;
-    }
-    // Built from the same spec, so the shapes match; a mismatch only skips one sample.
-    let _ = window.push(&refs[..n]);
-}
-
-fn random_valid(rng: &mut ChaCha8Rng, mask: &[bool; Action::COUNT]) -> usize {
-    let valid: Vec<usize> = (0..Action::COUNT).filter(|&k| mask[k]).collect();
-    if valid.is_empty() {
-        return Action::Scan.index();
-    }
-    valid[rng.random_range(0..valid.len())]
 }
 
 /// Makes the local picture agree with the core's state of one cell. `Picture` keeps its

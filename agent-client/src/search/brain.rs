@@ -198,3 +198,36 @@ pub fn masked_argmax(q: &[f32], mask: &[bool; Action::COUNT]) -> usize {
     }
     best.1
 }
+
+/// A uniformly drawn valid action (Scan when nothing else is valid; it always is).
+pub fn random_valid(rng: &mut impl rand::Rng, mask: &[bool; Action::COUNT]) -> usize {
+    use rand::RngExt;
+    let valid = mask.iter().filter(|&&m| m).count();
+    let mut k = rng.random_range(0..valid.max(1));
+    for (i, &m) in mask.iter().enumerate() {
+        if m {
+            if k == 0 {
+                return i;
+            }
+            k -= 1;
+        }
+    }
+    Action::Scan.index()
+}
+
+/// Feeds the layer outputs of `net`'s last single-state forward into an AASQ activity
+/// window, without allocating.
+pub fn push_activity(
+    window: &mut xface_protocol::aasq::LayerActivityWindow,
+    net: &crate::learner::DuelingNet,
+) {
+    let mut refs: [&[f32]; 16] = [&[]; 16];
+    let mut n = 0;
+    for (slot, (_, out)) in refs.iter_mut().zip(net.layer_outputs()) {
+        *slot = out;
+        n += 1;
+    }
+    // The window is built from the same spec, so a mismatch cannot happen; if it did, one
+    // sample would be skipped.
+    let _ = window.push(&refs[..n]);
+}

@@ -31,7 +31,7 @@ use xface_scenarios::world::{Event, World};
 use super::config::{Aggregation, Mode, Scheme, TrainConfig, linear};
 use crate::learner::dqn::Imitation;
 use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
-use crate::search::brain::{Brain, masked_argmax};
+use crate::search::brain::{Brain, masked_argmax, push_activity, random_valid};
 use crate::search::observation::ObsConfig;
 use crate::search::reward::Outcome;
 
@@ -418,31 +418,6 @@ fn quantize(
         Scheme::F32 => QuantModel::f32(params, meta),
     };
     r.map_err(|e| TrainError::Quant(e.to_string()))
-}
-
-fn push_activity(window: &mut LayerActivityWindow, net: &crate::learner::DuelingNet) {
-    let mut refs: [&[f32]; 16] = [&[]; 16];
-    let mut n = 0;
-    for (slot, (_, out)) in refs.iter_mut().zip(net.layer_outputs()) {
-        *slot = out;
-        n += 1;
-    }
-    // A shape mismatch cannot happen (the window was built from the same spec); ignore.
-    let _ = window.push(&refs[..n]);
-}
-
-fn random_valid(rng: &mut ChaCha8Rng, mask: &[bool; Action::COUNT]) -> usize {
-    let valid: usize = mask.iter().filter(|&&m| m).count();
-    let mut k = rng.random_range(0..valid.max(1));
-    for (i, &m) in mask.iter().enumerate() {
-        if m {
-            if k == 0 {
-                return i;
-            }
-            k -= 1;
-        }
-    }
-    Action::Scan.index()
 }
 
 /// Credits a tick's events to the agents' open decisions.
