@@ -16,6 +16,7 @@ pub fn workspace_root() -> PathBuf {
 /// `cargo test` has not (binaries of other packages are not guaranteed to be built for this
 /// package's tests).
 pub fn binary(package: &str, name: &str) -> PathBuf {
+    static BUILT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/integration-HASH -> target/<profile>/NAME
     let profile_dir = exe
@@ -24,16 +25,20 @@ pub fn binary(package: &str, name: &str) -> PathBuf {
         .map(Path::to_path_buf)
         .expect("target profile dir");
     let path = profile_dir.join(name);
-    if !path.exists() {
+    // Build once per test process: a no-op when fresh, and never a stale binary from an
+    // earlier build of the workspace.
+    let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+    if !built.iter().any(|b| b == name) {
         let release = profile_dir.file_name().is_some_and(|n| n == "release");
         let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
         cmd.current_dir(workspace_root())
-            .args(["build", "-p", package, "--bin", name]);
+            .args(["build", "--quiet", "-p", package, "--bin", name]);
         if release {
             cmd.arg("--release");
         }
         let status = cmd.status().expect("run cargo build");
         assert!(status.success(), "cargo build of {name} failed");
+        built.push(name.to_string());
     }
     path
 }
