@@ -26,7 +26,7 @@ pub enum EvalError {
     Scenario(#[from] ScenarioError),
     #[error("unknown policy `{0}` (expected random-walk, sweep, greedy, assigned or ddqn:PATH)")]
     UnknownPolicy(String),
-    #[error("policy ddqn: {0}")]
+    #[error(transparent)]
     Model(#[from] ModelLoadError),
     #[error("scenario {file}: run {run} (seed {seed}): {reason}")]
     Run {

@@ -23,7 +23,7 @@ pub const MAX_TICKS: u32 = 1_000_000;
 /// A scenario error, naming where the problem is.
 #[derive(Debug, Error)]
 pub enum ScenarioError {
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         file: String,
         #[source]

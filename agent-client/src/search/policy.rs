@@ -19,7 +19,7 @@ use crate::learner::dqn::params_into;
 /// Why a model could not become a policy.
 #[derive(Debug, Error)]
 pub enum ModelLoadError {
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         file: String,
         #[source]

@@ -177,7 +177,7 @@ fn d_max_agents() -> usize {
 /// A bad configuration.
 #[derive(Debug, Error)]
 pub enum ConfigError {
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         file: String,
         #[source]
