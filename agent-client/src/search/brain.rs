@@ -12,7 +12,7 @@ use xface_protocol::assign::{AssignConfig, Assigner, Seat};
 use xface_protocol::grid::{Action, Cell, Direction, Footprint};
 use xface_scenarios::knowledge::Observation;
 use xface_scenarios::policy::MissionStart;
-use xface_scenarios::policy::greedy::{SECTOR_PERIOD, seats};
+use xface_scenarios::policy::greedy::{SectorClock, seats};
 use xface_scenarios::world::Event;
 
 use super::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
@@ -26,8 +26,7 @@ pub struct Brain {
     footprint: Footprint,
     targets: Vec<Option<Cell>>,
     needs_target: Vec<bool>,
-    last_allocation: Option<u32>,
-    active: Vec<bool>,
+    clock: SectorClock,
     positions: Vec<Cell>,
     refreshed_at: Option<u32>,
 }
@@ -48,8 +47,7 @@ impl Brain {
             footprint: Footprint::new(m.scenario.scan_range),
             targets: vec![None; n],
             needs_target: vec![true; n],
-            last_allocation: None,
-            active: vec![true; n],
+            clock: SectorClock::default(),
             positions: Vec::with_capacity(n),
             refreshed_at: None,
         }
@@ -65,21 +63,9 @@ impl Brain {
             return;
         }
         self.refreshed_at = Some(obs.tick);
-        let lost = obs
-            .agents
-            .iter()
-            .zip(&self.active)
-            .any(|(a, &was)| was && !a.active);
-        let due = self
-            .last_allocation
-            .is_none_or(|t| obs.tick >= t + SECTOR_PERIOD);
-        if lost || due {
+        if self.clock.due(obs) {
             self.assigner
                 .allocate(obs.map, &obs.team.picture, &seats(obs));
-            self.last_allocation = Some(obs.tick);
-            for (was, a) in self.active.iter_mut().zip(obs.agents) {
-                *was = a.active;
-            }
         }
         self.positions.clear();
         self.positions.extend(obs.agents.iter().map(|a| a.pos));

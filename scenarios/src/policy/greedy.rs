@@ -26,8 +26,36 @@ pub struct Greedy {
     paths: Vec<Vec<Direction>>,
     heading: Vec<bool>,
     finder: PathFinder,
-    last_allocation: Option<u32>,
+    clock: SectorClock,
+}
+
+/// When sectors are due again, as the core decides: when an agent is lost and every
+/// [`SECTOR_PERIOD`] ticks.
+#[derive(Clone, Debug, Default)]
+pub struct SectorClock {
+    last: Option<u32>,
     active: Vec<bool>,
+}
+
+impl SectorClock {
+    /// True when sectors should be recomputed at this tick (and notes that they are).
+    pub fn due(&mut self, obs: &Observation<'_>) -> bool {
+        self.active.resize(obs.agents.len(), true);
+        let lost = obs
+            .agents
+            .iter()
+            .zip(&self.active)
+            .any(|(a, &was)| was && !a.active);
+        let periodic = self.last.is_none_or(|t| obs.tick >= t + SECTOR_PERIOD);
+        if !(lost || periodic) {
+            return false;
+        }
+        self.last = Some(obs.tick);
+        for (was, a) in self.active.iter_mut().zip(obs.agents) {
+            *was = a.active;
+        }
+        true
+    }
 }
 
 impl Greedy {
@@ -85,8 +113,7 @@ impl Policy for Greedy {
         ));
         self.paths = vec![Vec::new(); n];
         self.heading = vec![false; n];
-        self.last_allocation = None;
-        self.active = vec![true; n];
+        self.clock = SectorClock::default();
     }
 
     fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]) {
@@ -94,22 +121,8 @@ impl Policy for Greedy {
             return;
         };
         let pic = &obs.team.picture;
-        if self.use_sectors {
-            let lost = obs
-                .agents
-                .iter()
-                .zip(&self.active)
-                .any(|(a, &was)| was && !a.active);
-            let due = self
-                .last_allocation
-                .is_none_or(|t| obs.tick >= t + SECTOR_PERIOD);
-            if lost || due {
-                assigner.allocate(obs.map, pic, &seats(obs));
-                self.last_allocation = Some(obs.tick);
-                for (was, a) in self.active.iter_mut().zip(obs.agents) {
-                    *was = a.active;
-                }
-            }
+        if self.use_sectors && self.clock.due(obs) {
+            assigner.allocate(obs.map, pic, &seats(obs));
         }
         for (i, action) in actions.iter_mut().enumerate().take(obs.agents.len()) {
             let agent = &obs.agents[i];
