@@ -341,14 +341,7 @@ impl Dqn {
         done: bool,
         expert: usize,
     ) -> Result<(), LearnerError> {
-        let actions = self.online.topo.actions;
-        let check = |x: usize| {
-            u8::try_from(x)
-                .ok()
-                .filter(|_| x < actions)
-                .ok_or(LearnerError::Action { action: x, actions })
-        };
-        let (a, e) = (check(action)?, check(expert)?);
+        let (a, e) = (self.action_code(action)?, self.action_code(expert)?);
         self.replay
             .push_with_expert(state, a, reward, next_state, done, e)
     }
@@ -363,12 +356,17 @@ impl Dqn {
         next_state: &[f32],
         done: bool,
     ) -> Result<(), LearnerError> {
+        let a = self.action_code(action)?;
+        self.replay.push(state, a, reward, next_state, done)
+    }
+
+    /// `action` as stored in the replay, or an error when the network has no such action.
+    fn action_code(&self, action: usize) -> Result<u8, LearnerError> {
         let actions = self.online.topo.actions;
-        let a = u8::try_from(action)
+        u8::try_from(action)
             .ok()
             .filter(|_| action < actions)
-            .ok_or(LearnerError::Action { action, actions })?;
-        self.replay.push(state, a, reward, next_state, done)
+            .ok_or(LearnerError::Action { action, actions })
     }
 
     /// One gradient step on a uniformly sampled batch, or `None` while the replay holds

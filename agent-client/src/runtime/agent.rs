@@ -547,7 +547,8 @@ impl Agent {
         Ok(())
     }
 
-    async fn report_now(&mut self, tick: u32) -> Result<(), RuntimeError> {
+    /// Queues (durably) a report of the body's state and the scans since the last one.
+    fn queue_report(&mut self, tick: u32) -> Result<(), RuntimeError> {
         let r = ReportRequest {
             seq: self.queue.next_seq(),
             step: u64::from(tick),
@@ -557,6 +558,11 @@ impl Agent {
             known_version: None,
         };
         self.queue.push(r)?;
+        Ok(())
+    }
+
+    async fn report_now(&mut self, tick: u32) -> Result<(), RuntimeError> {
+        self.queue_report(tick)?;
         self.flush(false).await
     }
 
@@ -799,15 +805,7 @@ impl Agent {
     /// to close, take the newest global model.
     async fn finish(&mut self, tick: u32) -> Result<(), RuntimeError> {
         let deadline = Instant::now() + self.cfg.wait;
-        let r = ReportRequest {
-            seq: self.queue.next_seq(),
-            step: u64::from(tick),
-            position: self.body.pos,
-            battery: self.body.battery,
-            scans: std::mem::take(&mut self.scan_buf),
-            known_version: None,
-        };
-        self.queue.push(r)?;
+        self.queue_report(tick)?;
         while !self.queue.is_empty() && Instant::now() < deadline {
             self.flush(true).await?;
             if !self.queue.is_empty() {
