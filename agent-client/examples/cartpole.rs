@@ -63,6 +63,13 @@ struct Args {
     /// keep the best parameters (extra env steps, not counted in --steps; reported apart).
     #[arg(long, default_value_t = 5_000)]
     snapshot_every: u64,
+    /// Stop updating (freeze the learner, keep acting) once this many consecutive training
+    /// episodes reached the 500-step limit; 0: never. Every env step still counts in --steps.
+    #[arg(long, default_value_t = 0)]
+    freeze_after: u32,
+    /// Print training statistics every N environment steps (0: never).
+    #[arg(long, default_value_t = 0)]
+    log_every: u64,
     /// Trunk widths, comma separated.
     #[arg(long, default_value = "128,128", value_delimiter = ',')]
     trunk: Vec<u32>,
@@ -75,6 +82,7 @@ struct Outcome {
     train_episodes: u32,
     last_train_mean: f64,
     updates: u64,
+    frozen_at: Option<u64>,
     secs: f64,
 }
 
@@ -110,6 +118,8 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
     let (mut best_score, mut best) = (f64::NEG_INFINITY, dqn.export_params());
     let mut obs = env.reset();
     let (mut ep_ret, mut returns) = (0.0f64, Vec::new());
+    let mut last = None;
+    let (mut streak, mut frozen_at) = (0u32, None);
     for t in 0..args.steps {
         let frac = t as f32 / args.steps as f32;
         dqn.set_lr(args.lr + (args.lr_end - args.lr) * frac);
@@ -120,13 +130,32 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
         dqn.push(&obs, a, st.reward, &st.obs, st.terminated)?;
         obs = st.obs;
         if st.terminated || st.truncated {
+            streak = if st.truncated { streak + 1 } else { 0 };
+            if args.freeze_after > 0 && streak >= args.freeze_after && frozen_at.is_none() {
+                frozen_at = Some(t + 1);
+            }
             returns.push(ep_ret);
             ep_ret = 0.0;
             obs = env.reset();
         }
-        if t % args.train_every == 0 {
+        if frozen_at.is_none() && t % args.train_every == 0 {
             for _ in 0..args.grad_steps {
-                dqn.update();
+                if let Some(s) = dqn.update() {
+                    last = Some(s);
+                }
+            }
+        }
+        if args.log_every > 0 && (t + 1) % args.log_every == 0 {
+            let tail = &returns[returns.len().saturating_sub(10)..];
+            if let Some(s) = last {
+                println!(
+                    "  seed {seed} step {}: last-10 return {:.1}, loss {:.4}, q {:.2}, grad norm {:.2}",
+                    t + 1,
+                    tail.iter().sum::<f64>() / tail.len().max(1) as f64,
+                    s.loss,
+                    s.q_mean,
+                    s.grad_norm
+                );
             }
         }
         if args.snapshot_every > 0 && (t + 1) % args.snapshot_every == 0 {
@@ -160,6 +189,7 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
         train_episodes: u32::try_from(returns.len()).unwrap_or(u32::MAX),
         last_train_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
         updates: dqn.updates(),
+        frozen_at,
         secs,
     })
 }
@@ -200,7 +230,7 @@ fn main() -> anyhow::Result<()> {
         solved_best += u32::from(o.best_eval_mean >= 475.0);
         best_means.push(o.best_eval_mean);
         println!(
-            "seed {seed}: final policy eval mean {:.1} (min {:.0}) {} | best snapshot {:.1} | {} train episodes, last-20 train mean {:.1}, {} updates, {:.1} s ({:.0} updates/s)",
+            "seed {seed}: final policy eval mean {:.1} (min {:.0}) {} | best snapshot {:.1} | {} train episodes, last-20 train mean {:.1}, {} updates{}, {:.1} s ({:.0} updates/s)",
             o.eval_mean,
             o.eval_min,
             if ok { "SOLVED" } else { "not solved" },
@@ -208,6 +238,9 @@ fn main() -> anyhow::Result<()> {
             o.train_episodes,
             o.last_train_mean,
             o.updates,
+            o.frozen_at
+                .map(|t| format!(" (frozen at env step {t})"))
+                .unwrap_or_default(),
             o.secs,
             o.updates as f64 / o.secs
         );

@@ -1,11 +1,9 @@
 //! Load benchmark of `xface-core`.
 //!
-//! `cargo run --release -p xface-core --example loadgen -- [--secs S] [--clients N]
-//! [--data-dir DIR] [--core-bin PATH]`
+//! `cargo run --release -p xface-core --example loadgen -- --help`
 //!
 //! 1. Report throughput: N concurrent clients (default 64, one agent id each) post reports
-//!    (each with two scans; `XFACE_BENCH_SCAN_EVERY=k`: scans in one report of k, moves in the
-//!    others; `XFACE_BENCH_KNOWN=1`: claim to know every change) to
+//!    (each with two scans, or see `--scan-every` and `--known`) to
 //!    a real core (journal on, durable acks) for S seconds; the same load loop then hits a bare
 //!    axum handler returning a small fixed JSON, in the same process and runtime. Prints
 //!    requests/s, p50, p99 of both and the ratio.
@@ -45,32 +43,46 @@ base = [0, 0]
 responder = 8
 "#;
 
+#[derive(clap::Parser, Debug)]
+#[command(about = "Load benchmark of xface-core: report throughput, round latency, memory")]
 struct Args {
+    /// Seconds of load per measured run.
+    #[arg(long, default_value_t = 5.0)]
     secs: f64,
+    /// Concurrent clients, one agent id each.
+    #[arg(long, default_value_t = 64)]
     clients: u32,
+    /// Parent folder of the temporary data dirs (default: the system temp dir).
+    #[arg(long)]
     data_dir: Option<std::path::PathBuf>,
+    /// Also measure the resident memory of this `xface-core` binary.
+    #[arg(long)]
     core_bin: Option<std::path::PathBuf>,
+    /// One report in this many carries scans (a completed scan: the core chooses a new
+    /// target); the others are moves. 1: every report (the worst case).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    scan_every: u64,
+    /// Claim to know every change (the answers carry no `changes` list).
+    #[arg(long)]
+    known: bool,
+    /// Which throughput runs to make (`bare` or `core` alone for profiling); `both` also
+    /// measures the round latency.
+    #[arg(long, value_enum, default_value_t = Only::Both)]
+    only: Only,
 }
 
-fn args() -> Args {
-    let mut a = Args {
-        secs: 5.0,
-        clients: 64,
-        data_dir: None,
-        core_bin: None,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let v = it.next().unwrap_or_default();
-        match k.as_str() {
-            "--secs" => a.secs = v.parse().unwrap(),
-            "--clients" => a.clients = v.parse().unwrap(),
-            "--data-dir" => a.data_dir = Some(v.into()),
-            "--core-bin" => a.core_bin = Some(v.into()),
-            other => panic!("unknown flag {other}"),
-        }
-    }
-    a
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+enum Only {
+    Both,
+    Bare,
+    Core,
+}
+
+/// The shape of every client's reports.
+#[derive(Clone, Copy)]
+struct Shape {
+    scan_every: u64,
+    known: bool,
 }
 
 fn pct(sorted: &[Duration], p: f64) -> f64 {
@@ -95,6 +107,7 @@ async fn load(
     clients: u32,
     secs: f64,
     path: fn(u32) -> String,
+    shape: Shape,
 ) -> Run {
     let stop = Instant::now() + Duration::from_secs_f64(secs);
     let mut tasks = Vec::new();
@@ -105,16 +118,8 @@ async fn load(
             let mut lat = Vec::with_capacity(20_000);
             let mut seq = 1u64;
             let cell = [(id % 40) as u16, (id / 40) as u16];
-            // XFACE_BENCH_KNOWN=max: claim to know every change (isolates the cost of the
-            // `changes` list in the answer).
-            let known: Option<u64> = std::env::var("XFACE_BENCH_KNOWN").ok().map(|_| u64::MAX / 2);
-            // XFACE_BENCH_SCAN_EVERY=k: only one report in k carries scans (a completed scan,
-            // which makes the core choose a new target); the others are moves. Default 1.
-            let every: u64 = std::env::var("XFACE_BENCH_SCAN_EVERY")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(1)
-                .max(1);
+            let known = shape.known.then_some(u64::MAX / 2);
+            let every = shape.scan_every;
             while Instant::now() < stop {
                 let scans = if seq % every == 0 {
                     json!([{"cell": cell, "detected": false}, {"cell": [cell[0], cell[1] + 1], "detected": false}])
@@ -198,7 +203,11 @@ fn setup(dir: &std::path::Path) -> Settings {
 
 #[tokio::main]
 async fn main() {
-    let a = args();
+    let a = <Args as clap::Parser>::parse();
+    let shape = Shape {
+        scan_every: a.scan_every,
+        known: a.known,
+    };
     let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
     let settings = setup(tmp.path());
     let client = reqwest::Client::builder()
@@ -239,19 +248,32 @@ async fn main() {
         a.secs,
         tmp.path().display()
     );
-    let warm = load(&client, bare_addr, a.clients, 0.5, bare_path).await;
+    let warm = load(&client, bare_addr, a.clients, 0.5, bare_path, shape).await;
     let _ = warm.n;
-    let b = load(&client, bare_addr, a.clients, a.secs, bare_path).await;
-    let c = load(&client, addr, a.clients, a.secs, report_path).await;
-    println!(
-        "bare axum : {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
-        b.rps, b.p50_ms, b.p99_ms, b.n
-    );
-    println!(
-        "core report: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
-        c.rps, c.p50_ms, c.p99_ms, c.n
-    );
-    println!("ratio      : {:.1} %", 100.0 * c.rps / b.rps);
+    let show = |name: &str, r: &Run| {
+        println!(
+            "{name}: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+            r.rps, r.p50_ms, r.p99_ms, r.n
+        );
+    };
+    let b = (a.only != Only::Core)
+        .then_some(load(&client, bare_addr, a.clients, a.secs, bare_path, shape).await);
+    let c = (a.only != Only::Bare)
+        .then_some(load(&client, addr, a.clients, a.secs, report_path, shape).await);
+    if let Some(b) = &b {
+        show("bare axum  ", b);
+    }
+    if let Some(c) = &c {
+        show("core report", c);
+    }
+    if let (Some(b), Some(c)) = (&b, &c) {
+        println!("ratio      : {:.1} %", 100.0 * c.rps / b.rps);
+    }
+    if a.only != Only::Both {
+        let _ = stop_tx.send(());
+        core.await.unwrap().unwrap();
+        return;
+    }
 
     // Round latency: 8 uploads of a ~100k-parameter model; quorum = every active agent, so mark
     // the extra joiners lost first by using a fresh core with only 8 agents.

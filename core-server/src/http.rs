@@ -43,7 +43,7 @@ pub struct AppState {
     pub protect_reads: bool,
     pub limiter: Arc<RateLimiter>,
     pub dims: Dims,
-    pub scenario_name: String,
+    pub scenario_name: Arc<str>,
 }
 
 /// The authenticated agent of a `/v1/` call (`None` when auth is off).
@@ -348,7 +348,7 @@ async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
         sim_time_s: m.sim_time_s(),
         map_version: m.version(),
         reports: m.reports_total(),
-        scenario: st.scenario_name.clone(),
+        scenario: st.scenario_name.to_string(),
     })
 }
 

@@ -126,7 +126,7 @@ impl Application {
             max_changes: settings.max_changes,
         };
         let dims = map.dims;
-        let scenario_name = scenario.name.clone();
+        let scenario_name: Arc<str> = scenario.name.as_str().into();
         let mut core = Core {
             mission: Mission::new(scenario, map, mission_config),
             fed,

@@ -25,8 +25,10 @@
 //! P(f) * pd`, counting only cells no other agent's current target claims. The next target
 //! is the cell with the most value per tick of travel plus scan, cells of the agent's own
 //! sector counted `sector_preference` times (1.5 by default: a hard "sector first" rule lost
-//! 8 % of `audc_2h` on scenario D against no sectors at all). Cost: one BFS plus one
-//! footprint sum per cell, `O(N * footprint)`.
+//! 8 % of `audc_2h` on scenario D against no sectors at all). Cost: `O(N)` per choice (one
+//! pass to find changed weights) plus a footprint sum for each cell near a change, plus a BFS
+//! that stops as soon as no farther cell can beat the best found: about 10 µs for 40x40
+//! instead of a full BFS and `N` footprint sums.
 
 use std::collections::VecDeque;
 
@@ -86,7 +88,11 @@ pub struct Assigner {
     /// Claimed target per agent id.
     targets: Vec<(u32, Cell)>,
     claims: Vec<u16>,
-    weight: Vec<f64>,
+    caches: Vec<ValueCache>,
+    /// Scratch of [`Assigner::refresh_values`]: cells to recompute, deduplicated by epoch.
+    mark: Vec<u32>,
+    epoch: u32,
+    dirty: Vec<usize>,
     dist: Vec<u32>,
     queue: VecDeque<Cell>,
 }
@@ -108,7 +114,10 @@ impl Assigner {
             owner: vec![-1; n],
             targets: Vec::new(),
             claims: vec![0; n],
-            weight: vec![0.0; n],
+            caches: Vec::new(),
+            mark: vec![0; n],
+            epoch: 0,
+            dirty: Vec::new(),
             dist: Vec::new(),
             queue: VecDeque::new(),
         }
@@ -218,47 +227,84 @@ impl Assigner {
 
     /// Chooses, claims and returns agent `seat.id`'s next target (releasing its previous
     /// one). `None` when nothing on the map is worth a scan.
+    ///
+    /// Exactly the cell with the highest rate (lowest index among equals), found without a
+    /// full pass: footprint values are cached and patched where weights changed, and a
+    /// walking agent's BFS stops once no farther cell can beat the best rate found.
     pub fn next_target(&mut self, map: &Map, picture: &Picture, seat: &Seat) -> Option<Cell> {
         self.release(map, seat.id);
         let dims = map.dims;
-        for i in 0..dims.cells() {
-            // Every unconfirmed cell counts here, searched-out ones too (their small P keeps
-            // them last): a survivor missed by a few looks must stay findable.
-            self.weight[i] =
-                if self.claims[i] == 0 && !picture.obstacles[i] && !picture.confirmed[i] {
-                    picture.heat[i] * seat.pd
-                } else {
-                    0.0
-                };
-        }
-        self.distances(map, seat.position, seat.flying);
+        let k = self.refresh_values(picture, seat.pd, dims);
+        let values = &self.caches[k].value;
         let me = i64::from(seat.id);
         let scan = f64::from(self.scan_ticks);
-        let mut best: Option<(f64, usize)> = None;
-        for i in 0..dims.cells() {
-            let d = self.dist[i];
-            if d == u32::MAX || (!seat.flying && picture.obstacles[i]) {
-                continue;
-            }
-            let value: f64 = self
-                .footprint
-                .cells(dims, dims.cell(i))
-                .map(|f| self.weight[dims.index(f)])
-                .sum();
+        let pref = self.config.sector_preference;
+        let rate_of = |i: usize, d: u32| -> Option<f64> {
+            let value = values[i];
             if value <= 0.0 {
-                continue;
+                return None;
             }
-            let mut rate = value / (f64::from(d) + scan);
-            if self.config.use_sectors && self.owner[i] == me {
-                rate = if self.config.sector_preference.is_finite() {
-                    rate * self.config.sector_preference
+            let rate = value / (f64::from(d) + scan);
+            Some(if self.config.use_sectors && self.owner[i] == me {
+                if pref.is_finite() {
+                    rate * pref
                 } else {
                     // Strictly first: any in-sector rate beats any outside one.
                     rate + 1e12
-                };
+                }
+            } else {
+                rate
+            })
+        };
+        let mut best: Option<(f64, usize)> = None;
+        let consider = |best: &mut Option<(f64, usize)>, i: usize, d: u32| {
+            if let Some(rate) = rate_of(i, d) {
+                if best.is_none_or(|(r, j)| rate > r || (rate == r && i < j)) {
+                    *best = Some((rate, i));
+                }
             }
-            if best.is_none_or(|(r, _)| rate > r) {
-                best = Some((rate, i));
+        };
+        if seat.flying {
+            for i in 0..dims.cells() {
+                consider(&mut best, i, dims.cell(i).manhattan(seat.position));
+            }
+        } else if dims.contains(seat.position) {
+            // Every unvisited cell is at least `d` steps away, so its rate is at most
+            // `vmax / (d + scan)` times the largest preference factor: once that falls below
+            // the best rate, stop. Rounding is monotone, so the bound computed the same way
+            // as a rate is a true bound. No bound for the strict sector rule.
+            let factor = if !self.config.use_sectors {
+                Some(1.0)
+            } else if pref.is_finite() {
+                Some(pref.max(1.0))
+            } else {
+                None
+            };
+            let vmax = values.iter().copied().fold(0.0f64, f64::max);
+            self.dist.clear();
+            self.dist.resize(dims.cells(), u32::MAX);
+            self.queue.clear();
+            let start = dims.index(seat.position);
+            self.dist[start] = 0;
+            self.queue.push_back(seat.position);
+            while let Some(c) = self.queue.pop_front() {
+                let i = dims.index(c);
+                let d = self.dist[i];
+                if let (Some(f), Some((r, _))) = (factor, best) {
+                    if vmax / (f64::from(d) + scan) * f < r {
+                        break;
+                    }
+                }
+                if !picture.obstacles[i] {
+                    consider(&mut best, i, d);
+                }
+                for n in dims.neighbours(c) {
+                    let ni = dims.index(n);
+                    if !map.obstacles[ni] && self.dist[ni] == u32::MAX {
+                        self.dist[ni] = d + 1;
+                        self.queue.push_back(n);
+                    }
+                }
             }
         }
         let (_, i) = best?;
@@ -269,6 +315,81 @@ impl Assigner {
         self.targets.push((seat.id, target));
         Some(target)
     }
+
+    /// Brings the cached footprint values for detection probability `pd` up to date with
+    /// `picture` and the claims, recomputing only around cells whose weight changed; returns
+    /// the cache's index.
+    fn refresh_values(&mut self, picture: &Picture, pd: f64, dims: crate::grid::Dims) -> usize {
+        let n = dims.cells();
+        let k = match self
+            .caches
+            .iter()
+            .position(|c| c.pd.to_bits() == pd.to_bits())
+        {
+            Some(k) => k,
+            None => {
+                if self.caches.len() >= MAX_VALUE_CACHES {
+                    self.caches.remove(0);
+                }
+                self.caches.push(ValueCache {
+                    pd,
+                    // NaN differs from every weight: the first refresh computes everything.
+                    weight: vec![f64::NAN; n],
+                    value: vec![0.0; n],
+                });
+                self.caches.len() - 1
+            }
+        };
+        self.epoch = self.epoch.wrapping_add(1);
+        if self.epoch == 0 {
+            self.mark.fill(0);
+            self.epoch = 1;
+        }
+        self.mark.resize(n, 0);
+        self.dirty.clear();
+        let cache = &mut self.caches[k];
+        for i in 0..n {
+            // Every unconfirmed cell counts here, searched-out ones too (their small P keeps
+            // them last): a survivor missed by a few looks must stay findable.
+            let w = if self.claims[i] == 0 && !picture.obstacles[i] && !picture.confirmed[i] {
+                picture.heat[i] * pd
+            } else {
+                0.0
+            };
+            if w.to_bits() != cache.weight[i].to_bits() {
+                cache.weight[i] = w;
+                // The footprint is symmetric: the cells whose footprint holds `i`.
+                for f in self.footprint.cells(dims, dims.cell(i)) {
+                    let j = dims.index(f);
+                    if self.mark[j] != self.epoch {
+                        self.mark[j] = self.epoch;
+                        self.dirty.push(j);
+                    }
+                }
+            }
+        }
+        for &j in &self.dirty {
+            cache.value[j] = self
+                .footprint
+                .cells(dims, dims.cell(j))
+                .map(|f| cache.weight[dims.index(f)])
+                .sum();
+        }
+        k
+    }
+}
+
+/// Detection probabilities with cached footprint values (one per agent kind in practice).
+const MAX_VALUE_CACHES: usize = 4;
+
+/// Footprint values for one detection probability: `weight[i]` is cell `i`'s expected
+/// detections if scanned (0 when claimed, an obstacle or confirmed), `value[i]` the sum of
+/// the weights in the footprint around `i`.
+#[derive(Clone, Debug)]
+struct ValueCache {
+    pd: f64,
+    weight: Vec<f64>,
+    value: Vec<f64>,
 }
 
 /// Lloyd rounds of the sector k-means.
@@ -489,6 +610,129 @@ mod tests {
         a.release(&map, 1);
         assert_eq!(a.target_of(1), None);
         assert_eq!(a.target_of(2), Some(t2));
+    }
+
+    impl Assigner {
+        /// The plain definition of [`Assigner::next_target`]: every cell's footprint value
+        /// from scratch, a full BFS, the first cell of the highest rate in index order.
+        fn next_target_reference(
+            &mut self,
+            map: &Map,
+            picture: &Picture,
+            seat: &Seat,
+        ) -> Option<Cell> {
+            self.release(map, seat.id);
+            let dims = map.dims;
+            let weight: Vec<f64> = (0..dims.cells())
+                .map(|i| {
+                    if self.claims[i] == 0 && !picture.obstacles[i] && !picture.confirmed[i] {
+                        picture.heat[i] * seat.pd
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            self.distances(map, seat.position, seat.flying);
+            let me = i64::from(seat.id);
+            let scan = f64::from(self.scan_ticks);
+            let mut best: Option<(f64, usize)> = None;
+            for i in 0..dims.cells() {
+                let d = self.dist[i];
+                if d == u32::MAX || (!seat.flying && picture.obstacles[i]) {
+                    continue;
+                }
+                let value: f64 = self
+                    .footprint
+                    .cells(dims, dims.cell(i))
+                    .map(|f| weight[dims.index(f)])
+                    .sum();
+                if value <= 0.0 {
+                    continue;
+                }
+                let mut rate = value / (f64::from(d) + scan);
+                if self.config.use_sectors && self.owner[i] == me {
+                    rate = if self.config.sector_preference.is_finite() {
+                        rate * self.config.sector_preference
+                    } else {
+                        rate + 1e12
+                    };
+                }
+                if best.is_none_or(|(r, _)| rate > r) {
+                    best = Some((rate, i));
+                }
+            }
+            let (_, i) = best?;
+            let target = dims.cell(i);
+            for f in self.footprint.cells(dims, target) {
+                self.claims[dims.index(f)] += 1;
+            }
+            self.targets.push((seat.id, target));
+            Some(target)
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+
+        /// The cached, early-stopping search picks exactly what the plain definition picks,
+        /// through a mission's worth of scans, confirmations, claims and reallocations.
+        #[test]
+        fn next_target_matches_its_plain_definition(
+            seed in 0u64..u64::MAX,
+            width in 3u16..24,
+            height in 3u16..24,
+            obstacle_pct in 0u32..35,
+            radius in 0u32..4,
+            preference in proptest::sample::select(vec![0.5, 1.0, 1.5, 3.0, f64::INFINITY]),
+            use_sectors in proptest::bool::ANY,
+        ) {
+            use rand::{RngExt, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let dims = Dims::new(width, height);
+            let mut map = Map::open(dims, Cell::new(0, 0));
+            for i in 1..dims.cells() {
+                map.obstacles[i] = rng.random_range(0..100) < obstacle_pct;
+            }
+            let mut pic = Picture::new(&map, 0.02, 2);
+            let cfg = AssignConfig {
+                use_sectors,
+                sector_preference: preference,
+                ..AssignConfig::default()
+            };
+            let mut fast = Assigner::new(&map, 0.02, radius, 3, cfg);
+            let mut plain = fast.clone();
+            let pds = [0.9, 0.6, 0.75];
+            let seats: Vec<Seat> = (0..4u32)
+                .map(|id| Seat {
+                    id: id + 1,
+                    position: dims.cell(rng.random_range(0..dims.cells())),
+                    flying: id == 3,
+                    perf: 1.0,
+                    pd: pds[id as usize % 3],
+                })
+                .collect();
+            fast.allocate(&map, &pic, &seats);
+            plain.allocate(&map, &pic, &seats);
+            for step in 0..60 {
+                let mut seat = seats[rng.random_range(0..seats.len())];
+                seat.position = dims.cell(rng.random_range(0..dims.cells()));
+                let a = fast.next_target(&map, &pic, &seat);
+                let b = plain.next_target_reference(&map, &pic, &seat);
+                proptest::prop_assert_eq!(a, b, "step {}", step);
+                for _ in 0..rng.random_range(0..6) {
+                    let c = dims.cell(rng.random_range(0..dims.cells()));
+                    pic.apply(c, rng.random_bool(0.3), seat.pd, 0.05);
+                }
+                if step % 17 == 16 {
+                    fast.allocate(&map, &pic, &seats);
+                    plain.allocate(&map, &pic, &seats);
+                }
+                if step % 11 == 10 {
+                    fast.release(&map, seat.id);
+                    plain.release(&map, seat.id);
+                }
+            }
+        }
     }
 
     #[test]
