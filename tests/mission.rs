@@ -60,9 +60,10 @@ fn agent_row(status: &Value, id: u32) -> Value {
         .unwrap_or_else(|| panic!("the core does not know agent {id}"))
 }
 
-/// Every report an agent holds as acknowledged is in the core's state, exactly.
-fn assert_acknowledged_match(status: &Value, dirs: &[(u32, PathBuf)]) {
-    let mut total = 0;
+/// Every report and scan an agent holds as acknowledged is in the core's state, exactly, and
+/// the scans the core applied are exactly the per-cell scan counts of its map.
+fn assert_acknowledged_match(status: &Value, coverage: &Value, dirs: &[(u32, PathBuf)]) {
+    let (mut total, mut applied) = (0, 0);
     for (id, dir) in dirs {
         let s = summary(dir);
         let row = agent_row(status, *id);
@@ -72,9 +73,19 @@ fn assert_acknowledged_match(status: &Value, dirs: &[(u32, PathBuf)]) {
             s["acked_reports"], row["reports"],
             "agent {id}: report count"
         );
+        assert_eq!(s["acked_scans"], row["scans"], "agent {id}: scan count");
+        assert!(row["scans_applied"].as_u64() <= row["scans"].as_u64());
         total += s["acked_reports"].as_u64().unwrap_or(0);
+        applied += row["scans_applied"].as_u64().unwrap_or(0);
     }
     assert_eq!(Some(total), status["reports"].as_u64(), "core report total");
+    let on_map: u64 = coverage["scans"]
+        .as_array()
+        .expect("coverage scans")
+        .iter()
+        .filter_map(Value::as_u64)
+        .sum();
+    assert_eq!(applied, on_map, "applied scans against the map's scan counts");
 }
 
 #[test]
@@ -121,7 +132,8 @@ fn four_agents_with_20pc_loss_complete_scenario_a() {
         status["confirmed_survivors"].as_u64() >= Some(12),
         "{status}"
     );
-    assert_acknowledged_match(&status, &dirs);
+    let coverage = core.get("/coverage").expect("coverage");
+    assert_acknowledged_match(&status, &coverage, &dirs);
     for (id, d) in &dirs {
         assert_eq!(
             summary(d)["model_version"],
@@ -158,7 +170,8 @@ fn core_and_agent_restarts_lose_nothing_acknowledged() {
     let codes = wait_all(&mut agents, Duration::from_secs(100));
     assert_eq!(codes, vec![0, 0]);
     let status = core.get("/status").expect("status");
-    assert_acknowledged_match(&status, &dirs);
+    let coverage = core.get("/coverage").expect("coverage");
+    assert_acknowledged_match(&status, &coverage, &dirs);
     let resumed = summary(&dirs[1].1);
     assert!(
         resumed["start_tick"].as_u64() > Some(0),

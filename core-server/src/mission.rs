@@ -96,6 +96,13 @@ pub struct AgentRecord {
     pub reports: u64,
     /// Replays received (a lost answer costs one).
     pub duplicates: u64,
+    /// Scans in applied reports, ignored ones included (a cell confirmed meanwhile): what
+    /// the agent holds as acknowledged.
+    #[serde(default)]
+    pub scans_received: u64,
+    /// Of those, the scans that changed the picture.
+    #[serde(default)]
+    pub scans_applied: u64,
     /// Unix ms of the last record from this agent.
     pub last_seen_ms: u64,
     pub active: bool,
@@ -280,6 +287,8 @@ impl Mission {
             first_seq: 0,
             reports: 0,
             duplicates: 0,
+            scans_received: 0,
+            scans_applied: 0,
             last_seen_ms: at_ms,
             active: true,
             synced_version: 0,
@@ -366,6 +375,10 @@ impl Mission {
             }
         }
         st.scans_total += applied;
+        if let Some(rec) = st.agents.get_mut(&id) {
+            rec.scans_received += req.scans.len() as u64;
+            rec.scans_applied += applied;
+        }
         if !req.scans.is_empty() {
             // A completed scan: the next answer chooses a new target (the offline rule).
             self.needs_target.insert(id);
@@ -405,6 +418,13 @@ impl Mission {
         if let Some(a) = self.state.agents.get_mut(&id) {
             a.synced_version = through;
         }
+        let teammates = self
+            .state
+            .agents
+            .values()
+            .filter(|a| a.active && a.id != id)
+            .map(|a| a.position)
+            .collect();
         ReportResponse {
             seq,
             duplicate: outcome.duplicate,
@@ -415,6 +435,7 @@ impl Mission {
             model_version,
             truncated: through < version,
             changes_through: Some(through),
+            teammates,
         }
     }
 
@@ -551,6 +572,8 @@ impl Mission {
                 last_seen_s: now_ms.saturating_sub(a.last_seen_ms) as f64 / 1000.0,
                 comm_success_rate: a.comm_success_rate(),
                 reports: a.reports,
+                scans: a.scans_received,
+                scans_applied: a.scans_applied,
                 last_seq: a.last_seq,
                 step: a.step,
                 sector_size: self.sector_cells.get(&a.id).map_or(0, Vec::len),
@@ -644,6 +667,26 @@ responder = 2
             .cells(m.map.dims, c)
             .map(|f| (f, false))
             .collect()
+    }
+
+    #[test]
+    fn answers_name_where_the_active_teammates_stand() {
+        let mut m = mission(MissionConfig::default());
+        for id in 1..=3 {
+            join(&mut m, id, 0);
+        }
+        report(&mut m, 2, 1, Cell::new(4, 5), &[]);
+        report(&mut m, 3, 1, Cell::new(7, 1), &[]);
+        let mut mates = report(&mut m, 1, 1, Cell::new(0, 1), &[]).teammates;
+        mates.sort_by_key(|c| (c.x, c.y));
+        assert_eq!(mates, vec![Cell::new(4, 5), Cell::new(7, 1)]);
+        // A lost agent is no teammate any more.
+        let timeout = m.config.agent_timeout_ms;
+        report(&mut m, 1, 2, Cell::new(0, 1), &[]);
+        report(&mut m, 2, 2, Cell::new(4, 6), &[]);
+        assert_eq!(m.sweep(timeout + 2), vec![3]);
+        let after = report(&mut m, 1, 3, Cell::new(0, 1), &[]);
+        assert_eq!(after.teammates, vec![Cell::new(4, 6)]);
     }
 
     #[test]

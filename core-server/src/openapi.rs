@@ -85,7 +85,8 @@ pub fn document() -> Value {
                 "ReportResponse": {"type": "object", "properties": {"seq": {"type": "integer"}, "duplicate": {"type": "boolean"}, "assignment": {"$ref": "#/components/schemas/Assignment"},
                     "map_version": {"type": "integer"}, "changes": {"type": "array", "items": {"$ref": "#/components/schemas/CellChange"}}, "confirmed": {"type": "array", "items": cell()}, "model_version": {"type": ["integer", "null"]},
                     "truncated": {"type": "boolean", "description": "changes cut at the core's bound: complete through changes_through only"},
-                    "changes_through": {"type": ["integer", "null"], "description": "the map version changes is complete through"}}},
+                    "changes_through": {"type": ["integer", "null"], "description": "the map version changes is complete through"},
+                    "teammates": {"type": "array", "items": cell(), "description": "where the other active agents last reported standing"}}},
                 "UploadResponse": {"type": "object", "properties": {"duplicate": {"type": "boolean"}, "round": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}, "round_closed": {"type": "boolean"}}},
                 "Status": {"type": "object", "required": ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"], "properties": {
                     "agents": {"type": "array", "items": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"]}},

@@ -125,6 +125,10 @@ pub struct ReportResponse {
     /// Absent (an older core): `map_version`.
     #[serde(default)]
     pub changes_through: Option<u64>,
+    /// Where the other active agents last reported standing (the observation's teammate
+    /// channel); empty from an older core.
+    #[serde(default)]
+    pub teammates: Vec<Cell>,
 }
 
 /// The answer to `POST /v1/model`.
@@ -162,6 +166,12 @@ pub struct AgentStatus {
     pub comm_success_rate: f64,
     #[serde(default)]
     pub reports: u64,
+    /// Scans in the agent's applied reports, those on cells confirmed meanwhile included.
+    #[serde(default)]
+    pub scans: u64,
+    /// Of those, the scans that changed the picture.
+    #[serde(default)]
+    pub scans_applied: u64,
     #[serde(default)]
     pub last_seq: u64,
     #[serde(default)]

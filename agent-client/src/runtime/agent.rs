@@ -174,6 +174,10 @@ struct Agent {
     team: TeamKnowledge,
     encoder: Encoder,
     shared: SharedFeatures,
+    /// Teammates' positions from the core's last answer.
+    teammates: Vec<Cell>,
+    /// Scratch: my position, then the teammates'.
+    positions: Vec<Cell>,
     footprint: Footprint,
     owner: Vec<i64>,
     have_sector: bool,
@@ -387,6 +391,8 @@ impl Agent {
             fa: scenario.false_alarm_prob,
             encoder: Encoder::new(obs_cfg, scenario.prior()),
             shared: SharedFeatures::default(),
+            teammates: Vec::new(),
+            positions: Vec::new(),
             footprint: Footprint::new(scenario.scan_range),
             owner: vec![-1; map.dims.cells()],
             have_sector: false,
@@ -500,6 +506,10 @@ impl Agent {
         }
         self.set_assignment(&ans.assignment);
         self.note_model(ans.model_version);
+        let dims = self.map.dims;
+        self.teammates.clear();
+        self.teammates
+            .extend(ans.teammates.iter().copied().filter(|&c| dims.contains(c)));
     }
 
     /// Sends queued reports, head first, while they are acknowledged.
@@ -614,8 +624,13 @@ impl Agent {
             agents: &agents,
             team: &self.team,
         };
+        // Me first, then the teammates as of the core's last answer (training sees the
+        // whole team the same way).
+        self.positions.clear();
+        self.positions.push(self.body.pos);
+        self.positions.extend_from_slice(&self.teammates);
         self.shared
-            .refresh(&self.team.picture, &self.footprint, &[self.body.pos]);
+            .refresh(&self.team.picture, &self.footprint, &self.positions);
         let assignment = Assignment {
             owner: self.have_sector.then_some(&self.owner[..]),
             me: i64::from(self.cfg.id),
