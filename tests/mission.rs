@@ -85,7 +85,10 @@ fn assert_acknowledged_match(status: &Value, coverage: &Value, dirs: &[(u32, Pat
         .iter()
         .filter_map(Value::as_u64)
         .sum();
-    assert_eq!(applied, on_map, "applied scans against the map's scan counts");
+    assert_eq!(
+        applied, on_map,
+        "applied scans against the map's scan counts"
+    );
 }
 
 #[test]

@@ -89,14 +89,29 @@ pub fn document() -> Value {
                     "teammates": {"type": "array", "items": cell(), "description": "where the other active agents last reported standing"}}},
                 "UploadResponse": {"type": "object", "properties": {"duplicate": {"type": "boolean"}, "round": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}, "round_closed": {"type": "boolean"}}},
                 "Status": {"type": "object", "required": ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"], "properties": {
-                    "agents": {"type": "array", "items": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"]}},
+                    "agents": {"type": "array", "items": {"$ref": "#/components/schemas/AgentStatus"}},
                     "agents_active": {"type": "integer"}, "confirmed_survivors": {"type": "integer"}, "coverage_ratio": {"type": "number"},
-                    "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"}}},
+                    "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"},
+                    "map_version": {"type": "integer"}, "reports": {"type": "integer", "description": "reports applied, all agents"},
+                    "scenario": {"type": "string"}}},
+                "AgentStatus": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"], "properties": {
+                    "id": {"type": "integer"}, "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(),
+                    "battery": {"type": "number"}, "active": {"type": "boolean", "description": "heard from within the timeout"},
+                    "last_seen_s": {"type": "number"},
+                    "comm_success_rate": {"type": "number", "description": "applied reports over reports numbered plus replays"},
+                    "reports": {"type": "integer"}, "scans": {"type": "integer", "description": "scans in applied reports"},
+                    "scans_applied": {"type": "integer", "description": "of those, scans that changed the map"},
+                    "last_seq": {"type": "integer"}, "step": {"type": "integer"}, "sector_size": {"type": "integer"},
+                    "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
                 "Coverage": {"type": "object", "required": ["width", "height", "obstacles", "scans", "heatmap", "sectors", "confirmed"], "properties": {
                     "width": {"type": "integer"}, "height": {"type": "integer"}, "obstacles": {"type": "array", "items": {"type": "boolean"}},
                     "scans": {"type": "array", "items": {"type": "integer"}}, "heatmap": {"type": "array", "items": {"type": "number"}},
                     "sectors": {"type": "array", "items": {"type": "integer"}, "description": "owning agent id, -1 for none"},
-                    "confirmed": {"type": "array", "items": {"type": "boolean"}}}}
+                    "confirmed": {"type": "array", "items": {"type": "boolean"}},
+                    "confirmations": {"type": "array", "items": {"$ref": "#/components/schemas/Confirmation"}},
+                    "map_version": {"type": "integer"}}},
+                "Confirmation": {"type": "object", "properties": {"cell": cell(), "time_s": {"type": "number", "description": "mission time of the confirming report"},
+                    "agents": {"type": "array", "items": {"type": "integer"}, "description": "agents whose positives confirmed it, in order"}}}
             }
         }
     })

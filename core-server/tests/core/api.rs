@@ -386,3 +386,87 @@ async fn sixty_four_agents_lose_no_scan() {
     assert_eq!(status["reports"], 64 * reports);
     std::sync::Arc::try_unwrap(app).ok().unwrap().stop().await;
 }
+
+/// Every field a route returns is in `/openapi.json`, and every documented field is returned:
+/// the hand-written document is checked against live answers, nested objects included.
+#[tokio::test]
+async fn openapi_describes_exactly_what_the_routes_return() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    let doc = app.get_json("/openapi.json").await;
+    let join = app.join(1).await;
+    app.join(2).await;
+    let free = free_cells(&app.get_json("/coverage").await);
+    let (s, report) = app
+        .report(1, 1, json!([{"cell": free[0], "detected": true}]))
+        .await;
+    assert_eq!(s, 200, "{report}");
+    app.report(2, 1, json!([{"cell": free[0], "detected": true}]))
+        .await;
+    let (s, bad) = app.report(1, 0, json!([])).await;
+    assert_eq!(s, 422, "{bad}");
+    for (schema, value) in [
+        ("Health", app.get_json("/health").await),
+        ("Status", app.get_json("/status").await),
+        ("Coverage", app.get_json("/coverage").await),
+        ("JoinResponse", join),
+        ("ReportResponse", report),
+        ("Error", bad),
+    ] {
+        let mut problems = Vec::new();
+        conforms(
+            &doc,
+            &doc["components"]["schemas"][schema],
+            &value,
+            schema,
+            &mut problems,
+        );
+        assert!(problems.is_empty(), "{schema}: {problems:#?}");
+    }
+}
+
+/// Collects where `value` and the documented object properties of `schema` differ.
+fn conforms(doc: &Value, schema: &Value, value: &Value, at: &str, problems: &mut Vec<String>) {
+    if let Some(r) = schema["$ref"].as_str() {
+        let name = r.trim_start_matches("#/components/schemas/");
+        return conforms(
+            doc,
+            &doc["components"]["schemas"][name],
+            value,
+            at,
+            problems,
+        );
+    }
+    if let Some(alts) = schema["oneOf"].as_array() {
+        if let Some(alt) = alts
+            .iter()
+            .find(|a| a["type"] == "array" && value.is_array())
+        {
+            return conforms(doc, alt, value, at, problems);
+        }
+        return;
+    }
+    match value {
+        Value::Object(fields) => {
+            let Some(props) = schema["properties"].as_object() else {
+                problems.push(format!("{at}: an object without documented properties"));
+                return;
+            };
+            for (k, v) in fields {
+                match props.get(k) {
+                    Some(p) => conforms(doc, p, v, &format!("{at}.{k}"), problems),
+                    None => problems.push(format!("{at}.{k}: returned, not documented")),
+                }
+            }
+            for k in props.keys().filter(|k| !fields.contains_key(*k)) {
+                problems.push(format!("{at}.{k}: documented, not returned"));
+            }
+        }
+        Value::Array(items) => {
+            if let Some(first) = items.first() {
+                conforms(doc, &schema["items"], first, &format!("{at}[0]"), problems);
+            }
+        }
+        _ => {}
+    }
+}
