@@ -3,6 +3,9 @@
 //! Trains one learner per seed for a fixed budget of environment steps, then reports the
 //! mean return of the final greedy policy over fresh evaluation episodes (the task counts
 //! as solved at >= 475). Hyperparameters are tuned for CartPole here, not the search task.
+//! Learning stops (the learner is frozen, the agent keeps acting until the budget is spent)
+//! once `--freeze-after` consecutive training episodes reach the 500-step limit: DQN on
+//! CartPole otherwise tends to unlearn a solved policy (RESULTS.md has both).
 //!
 //! ```text
 //! cargo run --release -p xface-agent --example cartpole -- --seeds 5
@@ -32,10 +35,10 @@ struct Args {
     /// Gradient updates every N environment steps.
     #[arg(long, default_value_t = 1)]
     train_every: u64,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 2e-3)]
     lr: f32,
     /// Final learning rate of the linear decay (lets the final policy settle).
-    #[arg(long, default_value_t = 5e-5)]
+    #[arg(long, default_value_t = 1e-4)]
     lr_end: f32,
     #[arg(long, default_value_t = 0.99)]
     gamma: f32,
@@ -50,7 +53,8 @@ struct Args {
     /// Hard target sync every N updates instead of Polyak averaging.
     #[arg(long)]
     target_every: Option<u64>,
-    #[arg(long, default_value_t = 50_000)]
+    /// Replay capacity: the whole budget, so early failures are never forgotten.
+    #[arg(long, default_value_t = 100_000)]
     buffer: usize,
     #[arg(long, default_value_t = 1_000)]
     learning_starts: usize,
@@ -59,13 +63,9 @@ struct Args {
     /// Exploration decays linearly to --explore-end over this many steps.
     #[arg(long, default_value_t = 20_000)]
     explore_steps: u64,
-    /// Every N training steps, score the greedy policy on 5 episodes of a separate env and
-    /// keep the best parameters (extra env steps, not counted in --steps; reported apart).
-    #[arg(long, default_value_t = 5_000)]
-    snapshot_every: u64,
     /// Stop updating (freeze the learner, keep acting) once this many consecutive training
     /// episodes reached the 500-step limit; 0: never. Every env step still counts in --steps.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 5)]
     freeze_after: u32,
     /// Print training statistics every N environment steps (0: never).
     #[arg(long, default_value_t = 0)]
@@ -78,7 +78,6 @@ struct Args {
 struct Outcome {
     eval_mean: f64,
     eval_min: f64,
-    best_eval_mean: f64,
     train_episodes: u32,
     last_train_mean: f64,
     updates: u64,
@@ -114,8 +113,6 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
     let mut env = CartPole::new(seed);
     let start = Instant::now();
 
-    let mut probe_env = CartPole::new(seed ^ 0xbe57);
-    let (mut best_score, mut best) = (f64::NEG_INFINITY, dqn.export_params());
     let mut obs = env.reset();
     let (mut ep_ret, mut returns) = (0.0f64, Vec::new());
     let mut last = None;
@@ -158,25 +155,11 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
                 );
             }
         }
-        if args.snapshot_every > 0 && (t + 1) % args.snapshot_every == 0 {
-            let score = evaluate(&mut dqn, &mut probe_env, 5)?.0;
-            if score >= best_score {
-                best_score = score;
-                best = dqn.export_params();
-            }
-        }
     }
     let secs = start.elapsed().as_secs_f64();
 
-    // Fresh environment stream for evaluation, greedy policy: the final one, then the
-    // best snapshot on the same episodes.
+    // Fresh environment stream for evaluation, greedy policy.
     let (eval_mean, eval_min) = evaluate(
-        &mut dqn,
-        &mut CartPole::new(seed ^ 0x5eed),
-        args.eval_episodes,
-    )?;
-    dqn.import_params(&best)?;
-    let (best_eval_mean, _) = evaluate(
         &mut dqn,
         &mut CartPole::new(seed ^ 0x5eed),
         args.eval_episodes,
@@ -185,7 +168,6 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
     Ok(Outcome {
         eval_mean,
         eval_min,
-        best_eval_mean,
         train_episodes: u32::try_from(returns.len()).unwrap_or(u32::MAX),
         last_train_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
         updates: dqn.updates(),
@@ -220,21 +202,18 @@ fn main() -> anyhow::Result<()> {
         "CartPole-v1, dueling DDQN: {} env steps per seed, {} eval episodes, trunk {:?}",
         args.steps, args.eval_episodes, args.trunk
     );
-    let (mut solved, mut solved_best) = (0, 0);
-    let (mut means, mut best_means) = (Vec::new(), Vec::new());
+    let mut solved = 0;
+    let mut means = Vec::new();
     for seed in args.first_seed..args.first_seed + args.seeds {
         let o = run(&args, seed)?;
         let ok = o.eval_mean >= 475.0;
         solved += u32::from(ok);
         means.push(o.eval_mean);
-        solved_best += u32::from(o.best_eval_mean >= 475.0);
-        best_means.push(o.best_eval_mean);
         println!(
-            "seed {seed}: final policy eval mean {:.1} (min {:.0}) {} | best snapshot {:.1} | {} train episodes, last-20 train mean {:.1}, {} updates{}, {:.1} s ({:.0} updates/s)",
+            "seed {seed}: eval mean {:.1} (min {:.0}) {} | {} train episodes, last-20 train mean {:.1}, {} updates{}, {:.1} s ({:.0} updates/s)",
             o.eval_mean,
             o.eval_min,
             if ok { "SOLVED" } else { "not solved" },
-            o.best_eval_mean,
             o.train_episodes,
             o.last_train_mean,
             o.updates,
@@ -247,14 +226,9 @@ fn main() -> anyhow::Result<()> {
     }
     let r = |v: &[f64]| v.iter().map(|m| m.round()).collect::<Vec<_>>();
     println!(
-        "final policy solved (eval mean >= 475): {solved}/{} seeds; eval means {:?}",
+        "solved (eval mean >= 475): {solved}/{} seeds; eval means {:?}",
         args.seeds,
         r(&means)
-    );
-    println!(
-        "best snapshot solved: {solved_best}/{} seeds; eval means {:?}",
-        args.seeds,
-        r(&best_means)
     );
     Ok(())
 }

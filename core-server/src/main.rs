@@ -5,8 +5,21 @@ use clap::Parser;
 use xface_core::Application;
 use xface_core::settings::Cli;
 
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!(
+                "xface-core: {}",
+                xface_protocol::errors::one_line(e.as_ref())
+            );
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
+async fn run() -> anyhow::Result<()> {
     let settings = Cli::parse().settings().context("bad settings")?;
     xface_core::init_tracing(settings.log_json);
     let app = Application::build(settings)

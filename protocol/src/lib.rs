@@ -29,6 +29,7 @@ pub mod aggregate;
 pub mod assign;
 pub mod codec;
 pub mod envelope;
+pub mod errors;
 pub mod grid;
 pub mod map;
 pub mod model;

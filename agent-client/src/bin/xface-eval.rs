@@ -44,7 +44,10 @@ struct Args {
 
 fn main() {
     if let Err(e) = run() {
-        eprintln!("xface-eval: {e:#}");
+        eprintln!(
+            "xface-eval: {}",
+            xface_protocol::errors::one_line(e.as_ref())
+        );
         std::process::exit(1);
     }
 }

@@ -426,8 +426,10 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // `{:#}` joins the context chain on one line: "FILE: reason".
-            eprintln!("xface-train: {e:#}");
+            eprintln!(
+                "xface-train: {}",
+                xface_protocol::errors::one_line(e.as_ref())
+            );
             ExitCode::FAILURE
         }
     }
