@@ -48,7 +48,7 @@ use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::wire::{
     AgentStatus, Assignment, CellChange, Confirmation, CoverageResponse, JoinRequest,
-    ReportRequest, ReportResponse,
+    ReportRequest, ReportResponse, sector_fingerprint,
 };
 
 /// Tunables of the mission state.
@@ -163,6 +163,8 @@ pub struct Mission {
     assigner: Assigner,
     /// Each agent's sector cells in row-major order, cached at allocation.
     sector_cells: BTreeMap<u32, Vec<Cell>>,
+    /// [`sector_fingerprint`] of each agent's sector.
+    sector_prints: BTreeMap<u32, u64>,
     /// Agents due a new target (completed a scan or (re)joined since their last answer).
     needs_target: BTreeSet<u32>,
     /// `(version, cell index)` in the order of the cells' last changes; entries superseded by a
@@ -196,6 +198,7 @@ impl Mission {
             state,
             assigner,
             sector_cells: BTreeMap::new(),
+            sector_prints: BTreeMap::new(),
             needs_target: BTreeSet::new(),
             change_log: Vec::new(),
             sector_version: 0,
@@ -228,6 +231,7 @@ impl Mission {
             self.state = snap;
             self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
             self.sector_cells.clear();
+            self.sector_prints.clear();
             self.needs_target.clear();
             let mut log: Vec<(u64, u32)> = (0..n)
                 .filter(|&i| self.state.changed_at[i] > 0)
@@ -407,9 +411,10 @@ impl Mission {
         seq: u64,
         outcome: &ReportOutcome,
         known_version: Option<u64>,
+        known_sector: Option<u64>,
         model_version: Option<u64>,
     ) -> ReportResponse {
-        let assignment = self.assignment(id);
+        let assignment = self.assignment_for(id, known_sector);
         let since = known_version
             .or_else(|| self.state.agents.get(&id).map(|a| a.synced_version))
             .unwrap_or(0);
@@ -474,6 +479,12 @@ impl Mission {
     /// (or (re)joins) or the target is confirmed; then [`Assigner::next_target`] chooses and
     /// claims the next one.
     pub fn assignment(&mut self, id: u32) -> Assignment {
+        self.assignment_for(id, None)
+    }
+
+    /// As [`Mission::assignment`], leaving the sector's cells out when `known_sector` is its
+    /// fingerprint (the agent holds it already).
+    pub fn assignment_for(&mut self, id: u32, known_sector: Option<u64>) -> Assignment {
         let Some(rec) = self.state.agents.get(&id) else {
             return Assignment::default();
         };
@@ -486,9 +497,21 @@ impl Mission {
         } else {
             current
         };
+        let fingerprint = self
+            .sector_prints
+            .get(&id)
+            .copied()
+            .unwrap_or_else(|| sector_fingerprint(&[]));
+        let omitted = known_sector == Some(fingerprint);
         Assignment {
             sector_version: self.sector_version,
-            sector: self.sector_cells.get(&id).cloned().unwrap_or_default(),
+            sector: if omitted {
+                Vec::new()
+            } else {
+                self.sector_cells.get(&id).cloned().unwrap_or_default()
+            },
+            sector_fingerprint: fingerprint,
+            sector_omitted: omitted,
             next_target,
         }
     }
@@ -543,6 +566,11 @@ impl Mission {
                 self.sector_cells.entry(id).or_default().push(dims.cell(i));
             }
         }
+        self.sector_prints = self
+            .sector_cells
+            .iter()
+            .map(|(&id, cells)| (id, sector_fingerprint(cells)))
+            .collect();
         self.sector_version += 1;
         self.sectors_at_ms = now_ms;
         self.sectors_at_version = self.state.version;
@@ -657,9 +685,10 @@ responder = 2
                 .map(|&(cell, detected)| ScanReport { cell, detected })
                 .collect(),
             known_version: None,
+            known_sector: None,
         };
         let outcome = m.apply_report(id, &req, seq).unwrap();
-        m.answer(id, seq, &outcome, None, None)
+        m.answer(id, seq, &outcome, None, None, None)
     }
 
     fn footprint(m: &Mission, c: Cell) -> Vec<(Cell, bool)> {
@@ -667,6 +696,26 @@ responder = 2
             .cells(m.map.dims, c)
             .map(|f| (f, false))
             .collect()
+    }
+
+    #[test]
+    fn a_sector_the_agent_holds_is_left_out_until_it_changes() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let full = m.assignment(1);
+        assert!(!full.sector.is_empty() && !full.sector_omitted);
+        assert_eq!(full.sector_fingerprint, sector_fingerprint(&full.sector));
+        let print = Some(full.sector_fingerprint);
+        let same = m.assignment_for(1, print);
+        assert!(same.sector_omitted && same.sector.is_empty());
+        assert_eq!(same.sector_fingerprint, full.sector_fingerprint);
+        // A second agent splits the map: agent 1's sector changes and is sent again.
+        join(&mut m, 2, 1);
+        let split = m.assignment_for(1, print);
+        assert!(!split.sector_omitted);
+        assert!(!split.sector.is_empty() && split.sector.len() < full.sector.len());
+        // A wrong fingerprint never withholds the cells.
+        assert!(!m.assignment_for(2, print).sector_omitted);
     }
 
     #[test]

@@ -75,12 +75,16 @@ pub fn document() -> Value {
                 "Health": {"type": "object", "properties": {"status": {"type": "string"}}},
                 "JoinRequest": {"type": "object", "required": ["kind", "position", "battery"], "additionalProperties": false, "properties": {
                     "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1}}},
-                "Assignment": {"type": "object", "properties": {"sector_version": {"type": "integer"}, "sector": {"type": "array", "items": cell()}, "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
+                "Assignment": {"type": "object", "properties": {"sector_version": {"type": "integer"}, "sector": {"type": "array", "items": cell(), "description": "empty when sector_omitted"},
+                    "sector_fingerprint": {"type": "integer", "description": "FNV-1a over the sector's (x, y) as u16 LE"},
+                    "sector_omitted": {"type": "boolean", "description": "the sector is the report's known_sector: keep it"},
+                    "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
                 "JoinResponse": {"type": "object", "properties": {"id": {"type": "integer"}, "last_seq": {"type": "integer"}, "assignment": {"$ref": "#/components/schemas/Assignment"}, "map_version": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}}},
                 "ReportRequest": {"type": "object", "required": ["seq", "step", "position", "battery"], "additionalProperties": false, "properties": {
                     "seq": {"type": "integer", "minimum": 1}, "step": {"type": "integer", "minimum": 0}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1},
                     "scans": {"type": "array", "maxItems": crate::http::MAX_SCANS_PER_REPORT, "items": {"type": "object", "required": ["cell", "detected"], "properties": {"cell": cell(), "detected": {"type": "boolean"}}}},
-                    "known_version": {"type": ["integer", "null"]}}},
+                    "known_version": {"type": ["integer", "null"]},
+                    "known_sector": {"type": ["integer", "null"], "description": "sector_fingerprint of the sector the agent holds: while unchanged, answers leave its cells out"}}},
                 "CellChange": {"type": "object", "properties": {"cell": cell(), "heat": {"type": "number"}, "scans": {"type": "integer"}, "positives": {"type": "integer"}, "confirmed": {"type": "boolean"}}},
                 "ReportResponse": {"type": "object", "properties": {"seq": {"type": "integer"}, "duplicate": {"type": "boolean"}, "assignment": {"$ref": "#/components/schemas/Assignment"},
                     "map_version": {"type": "integer"}, "changes": {"type": "array", "items": {"$ref": "#/components/schemas/CellChange"}}, "confirmed": {"type": "array", "items": cell()}, "model_version": {"type": ["integer", "null"]},

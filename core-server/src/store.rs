@@ -13,6 +13,7 @@
 //!
 //! # Layout
 //!
+//! - `FORMAT`: `xface-store N`, the layout version ([`FORMAT`]); data of another one is refused.
 //! - `journal-{first_lsn:020}.log`: frames `[len u32 LE][crc32 u32 LE][postcard Entry]`;
 //!   every entry carries its log sequence number (lsn), consecutive from 1.
 //! - `snapshot-{lsn:020}.bin`: one frame holding the full state after entry `lsn`, written to
@@ -96,6 +97,55 @@ pub enum StoreError {
     },
     #[error("cannot encode a journal entry: {0}")]
     Encode(#[from] postcard::Error),
+    #[error(
+        "{path}: data written in store format {found}, this build reads format {FORMAT}; \
+         start with an empty --data-dir (or the build that wrote it)"
+    )]
+    Format { path: PathBuf, found: String },
+}
+
+/// Layout version of the journal entries and snapshots, kept in `DATA_DIR/FORMAT`. Postcard is
+/// not self-describing, so data of another layout would decode as garbage: bump this on any
+/// change to [`Record`] or the snapshot's types, and such data is refused instead.
+pub const FORMAT: u32 = 2;
+
+const FORMAT_FILE: &str = "FORMAT";
+
+/// Refuses a data dir of another format; marks a new one with ours.
+fn check_format(dir: &Path) -> Result<(), StoreError> {
+    let path = dir.join(FORMAT_FILE);
+    match fs::read_to_string(&path) {
+        Ok(text) => {
+            let found = text
+                .trim()
+                .strip_prefix("xface-store ")
+                .unwrap_or(text.trim());
+            if found == FORMAT.to_string() {
+                Ok(())
+            } else {
+                Err(StoreError::Format {
+                    path,
+                    found: found.to_owned(),
+                })
+            }
+        }
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {
+            let has_data = !numbered(dir, "snapshot-", ".bin")?.is_empty()
+                || !numbered(dir, "journal-", ".log")?.is_empty();
+            if has_data {
+                return Err(StoreError::Format {
+                    path,
+                    found: "1 (no FORMAT file)".into(),
+                });
+            }
+            let mut f = File::create(&path).map_err(io_err(&path))?;
+            f.write_all(format!("xface-store {FORMAT}\n").as_bytes())
+                .and_then(|()| f.sync_all())
+                .map_err(io_err(&path))?;
+            sync_dir(dir)
+        }
+        Err(e) => Err(io_err(&path)(e)),
+    }
 }
 
 fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
@@ -214,6 +264,7 @@ impl Journal {
     /// Opens (or creates) the journal in `dir` and recovers what it holds.
     pub fn open(dir: &Path) -> Result<(Journal, Recovered), StoreError> {
         fs::create_dir_all(dir).map_err(io_err(dir))?;
+        check_format(dir)?;
         let mut rec = Recovered::default();
         let snapshots = numbered(dir, "snapshot-", ".bin")?;
         if let Some((lsn, path)) = snapshots.last() {
@@ -446,5 +497,28 @@ mod tests {
         drop(j);
         let (_, rec) = Journal::open(dir.path()).unwrap();
         assert_eq!(rec.records, vec![join(3), join(4)]);
+    }
+
+    #[test]
+    fn data_of_another_format_is_refused_not_decoded() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let (mut j, _) = Journal::open(dir.path()).unwrap();
+            j.append(&[join(1)]).unwrap();
+        }
+        let marker = dir.path().join(FORMAT_FILE);
+        assert_eq!(
+            fs::read_to_string(&marker).unwrap(),
+            format!("xface-store {FORMAT}\n")
+        );
+        fs::write(&marker, "xface-store 999\n").unwrap();
+        let e = Journal::open(dir.path()).err().unwrap();
+        assert!(e.to_string().contains("format 999"), "{e}");
+        // Data from before the marker existed is refused too.
+        fs::remove_file(&marker).unwrap();
+        assert!(matches!(
+            Journal::open(dir.path()),
+            Err(StoreError::Format { .. })
+        ));
     }
 }

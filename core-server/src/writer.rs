@@ -309,9 +309,14 @@ impl Writer {
                 let result = match core.mission.apply_report(id, &req, at_ms) {
                     Ok(outcome) => {
                         let mv = core.fed.version();
-                        let answer =
-                            core.mission
-                                .answer(id, req.seq, &outcome, req.known_version, mv);
+                        let answer = core.mission.answer(
+                            id,
+                            req.seq,
+                            &outcome,
+                            req.known_version,
+                            req.known_sector,
+                            mv,
+                        );
                         drop(core);
                         if outcome.duplicate {
                             m.report_replays.inc();

@@ -71,6 +71,10 @@ pub struct ReportRequest {
     /// Absent: how far the core's last answer to this agent got (its `changes_through`).
     #[serde(default)]
     pub known_version: Option<u64>,
+    /// The [`Assignment::sector_fingerprint`] of the sector the agent holds: while that is
+    /// still its sector, the answer leaves the cells out (`sector_omitted`).
+    #[serde(default)]
+    pub known_sector: Option<u64>,
 }
 
 /// An agent's assignment: its sector and where to go next.
@@ -78,11 +82,33 @@ pub struct ReportRequest {
 pub struct Assignment {
     /// Increases whenever the sectors are recomputed.
     pub sector_version: u64,
-    /// The cells of the agent's sector (reachable, not yet exhausted), row-major order.
+    /// The cells of the agent's sector (reachable, not yet exhausted), row-major order; empty
+    /// when `sector_omitted`.
     pub sector: Vec<Cell>,
+    /// [`sector_fingerprint`] of the sector's cells.
+    #[serde(default)]
+    pub sector_fingerprint: u64,
+    /// The sector is the one the report's `known_sector` named, so its cells were left out:
+    /// keep it.
+    #[serde(default)]
+    pub sector_omitted: bool,
     /// The cell the core suggests scanning next (most expected detections per tick of travel
     /// within the sector); `None` when the sector is empty.
     pub next_target: Option<Cell>,
+}
+
+/// FNV-1a over the cells' coordinates: names a sector so an answer can leave out one the
+/// agent already holds. Stable across builds and platforms (unlike std's hasher).
+pub fn sector_fingerprint(cells: &[Cell]) -> u64 {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h = OFFSET;
+    for c in cells {
+        for b in c.x.to_le_bytes().into_iter().chain(c.y.to_le_bytes()) {
+            h = (h ^ u64::from(b)).wrapping_mul(PRIME);
+        }
+    }
+    h
 }
 
 /// One cell of the shared map as it is now.

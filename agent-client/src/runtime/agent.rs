@@ -181,6 +181,8 @@ struct Agent {
     footprint: Footprint,
     owner: Vec<i64>,
     have_sector: bool,
+    /// Fingerprint of the sector in `owner`, sent so the core can leave it out of answers.
+    sector_print: Option<u64>,
     target: Option<Cell>,
     map_version: u64,
     core_model: Option<u64>,
@@ -396,6 +398,7 @@ impl Agent {
             footprint: Footprint::new(scenario.scan_range),
             owner: vec![-1; map.dims.cells()],
             have_sector: false,
+            sector_print: None,
             target: None,
             map_version: 0,
             core_model: None,
@@ -477,14 +480,18 @@ impl Agent {
 
     fn set_assignment(&mut self, a: &xface_protocol::wire::Assignment) {
         let dims = self.map.dims;
-        let me = i64::from(self.id());
-        self.owner.fill(-1);
-        for &c in &a.sector {
-            if dims.contains(c) {
-                self.owner[dims.index(c)] = me;
+        if !(a.sector_omitted && self.have_sector) {
+            let me = i64::from(self.id());
+            self.owner.fill(-1);
+            for &c in &a.sector {
+                if dims.contains(c) {
+                    self.owner[dims.index(c)] = me;
+                }
             }
+            self.have_sector = true;
+            // An older core sends no fingerprint (0): then never claim to hold a sector.
+            self.sector_print = (a.sector_fingerprint != 0).then_some(a.sector_fingerprint);
         }
-        self.have_sector = true;
         self.target = a.next_target.filter(|&c| dims.contains(c));
     }
 
@@ -526,6 +533,7 @@ impl Agent {
             };
             let mut req = head.clone();
             req.known_version = Some(self.map_version);
+            req.known_sector = self.sector_print;
             let mut b = Backoff::new(Duration::from_millis(5), Duration::from_millis(50));
             match self.link.report(self.id(), &req, 2, &mut b).await {
                 Ok(ans) if ans.seq == req.seq => {
@@ -566,6 +574,7 @@ impl Agent {
             battery: self.body.battery,
             scans: std::mem::take(&mut self.scan_buf),
             known_version: None,
+            known_sector: None,
         };
         self.queue.push(r)?;
         Ok(())

@@ -329,6 +329,7 @@ mod tests {
                 })
                 .collect(),
             known_version: None,
+            known_sector: None,
         }
     }
 
