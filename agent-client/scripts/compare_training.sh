@@ -1,11 +1,16 @@
 #!/usr/bin/env bash
 # Issue 4's training comparisons: each variant is scenarios/train/default.toml with one or two
-# keys changed, trained, then evaluated on A-D (30 seeds, seed 7). Usage, from the repo root:
-#   agent-client/scripts/compare_training.sh [JOBS]      (JOBS parallel trainings, default 2)
-# Writes out/compare/NAME/{config.toml,model.xfm,eval.jsonl,...} and prints a summary table.
+# keys changed, trained once per training seed, then evaluated on A-D (30 missions, seed 7).
+# Usage, from the repo root:
+#   agent-client/scripts/compare_training.sh [JOBS] [SEEDS]
+# JOBS parallel trainings (default 2); SEEDS the training seeds, space-separated (default
+# "1 2 3"). Writes out/compare/NAME/seed-S/{config.toml,model.xfm,eval.jsonl,...} and prints,
+# per variant, the model size, training time and audc_2h per scenario: the mean over training
+# seeds and, in brackets, the lowest and highest seed's mean.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 jobs="${1:-2}"
+seeds="${2:-1 2 3}"
 cargo build --release --quiet -p xface-agent --bin xface-train --bin xface-eval
 B=./target/release
 root="$(pwd)"
@@ -24,10 +29,12 @@ variants=(
 )
 run_variant() {
   set -euo pipefail
-  local name="${1%%|*}" changes="${1#*|}" dir="out/compare/${1%%|*}"
+  local spec="${1% *}" seed="${1##* }"
+  local name="${spec%%|*}" changes="${spec#*|}" dir="out/compare/${spec%%|*}/seed-${1##* }"
   mkdir -p "$dir"
-  # Absolute scenario paths, then each override replaces its key.
-  sed "s|\"grid\([0-9]*\).toml\"|\"$root/scenarios/train/grid\1.toml\"|g" scenarios/train/default.toml > "$dir/config.toml"
+  # Absolute scenario paths, the training seed, then each override replaces its key.
+  sed "/^scenarios = /s|\"\([A-Za-z0-9_-]*\).toml\"|\"$root/scenarios/train/\1.toml\"|g; s|^seed = .*|seed = $seed|" \
+    scenarios/train/default.toml > "$dir/config.toml"
   IFS=';' read -ra kvs <<< "$changes"
   for kv in "${kvs[@]}"; do
     [[ -z "$kv" ]] && continue
@@ -37,23 +44,29 @@ run_variant() {
   "$B/xface-train" run --config "$dir/config.toml" --out "$dir" > "$dir/train.log" 2>&1
   "$B/xface-eval" --scenario scenarios/eval/A.toml,scenarios/eval/B.toml,scenarios/eval/C.toml,scenarios/eval/D.toml \
     --policy "ddqn:$dir/model.xfm" --runs 30 --seed 7 --json > "$dir/eval.jsonl"
-  echo "done: $name"
+  echo "done: $name seed $seed"
 }
 export -f run_variant
 export B root
-printf '%s\n' "${variants[@]}" | xargs -d '\n' -P "$jobs" -I{} bash -c 'run_variant "$@"' _ {}
+for v in "${variants[@]}"; do for s in $seeds; do printf '%s %s\n' "$v" "$s"; done; done |
+  xargs -d '\n' -P "$jobs" -I{} bash -c 'run_variant "$@"' _ {}
 echo
-printf '%-36s %8s %10s' variant bytes train_s
-for s in A B C D; do printf ' %9s' "audc2h_$s"; done
+printf '%-34s %8s %8s' variant bytes train_s
+for s in A B C D; do printf ' %20s' "audc2h_$s"; done
 echo
 for v in "${variants[@]}"; do
-  name="${v%%|*}"; dir="out/compare/$name"
-  bytes=$(stat -c %s "$dir/model.xfm")
-  secs=$(grep -o 'in [0-9]* s' "$dir/train.log" | grep -o '[0-9]*')
-  printf '%-36s %8s %10s' "$name" "$bytes" "$secs"
-  python3 -c "
-import json,sys
-for line in open('$dir/eval.jsonl'):
-    r=json.loads(line); print(' %5.3f±%.3f' % (r['audc_2h']['mean'], r['audc_2h']['ci95']), end='')
-print()"
+  name="${v%%|*}"
+  python3 - "$name" $seeds <<'PY'
+import json, re, statistics, sys
+name, seeds = sys.argv[1], sys.argv[2:]
+runs = [f"out/compare/{name}/seed-{s}" for s in seeds]
+size = statistics.mean(__import__("os").path.getsize(f"{r}/model.xfm") for r in runs)
+secs = statistics.mean(int(re.search(r"in (\d+) s", open(f"{r}/train.log").read()).group(1)) for r in runs)
+per = [[json.loads(l)["audc_2h"]["mean"] for l in open(f"{r}/eval.jsonl")] for r in runs]
+cells = []
+for k in range(len(per[0])):
+    xs = [p[k] for p in per]
+    cells.append(f"{statistics.mean(xs):.3f} [{min(xs):.3f},{max(xs):.3f}]")
+print(f"{name:<34} {size:8.0f} {secs:8.0f} " + " ".join(f"{c:>20}" for c in cells))
+PY
 done

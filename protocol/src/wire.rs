@@ -97,8 +97,9 @@ pub struct Assignment {
     pub next_target: Option<Cell>,
 }
 
-/// FNV-1a over the cells' coordinates: names a sector so an answer can leave out one the
-/// agent already holds. Stable across builds and platforms (unlike std's hasher).
+/// FNV-1a over the cells' coordinates, cut to 53 bits so it survives a JSON number read as a
+/// double: names a sector so an answer can leave out one the agent already holds. Stable
+/// across builds and platforms (unlike std's hasher).
 pub fn sector_fingerprint(cells: &[Cell]) -> u64 {
     const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
     const PRIME: u64 = 0x0000_0100_0000_01b3;
@@ -108,7 +109,7 @@ pub fn sector_fingerprint(cells: &[Cell]) -> u64 {
             h = (h ^ u64::from(b)).wrapping_mul(PRIME);
         }
     }
-    h
+    h & ((1 << 53) - 1)
 }
 
 /// One cell of the shared map as it is now.
