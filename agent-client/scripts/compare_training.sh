@@ -6,7 +6,8 @@
 # JOBS parallel trainings (default 2); SEEDS the training seeds, space-separated (default
 # "1 2 3"). Writes out/compare/NAME/seed-S/{config.toml,model.xfm,eval.jsonl,...} and prints,
 # per variant, the model size, training time and audc_2h per scenario: the mean over training
-# seeds and, in brackets, the lowest and highest seed's mean.
+# seeds and, in brackets, the lowest and highest seed's mean. A variant and seed already
+# evaluated is kept, so an interrupted comparison resumes.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 jobs="${1:-2}"
@@ -31,6 +32,10 @@ run_variant() {
   set -euo pipefail
   local spec="${1% *}" seed="${1##* }"
   local name="${spec%%|*}" changes="${spec#*|}" dir="out/compare/${spec%%|*}/seed-${1##* }"
+  if [[ -s "$dir/eval.jsonl" ]]; then
+    echo "kept: $name seed $seed (delete $dir to redo it)"
+    return
+  fi
   mkdir -p "$dir"
   # Absolute scenario paths, the training seed, then each override replaces its key.
   sed "/^scenarios = /s|\"\([A-Za-z0-9_-]*\).toml\"|\"$root/scenarios/train/\1.toml\"|g; s|^seed = .*|seed = $seed|" \
@@ -43,7 +48,8 @@ run_variant() {
   done
   "$B/xface-train" run --config "$dir/config.toml" --out "$dir" > "$dir/train.log" 2>&1
   "$B/xface-eval" --scenario scenarios/eval/A.toml,scenarios/eval/B.toml,scenarios/eval/C.toml,scenarios/eval/D.toml \
-    --policy "ddqn:$dir/model.xfm" --runs 30 --seed 7 --json > "$dir/eval.jsonl"
+    --policy "ddqn:$dir/model.xfm" --runs 30 --seed 7 --json > "$dir/eval.jsonl.tmp"
+  mv "$dir/eval.jsonl.tmp" "$dir/eval.jsonl"
   echo "done: $name seed $seed"
 }
 export -f run_variant
