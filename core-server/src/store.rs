@@ -25,10 +25,11 @@
 //! # Recovery
 //!
 //! Load the newest snapshot, replay the entries after it. In the *last* segment the first
-//! frame that is short, oversized, fails its CRC, fails to decode or breaks the lsn sequence
-//! marks a torn tail (a crash mid-write): the file is truncated there, with a warning, and
-//! nothing after it is loaded. Such a frame anywhere else is corruption of acknowledged data
-//! and recovery refuses to start.
+//! frame that is short, oversized or fails its CRC marks a torn tail (a crash mid-write): the
+//! file is truncated there, with a warning, and nothing after it is loaded. Such a frame
+//! anywhere else is corruption of acknowledged data and recovery refuses to start; so does a
+//! frame that passes its CRC but does not decode or breaks the lsn sequence, anywhere: it was
+//! written whole, so dropping it would drop acknowledged data.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
@@ -288,21 +289,24 @@ impl Journal {
         for (k, (_, path)) in segments.iter().enumerate() {
             let is_last = k + 1 == segments.len();
             let bytes = read_all(path)?;
-            let (frames, mut good, mut err) = parse_frames(&bytes);
+            let (frames, good, err) = parse_frames(&bytes);
             let mut offset = 0u64;
             for p in frames {
-                let entry = match postcard::from_bytes::<Entry>(p) {
-                    Ok(e) => e,
-                    Err(e) => {
-                        err = Some(format!("undecodable entry: {e}"));
-                        good = offset as usize;
-                        break;
-                    }
+                // The frame passed its CRC, so it was written whole: failing to decode or
+                // to follow the sequence is not a torn write but a bug or foreign data, and
+                // truncating would throw acknowledged entries away. Refuse instead.
+                let bad = |reason: String| StoreError::Corrupt {
+                    path: path.clone(),
+                    offset,
+                    reason,
                 };
+                let entry = postcard::from_bytes::<Entry>(p)
+                    .map_err(|e| bad(format!("intact frame, undecodable entry: {e}")))?;
                 if expect.is_some_and(|x| x != entry.lsn) {
-                    err = Some(format!("lsn {} out of sequence", entry.lsn));
-                    good = offset as usize;
-                    break;
+                    return Err(bad(format!(
+                        "intact frame, lsn {} out of sequence",
+                        entry.lsn
+                    )));
                 }
                 expect = Some(entry.lsn + 1);
                 offset += 8 + p.len() as u64;
@@ -520,5 +524,29 @@ mod tests {
             Journal::open(dir.path()),
             Err(StoreError::Format { .. })
         ));
+    }
+
+    #[test]
+    fn an_intact_frame_that_does_not_decode_stops_recovery_and_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let (mut j, _) = Journal::open(dir.path()).unwrap();
+            j.append(&[join(1)]).unwrap();
+        }
+        let seg = numbered(dir.path(), "journal-", ".log").unwrap()[0]
+            .1
+            .clone();
+        // A whole frame (right length, right CRC) whose payload is no entry.
+        let payload = [0xffu8; 12];
+        let mut frame = (payload.len() as u32).to_le_bytes().to_vec();
+        frame.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        frame.extend_from_slice(&payload);
+        let mut f = OpenOptions::new().append(true).open(&seg).unwrap();
+        f.write_all(&frame).unwrap();
+        drop(f);
+        let len = fs::metadata(&seg).unwrap().len();
+        let e = Journal::open(dir.path()).err().unwrap();
+        assert!(matches!(e, StoreError::Corrupt { .. }), "{e}");
+        assert_eq!(fs::metadata(&seg).unwrap().len(), len, "nothing truncated");
     }
 }

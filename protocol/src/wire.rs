@@ -73,7 +73,7 @@ pub struct ReportRequest {
     pub known_version: Option<u64>,
     /// The [`Assignment::sector_fingerprint`] of the sector the agent holds: while that is
     /// still its sector, the answer leaves the cells out (`sector_omitted`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub known_sector: Option<u64>,
 }
 
