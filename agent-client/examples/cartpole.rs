@@ -4,7 +4,8 @@
 //! mean return of the final greedy policy over fresh evaluation episodes (the task counts
 //! as solved at >= 475). Hyperparameters are tuned for CartPole here, not the search task.
 //! Learning stops (the learner is frozen, the agent keeps acting until the budget is spent)
-//! once `--freeze-after` consecutive training episodes reach the 500-step limit: DQN on
+//! once `--freeze-after` consecutive training episodes reach the 500-step limit and then
+//! `--confirm-episodes` greedy episodes do too (their steps count in the budget): DQN on
 //! CartPole otherwise tends to unlearn a solved policy (RESULTS.md has both).
 //!
 //! ```text
@@ -67,6 +68,11 @@ struct Args {
     /// episodes reached the 500-step limit; 0: never. Every env step still counts in --steps.
     #[arg(long, default_value_t = 5)]
     freeze_after: u32,
+    /// Before freezing, play this many greedy episodes on the training environment (their
+    /// steps count in --steps) and freeze only if every one reaches the limit; 0: freeze on
+    /// the streak alone.
+    #[arg(long, default_value_t = 5)]
+    confirm_episodes: u32,
     /// Print training statistics every N environment steps (0: never).
     #[arg(long, default_value_t = 0)]
     log_every: u64,
@@ -117,7 +123,8 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
     let (mut ep_ret, mut returns) = (0.0f64, Vec::new());
     let mut last = None;
     let (mut streak, mut frozen_at) = (0u32, None);
-    for t in 0..args.steps {
+    let mut t = 0;
+    while t < args.steps {
         let frac = t as f32 / args.steps as f32;
         dqn.set_lr(args.lr + (args.lr_end - args.lr) * frac);
         let a = dqn.act(&obs)?;
@@ -129,7 +136,14 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
         if st.terminated || st.truncated {
             streak = if st.truncated { streak + 1 } else { 0 };
             if args.freeze_after > 0 && streak >= args.freeze_after && frozen_at.is_none() {
-                frozen_at = Some(t + 1);
+                let budget = args.steps - t - 1;
+                let (passed, used) = confirm(&mut dqn, &mut env, args.confirm_episodes, budget)?;
+                t += used;
+                if passed {
+                    frozen_at = Some(t + 1);
+                } else {
+                    streak = 0;
+                }
             }
             returns.push(ep_ret);
             ep_ret = 0.0;
@@ -155,6 +169,7 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
                 );
             }
         }
+        t += 1;
     }
     let secs = start.elapsed().as_secs_f64();
 
@@ -174,6 +189,35 @@ fn run(args: &Args, seed: u64) -> anyhow::Result<Outcome> {
         frozen_at,
         secs,
     })
+}
+
+/// Plays up to `episodes` greedy episodes within `budget` steps, stopping at the first that
+/// fails; whether all reached the time limit, and the steps used.
+fn confirm(
+    dqn: &mut Dqn,
+    env: &mut CartPole,
+    episodes: u32,
+    budget: u64,
+) -> anyhow::Result<(bool, u64)> {
+    let mut used = 0;
+    for _ in 0..episodes {
+        let mut o = env.reset();
+        loop {
+            if used == budget {
+                return Ok((false, used));
+            }
+            let st = env.step(dqn.greedy_action(&o)?);
+            used += 1;
+            o = st.obs;
+            if st.terminated {
+                return Ok((false, used));
+            }
+            if st.truncated {
+                break;
+            }
+        }
+    }
+    Ok((true, used))
 }
 
 /// Mean and minimum return of the greedy policy over `episodes` episodes.
