@@ -19,8 +19,8 @@
 //!   there; the core measures the real one, so it uses it.)
 //! - **Targets** (`Assigner::next_target`): the cell with the most expected detections per
 //!   tick of travel plus scan, own-sector cells favoured (`AssignConfig::sector_preference`,
-//!   the offline default), de-conflicted by claimed footprints,
-//!   `O(N * footprint)` plus one BFS. The rule is the offline one: an agent keeps its target
+//!   the offline default), de-conflicted by claimed footprints; `O(N)` plus footprint sums
+//!   near changed cells and a BFS that stops early (cost in the `protocol::assign` docs). The rule is the offline one: an agent keeps its target
 //!   until it sends a report with a completed scan (non-empty `scans`) or its target is
 //!   confirmed; only then is `next_target` run. Replays change nothing. Targets are derived
 //!   state (not journaled): after a restart every agent gets a fresh one on its next answer.
@@ -123,6 +123,13 @@ impl AgentRecord {
     }
 }
 
+/// One agent's sector: its cells in row-major order and their [`sector_fingerprint`].
+#[derive(Clone, Debug)]
+struct Sector {
+    cells: Vec<Cell>,
+    fingerprint: u64,
+}
+
 /// Why a write was refused by the state (the HTTP layer maps these to 4xx).
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum MissionError {
@@ -161,10 +168,8 @@ pub struct Mission {
     state: MissionSnapshot,
     /// Sectors (owner per cell) and claimed targets. Derived, never persisted.
     assigner: Assigner,
-    /// Each agent's sector cells in row-major order, cached at allocation.
-    sector_cells: BTreeMap<u32, Vec<Cell>>,
-    /// [`sector_fingerprint`] of each agent's sector.
-    sector_prints: BTreeMap<u32, u64>,
+    /// Each agent's sector, cached at allocation.
+    sectors: BTreeMap<u32, Sector>,
     /// Agents due a new target (completed a scan or (re)joined since their last answer).
     needs_target: BTreeSet<u32>,
     /// `(version, cell index)` in the order of the cells' last changes; entries superseded by a
@@ -197,8 +202,7 @@ impl Mission {
             config,
             state,
             assigner,
-            sector_cells: BTreeMap::new(),
-            sector_prints: BTreeMap::new(),
+            sectors: BTreeMap::new(),
             needs_target: BTreeSet::new(),
             change_log: Vec::new(),
             sector_version: 0,
@@ -230,8 +234,7 @@ impl Mission {
         if fits {
             self.state = snap;
             self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
-            self.sector_cells.clear();
-            self.sector_prints.clear();
+            self.sectors.clear();
             self.needs_target.clear();
             let mut log: Vec<(u64, u32)> = (0..n)
                 .filter(|&i| self.state.changed_at[i] > 0)
@@ -497,19 +500,14 @@ impl Mission {
         } else {
             current
         };
-        let fingerprint = self
-            .sector_prints
-            .get(&id)
-            .copied()
-            .unwrap_or_else(|| sector_fingerprint(&[]));
+        let (cells, fingerprint) = match self.sectors.get(&id) {
+            Some(s) => (&s.cells[..], s.fingerprint),
+            None => (&[][..], sector_fingerprint(&[])),
+        };
         let omitted = known_sector == Some(fingerprint);
         Assignment {
             sector_version: self.sector_version,
-            sector: if omitted {
-                Vec::new()
-            } else {
-                self.sector_cells.get(&id).cloned().unwrap_or_default()
-            },
+            sector: if omitted { Vec::new() } else { cells.to_vec() },
             sector_fingerprint: fingerprint,
             sector_omitted: omitted,
             next_target,
@@ -559,17 +557,19 @@ impl Mission {
             .collect();
         self.assigner
             .allocate(&self.map, &self.state.picture, &seats);
-        self.sector_cells.clear();
+        let mut cells: BTreeMap<u32, Vec<Cell>> = BTreeMap::new();
         let dims = self.map.dims;
         for (i, &o) in self.assigner.owner().iter().enumerate() {
             if let Ok(id) = u32::try_from(o) {
-                self.sector_cells.entry(id).or_default().push(dims.cell(i));
+                cells.entry(id).or_default().push(dims.cell(i));
             }
         }
-        self.sector_prints = self
-            .sector_cells
-            .iter()
-            .map(|(&id, cells)| (id, sector_fingerprint(cells)))
+        self.sectors = cells
+            .into_iter()
+            .map(|(id, cells)| {
+                let fingerprint = sector_fingerprint(&cells);
+                (id, Sector { cells, fingerprint })
+            })
             .collect();
         self.sector_version += 1;
         self.sectors_at_ms = now_ms;
@@ -604,7 +604,7 @@ impl Mission {
                 scans_applied: a.scans_applied,
                 last_seq: a.last_seq,
                 step: a.step,
-                sector_size: self.sector_cells.get(&a.id).map_or(0, Vec::len),
+                sector_size: self.sectors.get(&a.id).map_or(0, |s| s.cells.len()),
                 next_target: self.assigner.target_of(a.id),
             })
             .collect()

@@ -27,8 +27,9 @@
 //! sector counted `sector_preference` times (1.5 by default: a hard "sector first" rule lost
 //! 8 % of `audc_2h` on scenario D against no sectors at all). Cost: `O(N)` per choice (one
 //! pass to find changed weights) plus a footprint sum for each cell near a change, plus a BFS
-//! that stops as soon as no farther cell can beat the best found: about 10 µs for 40x40
-//! instead of a full BFS and `N` footprint sums.
+//! that stops as soon as no farther cell can beat the best found. On scenario D (35x35) that is
+//! about 16 µs per choice against 59 µs for a full BFS and `N` footprint sums
+//! (`cargo bench -p xface-protocol --bench assign`, run on both versions).
 
 use std::collections::VecDeque;
 

@@ -116,6 +116,33 @@ impl Picture {
         }
     }
 
+    /// Sets one free cell to the state another holder of the picture (the core) reports,
+    /// keeping the coverage and confirmation counts right. Off-grid cells, obstacles and a
+    /// non-finite `heat` are ignored; heat is clamped to `[0, 1]` and 0 once confirmed.
+    pub fn set_cell(&mut self, cell: Cell, scans: u32, positives: u32, heat: f64, confirmed: bool) {
+        if !self.dims.contains(cell) || !heat.is_finite() {
+            return;
+        }
+        let i = self.dims.index(cell);
+        if self.obstacles[i] {
+            return;
+        }
+        match (self.scans[i] > 0, scans > 0) {
+            (false, true) => self.scanned_cells += 1,
+            (true, false) => self.scanned_cells -= 1,
+            _ => {}
+        }
+        match (self.confirmed[i], confirmed) {
+            (false, true) => self.confirmed_count += 1,
+            (true, false) => self.confirmed_count -= 1,
+            _ => {}
+        }
+        self.scans[i] = scans;
+        self.positives[i] = positives;
+        self.confirmed[i] = confirmed;
+        self.heat[i] = if confirmed { 0.0 } else { heat.clamp(0.0, 1.0) };
+    }
+
     /// Share of free cells scanned at least once.
     pub fn coverage(&self) -> f64 {
         if self.free_cells == 0 {
@@ -188,5 +215,29 @@ mod tests {
         assert_eq!(pic.confirmed_count(), 1);
         assert_eq!(pic.heat[4], 0.0);
         assert!((pic.coverage() - 1.0 / 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn set_cell_takes_another_picture_state_and_keeps_the_counts() {
+        let mut map = Map::open(Dims::new(3, 3), Cell::new(0, 0));
+        map.obstacles[8] = true;
+        let mut pic = Picture::new(&map, 0.1, 3);
+        let c = Cell::new(1, 1);
+        pic.set_cell(c, 4, 2, 0.7, false);
+        assert_eq!((pic.scans[4], pic.positives[4], pic.heat[4]), (4, 2, 0.7));
+        assert!((pic.coverage() - 1.0 / 8.0).abs() < 1e-12);
+        pic.set_cell(c, 5, 3, 0.9, true);
+        assert_eq!((pic.confirmed_count(), pic.heat[4]), (1, 0.0));
+        assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Ignored);
+        // Set twice, counted once; obstacles, off-grid cells and NaN heat change nothing.
+        pic.set_cell(c, 5, 3, 0.0, true);
+        pic.set_cell(Cell::new(2, 2), 1, 0, 0.5, false);
+        pic.set_cell(Cell::new(7, 7), 1, 0, 0.5, false);
+        pic.set_cell(Cell::new(0, 1), 1, 0, f64::NAN, false);
+        assert_eq!(pic.confirmed_count(), 1);
+        assert!((pic.coverage() - 1.0 / 8.0).abs() < 1e-12);
+        assert_eq!(pic.heat[8], 0.0);
+        pic.set_cell(Cell::new(0, 1), 2, 0, 1.5, false);
+        assert_eq!(pic.heat[3], 1.0, "clamped");
     }
 }

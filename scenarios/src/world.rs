@@ -34,6 +34,22 @@ pub struct AgentState {
 }
 
 impl AgentState {
+    /// A `kind` agent of `scenario` at `base`, battery full, before its first decision.
+    pub fn fresh(scenario: &Scenario, kind: AgentKind, base: Cell) -> Self {
+        let k = scenario.kind_params(kind);
+        Self {
+            kind,
+            pos: base,
+            battery: 1.0,
+            busy: 0,
+            active: true,
+            steps: 0,
+            flying: k.flying,
+            drain_per_tick: k.drain_per_hour * (scenario.tick_s() / 3600.0),
+            detection_prob: scenario.detection_prob_of(kind),
+        }
+    }
+
     /// Whether this agent takes a decision this tick.
     pub fn needs_action(&self) -> bool {
         self.active && self.busy == 0
@@ -140,21 +156,10 @@ impl World {
         self.true_confirmations.clear();
         self.false_confirmations = 0;
         self.events.clear();
-        let tick_h = self.scenario.tick_s() / 3600.0;
         self.agents.clear();
         for &kind in &self.scenario.agents {
-            let k = self.scenario.kind_params(kind);
-            self.agents.push(AgentState {
-                kind,
-                pos: self.map.base,
-                battery: 1.0,
-                busy: 0,
-                active: true,
-                steps: 0,
-                flying: k.flying,
-                drain_per_tick: k.drain_per_hour * tick_h,
-                detection_prob: self.scenario.detection_prob_of(kind),
-            });
+            self.agents
+                .push(AgentState::fresh(&self.scenario, kind, self.map.base));
         }
     }
 

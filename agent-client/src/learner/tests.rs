@@ -391,21 +391,25 @@ fn learner_is_seeded_and_updates_after_learning_starts() {
     assert!(s1[19..].iter().all(|s| s.is_some_and(|s| s.applied)));
 }
 
-#[test]
-fn learns_a_tiny_bandit() {
-    // One state, reward = action index, terminal: Q(s, a) must approach a.
-    let spec = DuelingSpec {
+/// A 2-input, 3-action learner that trains from 16 transitions on, fast (lr 1e-2).
+fn toy_config() -> DqnConfig {
+    let mut cfg = DqnConfig::new(DuelingSpec {
         input: 2,
         trunk: vec![16],
         value_hidden: vec![],
         advantage_hidden: vec![],
         actions: 3,
-    };
-    let mut cfg = DqnConfig::new(spec);
+    });
     cfg.batch_size = 16;
     cfg.learning_starts = 16;
     cfg.lr = 1e-2;
-    let mut dqn = Dqn::new(cfg).unwrap();
+    cfg
+}
+
+#[test]
+fn learns_a_tiny_bandit() {
+    // One state, reward = action index, terminal: Q(s, a) must approach a.
+    let mut dqn = Dqn::new(toy_config()).unwrap();
     let s = [1.0, -1.0];
     for i in 0..300 {
         let a = i % 3;
@@ -424,17 +428,7 @@ fn imitation_margin_overrides_a_reward_it_cannot_see() {
     // Two states, rewards that favour action 2 everywhere, and a demonstrator that picks
     // action 0 in state A. With the margin term on, Q(A, 0) must beat every other action
     // by about the margin, while state B (no demonstration) keeps following the reward.
-    let spec = DuelingSpec {
-        input: 2,
-        trunk: vec![16],
-        value_hidden: vec![],
-        advantage_hidden: vec![],
-        actions: 3,
-    };
-    let mut cfg = DqnConfig::new(spec);
-    cfg.batch_size = 16;
-    cfg.learning_starts = 16;
-    cfg.lr = 1e-2;
+    let mut cfg = toy_config();
     cfg.imitation = crate::learner::dqn::Imitation {
         margin: 0.8,
         weight: 5.0,

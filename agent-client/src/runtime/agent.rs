@@ -19,7 +19,6 @@ use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario, ScenarioFile};
 use xface_protocol::seed::{self, Stream};
 use xface_protocol::wire::{CellChange, JoinRequest, ReportRequest, ReportResponse, ScanReport};
-use xface_scenarios::World;
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::sensor::{Reading, Sensor, SimSensor};
 use xface_scenarios::world::AgentState;
@@ -239,38 +238,14 @@ fn learner_for(params: &ParamSet, seed: u64) -> Result<(Dqn, ObsConfig, DuelingS
     Ok((dqn, obs, spec))
 }
 
-/// Makes the local picture agree with the core's state of one cell. `Picture` keeps its
-/// coverage and confirmation counters private, so the first scan and the confirmation go
-/// through [`Picture::apply`] (with no effect on P), then the fields are set.
+/// Makes the local picture agree with the core's state of one cell.
 fn overwrite(pic: &mut Picture, ch: &CellChange) {
-    if !pic.dims.contains(ch.cell) || !ch.heat.is_finite() {
-        return;
-    }
-    let i = pic.dims.index(ch.cell);
-    if pic.obstacles[i] {
-        return;
-    }
-    if pic.confirmed[i] && !ch.confirmed {
+    let confirmed_here = pic.dims.contains(ch.cell) && pic.confirmed[pic.dims.index(ch.cell)];
+    if confirmed_here && !ch.confirmed {
         // Confirmed here by our own scans the core has not applied yet: keep.
         return;
     }
-    if ch.scans > 0 && pic.scans[i] == 0 {
-        pic.apply(ch.cell, false, 0.0, 0.0);
-    }
-    if ch.confirmed && !pic.confirmed[i] {
-        for _ in 0..=pic.scan_requirement {
-            if pic.apply(ch.cell, true, 1.0, 0.0) == ScanEffect::Confirmed {
-                break;
-            }
-        }
-    }
-    pic.scans[i] = ch.scans;
-    pic.positives[i] = ch.positives;
-    pic.heat[i] = if ch.confirmed {
-        0.0
-    } else {
-        ch.heat.clamp(0.0, 1.0)
-    };
+    pic.set_cell(ch.cell, ch.scans, ch.positives, ch.heat, ch.confirmed);
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RuntimeError> {
@@ -375,14 +350,7 @@ impl Agent {
             learner_for(&params, learner_seed).map_err(RuntimeError::Model)?;
         let activity = LayerActivityWindow::for_dueling(&spec, 512)
             .map_err(|e| RuntimeError::Learner(e.to_string()))?;
-        let mut one = scenario.clone();
-        one.agents = vec![kind];
-        let template = World::new(one, cfg.seed)
-            .map_err(|e| RuntimeError::Config(e.to_string()))?
-            .agents()
-            .first()
-            .copied()
-            .ok_or_else(|| RuntimeError::Config("no agent state".into()))?;
+        let template = AgentState::fresh(&scenario, kind, map.base);
         let team = TeamKnowledge::new(&scenario, &map);
         let team_size = scenario.agents.len().max(1) as u64;
         let sync_every = cfg.sync_every.unwrap_or(1000 / team_size).max(1);
@@ -648,6 +616,8 @@ impl Agent {
         self.encoder
             .encode(&obs, &self.shared, 0, &assignment, &mut self.obs_buf);
         let learn = |e: crate::learner::LearnerError| RuntimeError::Learner(e.to_string());
+        // The closed decision's state buffer is reused for the new one.
+        let mut state = Vec::new();
         if let Some(mut p) = self.prev.take() {
             p.outcome.ticks = tick.saturating_sub(p.start_tick);
             p.outcome.battery_used = (p.start_battery - self.body.battery) as f32;
@@ -657,6 +627,7 @@ impl Agent {
             self.dqn
                 .push(&p.state, p.action, r, &self.obs_buf, false)
                 .map_err(learn)?;
+            state = p.state;
         }
         let mask = Brain::valid_actions(&obs, 0);
         let q = self.dqn.q_values(&self.obs_buf).map_err(learn)?;
@@ -689,8 +660,10 @@ impl Agent {
                 worn as f32 / cells as f32
             };
         }
+        state.clear();
+        state.extend_from_slice(&self.obs_buf);
         self.prev = Some(Pending {
-            state: self.obs_buf.clone(),
+            state,
             action,
             outcome,
             start_tick: tick,

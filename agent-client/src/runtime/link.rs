@@ -297,12 +297,8 @@ impl Link {
         attempts: u32,
         backoff: &mut Backoff,
     ) -> Result<JoinResponse, LinkError> {
-        let body = Self::body(req)?;
-        let path = format!("/v1/agents/{id}/join");
-        let a = self
-            .exchange_retrying(Some((&body, "application/json")), &path, attempts, backoff)
-            .await?;
-        Self::json(&a)
+        self.post_json(&format!("/v1/agents/{id}/join"), req, attempts, backoff)
+            .await
     }
 
     /// `POST /v1/agents/{id}/report`.
@@ -313,10 +309,20 @@ impl Link {
         attempts: u32,
         backoff: &mut Backoff,
     ) -> Result<ReportResponse, LinkError> {
+        self.post_json(&format!("/v1/agents/{id}/report"), req, attempts, backoff)
+            .await
+    }
+
+    async fn post_json<Req: serde::Serialize, Resp: serde::de::DeserializeOwned>(
+        &mut self,
+        path: &str,
+        req: &Req,
+        attempts: u32,
+        backoff: &mut Backoff,
+    ) -> Result<Resp, LinkError> {
         let body = Self::body(req)?;
-        let path = format!("/v1/agents/{id}/report");
         let a = self
-            .exchange_retrying(Some((&body, "application/json")), &path, attempts, backoff)
+            .exchange_retrying(Some((&body, "application/json")), path, attempts, backoff)
             .await?;
         Self::json(&a)
     }
