@@ -11,6 +11,7 @@
 //! - [`picture`]: the shared mission picture (heatmap, scan counts, pending detections,
 //!   confirmations) and the Bayesian scan update every component applies.
 //! - [`assign`]: sectors and next targets, identical on the core and offline.
+//! - [`belief`]: the team's belief: calibrated sensor model, learned survivor prior, posterior heat.
 //! - [`params`]: the dueling network's parameter layout as named tensors.
 //! - [`wire`]: the JSON bodies of the core's HTTP API (join, report, status, coverage, errors).
 //! - [`seed`]: named seed streams, so map, survivors and sensing never share randomness.
@@ -27,6 +28,7 @@
 pub mod aasq;
 pub mod aggregate;
 pub mod assign;
+pub mod belief;
 pub mod codec;
 pub mod envelope;
 pub mod errors;

@@ -4,6 +4,12 @@
 //! files), drawn uniformly per episode by [`ScenarioFile::resolve`] into a concrete
 //! [`Scenario`]. Unknown keys are rejected, and every error names the file, the field and the
 //! line (DESIGN.md, "Scenario files").
+//!
+//! The file's top level is the team's nominal model. The `[truth]` table (what the world
+//! really is) is accepted here only so the same file loads everywhere, and is then thrown
+//! away unread: [`TruthTable`] keeps no contents, so nothing built on this crate (the core,
+//! the agents' belief, every non-evaluation policy) can reach the truth. Only
+//! `xface-scenarios` parses it, from the file's text.
 
 use std::path::Path;
 
@@ -38,6 +44,42 @@ pub enum ScenarioError {
     },
 }
 
+impl ScenarioError {
+    /// An invalid `field` (table-qualified) of the file `file` whose text is `src`, at the
+    /// line where the field is set. Other parsers of scenario files (the world's `[truth]`)
+    /// report through this, so every error reads alike.
+    pub fn at(src: &str, file: &str, field: &str, reason: String) -> Self {
+        ScenarioError::Invalid {
+            file: file.to_string(),
+            line: line_of_field(src, field).unwrap_or(1),
+            field: field.to_string(),
+            reason,
+        }
+    }
+
+    /// A TOML syntax or type error of `src`, with its line and field.
+    pub fn from_toml(src: &str, file: &str, e: &toml::de::Error) -> Self {
+        let msg = e.message().to_string();
+        let line = e.span().map(|s| line_of_offset(src, s.start)).unwrap_or(1);
+        let field = backticked(&msg)
+            .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
+            .map(|f| qualify(src, line, f))
+            .or_else(|| key_at_line(src, line))
+            .unwrap_or_else(|| "?".to_string());
+        let line = if msg.starts_with("unknown field") {
+            line_of_field(src, &field).unwrap_or(line)
+        } else {
+            line
+        };
+        ScenarioError::Invalid {
+            file: file.to_string(),
+            line,
+            field,
+            reason: msg.trim().replace('\n', " "),
+        }
+    }
+}
+
 /// A number fixed in the file, or a `[low, high]` range drawn per episode.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -47,7 +89,7 @@ pub enum Param<T> {
 }
 
 impl<T: Copy + PartialOrd> Param<T> {
-    fn bounds(&self) -> (T, T) {
+    pub fn bounds(&self) -> (T, T) {
         match *self {
             Param::Fixed(v) => (v, v),
             Param::Range([lo, hi]) => (lo, hi),
@@ -56,7 +98,7 @@ impl<T: Copy + PartialOrd> Param<T> {
 }
 
 impl Param<f64> {
-    fn draw(&self, rng: &mut impl Rng) -> f64 {
+    pub fn draw(&self, rng: &mut impl Rng) -> f64 {
         match *self {
             Param::Fixed(v) => v,
             Param::Range([lo, hi]) if lo < hi => rng.random_range(lo..=hi),
@@ -66,7 +108,7 @@ impl Param<f64> {
 }
 
 impl Param<u32> {
-    fn draw(&self, rng: &mut impl Rng) -> u32 {
+    pub fn draw(&self, rng: &mut impl Rng) -> u32 {
         match *self {
             Param::Fixed(v) => v,
             Param::Range([lo, hi]) if lo < hi => rng.random_range(lo..=hi),
@@ -194,6 +236,47 @@ fn default_scan_s() -> Param<f64> {
     Param::Fixed(120.0)
 }
 
+/// How the obstacles are laid out (`map = "..."`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapKind {
+    /// Obstacles placed uniformly at random (the original generator).
+    #[default]
+    Scatter,
+    /// Rectangular buildings on a block grid separated by streets, rubble along their edges.
+    Urban,
+}
+
+/// The `[truth]` table, accepted and dropped: it holds nothing, so no code that reads a
+/// scenario through this crate can learn the truth (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct TruthTable;
+
+impl<'de> Deserialize<'de> for TruthTable {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        serde::de::IgnoredAny::deserialize(d)?;
+        Ok(TruthTable)
+    }
+}
+
+/// `[geo]`: where the grid lies on Earth (WGS84).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geo {
+    /// Latitude and longitude (degrees) of the centre of cell (0, 0).
+    pub origin: [f64; 2],
+    /// 0: +x east, +y south; positive turns the grid clockwise about the origin.
+    #[serde(default)]
+    pub rotation_deg: f64,
+}
+
+fn default_building_cells() -> [u32; 2] {
+    [3, 6]
+}
+fn default_street_cells() -> Param<u32> {
+    Param::Fixed(1)
+}
+
 /// A scenario file as written on disk (DESIGN.md's keys).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -223,6 +306,20 @@ pub struct ScenarioFile {
     pub agents: AgentCounts,
     #[serde(default)]
     pub kinds: KindOverrides,
+    /// Obstacle layout.
+    #[serde(default)]
+    pub map: MapKind,
+    /// Urban maps: building side lengths in cells, drawn per building.
+    #[serde(default = "default_building_cells")]
+    pub building_cells: [u32; 2],
+    /// Urban maps: street width in cells.
+    #[serde(default = "default_street_cells")]
+    pub street_cells: Param<u32>,
+    /// What the world really is; dropped unread here (module docs).
+    #[serde(default)]
+    pub truth: Option<TruthTable>,
+    #[serde(default)]
+    pub geo: Option<Geo>,
 }
 
 /// A concrete scenario: every range drawn, everything validated.
@@ -247,6 +344,12 @@ pub struct Scenario {
     pub agents: Vec<AgentKind>,
     /// Parameters of each kind, `[responder, drone, robot]`, overrides applied.
     pub kinds: [KindParams; 3],
+    pub map: MapKind,
+    /// Urban maps: building sides `[low, high]` in cells.
+    pub building_cells: [u32; 2],
+    /// Urban maps: street width in cells.
+    pub street_cells: u32,
+    pub geo: Option<Geo>,
 }
 
 impl Scenario {
@@ -314,26 +417,8 @@ impl ScenarioFile {
 
     /// Parses and validates `src`; `file` names it in errors.
     pub fn parse(src: &str, file: &str) -> Result<Self, ScenarioError> {
-        let parsed: ScenarioFile = toml::from_str(src).map_err(|e| {
-            let msg = e.message().to_string();
-            let line = e.span().map(|s| line_of_offset(src, s.start)).unwrap_or(1);
-            let field = backticked(&msg)
-                .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
-                .map(|f| qualify(src, line, f))
-                .or_else(|| key_at_line(src, line))
-                .unwrap_or_else(|| "?".to_string());
-            let line = if msg.starts_with("unknown field") {
-                line_of_field(src, &field).unwrap_or(line)
-            } else {
-                line
-            };
-            ScenarioError::Invalid {
-                file: file.to_string(),
-                line,
-                field,
-                reason: msg.trim().replace('\n', " "),
-            }
-        })?;
+        let parsed: ScenarioFile =
+            toml::from_str(src).map_err(|e| ScenarioError::from_toml(src, file, &e))?;
         parsed.validate(src, file)?;
         Ok(parsed)
     }
@@ -349,6 +434,7 @@ impl ScenarioFile {
             self.agents.responder,
             self.agents.drone,
             self.agents.robot,
+            self.street_cells,
         ];
         let floats = [
             Some(self.cell_m),
@@ -412,9 +498,17 @@ impl ScenarioFile {
             base: Cell::new(self.base[0] as u16, self.base[1] as u16),
             agents,
             kinds,
+            map: self.map,
+            building_cells: self.building_cells,
+            street_cells: 1,
+            geo: self.geo,
         };
         if let Some(e) = &self.expected_survivors {
             s.expected_survivors = e.draw(rng);
+        }
+        // Drawn after every older key, so files without the urban keys draw as before.
+        if self.map == MapKind::Urban {
+            s.street_cells = self.street_cells.draw(rng);
         }
         // A team of zero (possible only with ranges starting at 0) still gets one responder.
         if s.agents.is_empty() {
@@ -435,12 +529,7 @@ impl ScenarioFile {
     }
 
     fn validate(&self, src: &str, file: &str) -> Result<(), ScenarioError> {
-        let fail = |field: &str, reason: String| ScenarioError::Invalid {
-            file: file.to_string(),
-            line: line_of_field(src, field).unwrap_or(1),
-            field: field.to_string(),
-            reason,
-        };
+        let fail = |field: &str, reason: String| ScenarioError::at(src, file, field, reason);
         let int = |field: &str, p: Param<u32>, lo: u32, hi: u32| {
             let (a, b) = p.bounds();
             if a > b {
@@ -528,6 +617,28 @@ impl ScenarioFile {
                     1.0,
                     true,
                 )?;
+            }
+        }
+        let [b_lo, b_hi] = self.building_cells;
+        if b_lo == 0 || b_lo > b_hi || b_hi > MAX_SIDE {
+            return Err(fail(
+                "building_cells",
+                format!("must be [low, high] with 1 <= low <= high <= {MAX_SIDE}, got [{b_lo}, {b_hi}]"),
+            ));
+        }
+        int("street_cells", self.street_cells, 1, 10)?;
+        if let Some(geo) = self.geo {
+            let [lat, lon] = geo.origin;
+            if !(lat.is_finite() && (-90.0..=90.0).contains(&lat))
+                || !(lon.is_finite() && (-180.0..=180.0).contains(&lon))
+            {
+                return Err(fail(
+                    "geo.origin",
+                    format!("must be [lat, lon] in degrees, lat in [-90, 90], lon in [-180, 180], got [{lat}, {lon}]"),
+                ));
+            }
+            if !geo.rotation_deg.is_finite() {
+                return Err(fail("geo.rotation_deg", "must be a finite number".into()));
             }
         }
         // Cross-field checks on the extremes of every range.
@@ -766,6 +877,46 @@ responder = 4
             assert!((4..=8).contains(&s.agents.len()));
             assert_eq!(s, f.resolve_seeded(seed));
         }
+    }
+
+    #[test]
+    fn the_truth_table_is_accepted_and_dropped_unread() {
+        let with_truth = format!(
+            "{A}\n[truth]\ndetection_prob = 0.45\nfalse_alarm_prob = 0.04\n\n\
+             [truth.placement]\nkind = \"rubble\"\nshare = 0.7\n"
+        );
+        let plain = ScenarioFile::parse(A, "A.toml").unwrap();
+        let told = ScenarioFile::parse(&with_truth, "A.toml").unwrap();
+        assert_eq!(told.truth, Some(TruthTable));
+        // What the team resolves is the same scenario: nothing of the truth survives parsing.
+        assert_eq!(told.resolve_seeded(3), plain.resolve_seeded(3));
+        assert_eq!(
+            format!("{:?}", told.resolve_seeded(3)),
+            format!("{:?}", plain.resolve_seeded(3))
+        );
+    }
+
+    #[test]
+    fn map_kind_urban_shape_and_geo_parse_and_validate() {
+        let src = format!(
+            "map = \"urban\"\nbuilding_cells = [2, 5]\nstreet_cells = 2\n{A}\n\
+             [geo]\norigin = [38.2682, 140.8694]\nrotation_deg = 12.5\n"
+        );
+        let s = ScenarioFile::parse(&src, "u.toml").unwrap().resolve_seeded(0);
+        assert_eq!(s.map, MapKind::Urban);
+        assert_eq!((s.building_cells, s.street_cells), ([2, 5], 2));
+        let geo = s.geo.unwrap();
+        assert_eq!((geo.origin, geo.rotation_deg), ([38.2682, 140.8694], 12.5));
+        let plain = ScenarioFile::parse(A, "A.toml").unwrap().resolve_seeded(0);
+        assert_eq!((plain.map, plain.geo), (MapKind::Scatter, None));
+        let (line, field, _) = err(&format!("building_cells = [5, 2]\n{A}"));
+        assert_eq!((line, field.as_str()), (1, "building_cells"));
+        let (_, field, _) = err(&format!("{A}\n[geo]\norigin = [95.0, 0.0]\n"));
+        assert_eq!(field, "geo.origin");
+        let (_, field, _) = err(&format!("{A}\n[geo]\norigin = [1.0, 2.0]\nheight_m = 3\n"));
+        assert_eq!(field, "geo.height_m");
+        let (_, field, _) = err(&format!("map = \"maze\"\n{A}"));
+        assert_eq!(field, "map");
     }
 
     #[test]

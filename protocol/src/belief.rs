@@ -1,0 +1,965 @@
+//! What the team believes: a calibrated sensor model and a learned survivor prior, and the
+//! posterior heatmap they give. One implementation for the core, the live agent, training and
+//! evaluation.
+//!
+//! # The model
+//!
+//! Each free cell holds a survivor with prior probability `pi_i`, independently. A scan of the
+//! cell by an agent of kind `k` is positive with probability `pd_k` if it holds one and `fa`
+//! if not. So the posterior of a cell is closed-form in its per-kind positive and negative
+//! counts:
+//!
+//! `logit P_i = logit pi_i + sum_k pos_ik ln(pd_k / fa) + neg_ik ln((1 - pd_k) / (1 - fa))`.
+//!
+//! The nominal values of the scenario file (`detection_prob`, `false_alarm_prob`) are a
+//! prior on `pd_k` and `fa`, never a certainty: `fa` is floored at a small positive prior mean
+//! (a planner that assumes no false alarms turns one false positive into P = 1 and holds an
+//! agent on it forever; `research/headroom.md`), so no single positive makes P = 1.
+//!
+//! # Calibration (EM over the scan history)
+//!
+//! Every [`BeliefConfig::refit_every`] scanned cells, a few EM rounds re-estimate the sensor:
+//! the E-step is the posterior `r_i` of every scanned cell (confirmed cells too: under false
+//! alarms some confirmations are false), the M-step the conjugate Beta update
+//! `pd_k = (s n_k + sum r pos_k) / (s + sum r scans_k)`, `fa` likewise with `1 - r`. Only the
+//! scanned cells carry data, so a refit costs `O(scanned cells)` plus one pass to refresh the
+//! heat.
+//!
+//! # The survivor prior
+//!
+//! `pi_i = min(E softmax(theta . x)_i, 0.999)`: a log-linear intensity over map features
+//! `x_i` ([`FEATURES`]: obstacle density at three radii, nearness to dense and loose rubble,
+//! building edges, distance to the base, and nearness to confirmed survivors), scaled so the
+//! prior expects the commander's count `E` (`expected_survivors`). `theta` ships in
+//! `agent-client/models/prior.xfm` (trained across missions, federated like the policy), and
+//! is adapted online by the same EM: one damped Newton step on the expected log-likelihood
+//! `sum_i r_i ln pi_i + (1 - r_i) ln(1 - pi_i)`, with a Gaussian pull
+//! `lambda/2 |theta - theta_shipped|^2` back to the shipped model. Unscanned cells have
+//! `r_i = pi_i` and contribute nothing but the normalisation, so the data decide where the
+//! team has looked, and the shipped model elsewhere.
+//!
+//! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
+//! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::grid::{Cell, Dims};
+use crate::map::Map;
+use crate::codec::DecodeError;
+use crate::model::{ModelMeta, QuantModel};
+use crate::params::{Architecture, ParamSet, TensorSpec};
+use crate::picture::{Picture, ScanEffect};
+use crate::scenario::{AgentKind, Scenario};
+
+/// Number of prior features per cell.
+pub const FEATURES: usize = 8;
+
+/// The features, in order (the prior model's input layout).
+pub const FEATURE_NAMES: [&str; FEATURES] = [
+    "blocked_r1",
+    "blocked_r2",
+    "blocked_r4",
+    "near_dense_rubble",
+    "near_loose_rubble",
+    "building_edge",
+    "base_distance",
+    "near_confirmed",
+];
+
+/// Index of the one feature that changes during a mission.
+pub const NEAR_CONFIRMED: usize = 7;
+/// Kernel width (cells) of the nearness to confirmed survivors.
+const NEAR_SIGMA: f64 = 3.0;
+/// The kernel is cut at this Chebyshev radius (3 sigma).
+const NEAR_RADIUS: i32 = 9;
+/// "Near" rubble: within this Chebyshev distance of a rubble cell.
+const RUBBLE_REACH: i32 = 2;
+
+/// Name of the prior model's one weight tensor in the `.xfm` file.
+pub const PRIOR_TENSOR: &str = "prior.weight";
+
+/// Tunables of the adaptive belief.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BeliefConfig {
+    /// Pseudo-scans behind the nominal detection probability.
+    pub pd_strength: f64,
+    /// Pseudo-scans behind the false-alarm prior.
+    pub fa_strength: f64,
+    /// Prior mean of the false-alarm rate when the nominal value is lower (0 in most files).
+    pub fa_floor: f64,
+    /// Scanned cells between refits.
+    pub refit_every: u32,
+    /// EM rounds per refit.
+    pub em_rounds: u32,
+    /// Pull of the online prior back to the shipped one (`lambda`).
+    pub prior_pull: f64,
+    /// Whether the prior adapts online (the sensor always calibrates).
+    pub adapt_prior: bool,
+}
+
+impl Default for BeliefConfig {
+    fn default() -> Self {
+        Self {
+            pd_strength: 20.0,
+            fa_strength: 200.0,
+            fa_floor: 0.01,
+            refit_every: 64,
+            em_rounds: 3,
+            prior_pull: 2.0,
+            adapt_prior: true,
+        }
+    }
+}
+
+/// Current sensor estimates.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensorEstimate {
+    /// Detection probability per kind, `[responder, drone, robot]`.
+    pub pd: [f64; 3],
+    /// False-alarm probability per scanned empty cell.
+    pub fa: f64,
+}
+
+const PD_RANGE: (f64, f64) = (0.02, 0.995);
+const FA_RANGE: (f64, f64) = (1e-6, 0.5);
+const MAX_PRIOR: f64 = 0.999;
+/// Weights are kept in this box, so `exp` never overflows whatever the data.
+const MAX_WEIGHT: f64 = 8.0;
+
+/// A prior model that could not be read.
+#[derive(Debug, Error)]
+pub enum PriorError {
+    #[error("prior model: {0}")]
+    Decode(#[from] DecodeError),
+    #[error("prior model: {0}")]
+    Layout(String),
+}
+
+/// The survivor prior's parameters: one weight per feature.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PriorModel {
+    pub weights: [f64; FEATURES],
+    /// Version of the federated model it came from (0: never federated).
+    pub version: u64,
+}
+
+impl Default for PriorModel {
+    /// All weights 0: the uniform prior.
+    fn default() -> Self {
+        Self {
+            weights: [0.0; FEATURES],
+            version: 0,
+        }
+    }
+}
+
+impl PriorModel {
+    /// The `.xfm` architecture: one `[1, FEATURES]` weight tensor.
+    pub fn architecture() -> Architecture {
+        Architecture {
+            tensors: vec![TensorSpec::new(PRIOR_TENSOR, &[1, FEATURES as u32])],
+        }
+    }
+
+    pub fn to_params(&self) -> ParamSet {
+        ParamSet {
+            arch: Self::architecture(),
+            values: vec![self.weights.iter().map(|&w| w as f32).collect()],
+        }
+    }
+
+    pub fn from_params(p: &ParamSet, version: u64) -> Result<Self, PriorError> {
+        crate::model::check_arch(&Self::architecture(), &p.arch)
+            .map_err(|e| PriorError::Layout(e.to_string()))?;
+        let mut weights = [0.0; FEATURES];
+        for (w, &v) in weights.iter_mut().zip(&p.values[0]) {
+            if !v.is_finite() {
+                return Err(PriorError::Layout("non-finite weight".into()));
+            }
+            *w = f64::from(v).clamp(-MAX_WEIGHT, MAX_WEIGHT);
+        }
+        Ok(Self { weights, version })
+    }
+
+    /// Decodes an `.xfm` prior model file.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, PriorError> {
+        let q = QuantModel::from_bytes(bytes, Some(&Self::architecture()))?;
+        Self::from_params(&q.dequantize()?, q.meta.model_version)
+    }
+
+    /// Encodes with AASQ (Eq. 4; one layer, so it gets `b_max` bits).
+    pub fn to_model(&self, created_by: &str) -> Result<QuantModel, crate::quant::QuantError> {
+        let params = self.to_params();
+        let sigmas = crate::aasq::sigmas_from_weights(&params);
+        crate::aasq::quantize(
+            &params,
+            &sigmas,
+            &crate::aasq::AasqConfig::default(),
+            ModelMeta {
+                model_version: self.version,
+                created_by: created_by.into(),
+                ..ModelMeta::default()
+            },
+        )
+    }
+}
+
+/// The static features of every cell of `map` (the near-confirmed slot is 0).
+pub fn map_features(map: &Map) -> Vec<[f32; FEATURES]> {
+    let dims = map.dims;
+    let (w, h) = (i32::from(dims.width), i32::from(dims.height));
+    let blocked = |x: i32, y: i32| -> bool {
+        x >= 0 && y >= 0 && x < w && y < h && map.obstacles[(y * w + x) as usize]
+    };
+    let share = |x: i32, y: i32, r: i32| -> f32 {
+        let mut n = 0;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                if (dx, dy) != (0, 0) && blocked(x + dx, y + dy) {
+                    n += 1;
+                }
+            }
+        }
+        n as f32 / ((2 * r + 1) * (2 * r + 1) - 1) as f32
+    };
+    let rubble = |min: i32| -> Vec<bool> {
+        let mut zone = vec![false; dims.cells()];
+        for y in 0..h {
+            for x in 0..w {
+                if !blocked(x, y) || (share(x, y, 1) * 8.0).round() < min as f32 {
+                    continue;
+                }
+                for dy in -RUBBLE_REACH..=RUBBLE_REACH {
+                    for dx in -RUBBLE_REACH..=RUBBLE_REACH {
+                        let (zx, zy) = (x + dx, y + dy);
+                        if zx >= 0 && zy >= 0 && zx < w && zy < h {
+                            zone[(zy * w + zx) as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        zone
+    };
+    let dense = rubble(5);
+    let loose = rubble(4);
+    let base = map.base;
+    let span = f32::from(dims.width) + f32::from(dims.height);
+    (0..dims.cells())
+        .map(|i| {
+            let c = dims.cell(i);
+            let (x, y) = (i32::from(c.x), i32::from(c.y));
+            let edges = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+                .iter()
+                .filter(|&&(dx, dy)| blocked(x + dx, y + dy))
+                .count();
+            [
+                share(x, y, 1),
+                share(x, y, 2),
+                share(x, y, 4),
+                f32::from(u8::from(dense[i])),
+                f32::from(u8::from(loose[i])),
+                edges as f32 / 4.0,
+                c.manhattan(base) as f32 / span,
+                0.0,
+            ]
+        })
+        .collect()
+}
+
+/// The prior `pi_i` of every cell under `weights`, scaled to expect `expected` survivors:
+/// written into `out` (0 on obstacles); returns the softmax normaliser's log.
+pub fn prior_map(
+    features: &[[f32; FEATURES]],
+    free: &[bool],
+    weights: &[f64; FEATURES],
+    expected: f64,
+    out: &mut Vec<f64>,
+) {
+    out.clear();
+    out.resize(features.len(), 0.0);
+    let score = |x: &[f32; FEATURES]| -> f64 {
+        weights
+            .iter()
+            .zip(x)
+            .map(|(w, &v)| w * f64::from(v))
+            .sum::<f64>()
+    };
+    let max = features
+        .iter()
+        .zip(free)
+        .filter(|(_, f)| **f)
+        .map(|(x, _)| score(x))
+        .fold(f64::NEG_INFINITY, f64::max);
+    if !max.is_finite() {
+        return;
+    }
+    let mut z = 0.0;
+    for ((o, x), &f) in out.iter_mut().zip(features).zip(free) {
+        if f {
+            *o = (score(x) - max).exp();
+            z += *o;
+        }
+    }
+    let scale = expected.max(0.0) / z;
+    for o in out.iter_mut() {
+        *o = (*o * scale).min(MAX_PRIOR);
+    }
+}
+
+/// One Newton step of the prior weights on soft labels (the M-step, also used to train the
+/// shipped model across missions). Per mission: features, free mask, expected count and per
+/// cell a label `r_i` in [0, 1] with a weight (0 = no data about the cell, which then only
+/// enters through the normalisation).
+pub struct PriorData<'a> {
+    pub features: &'a [[f32; FEATURES]],
+    pub free: &'a [bool],
+    pub expected: f64,
+    /// `(r_i, weight_i)` per cell.
+    pub labels: &'a [(f64, f64)],
+}
+
+/// Accumulates gradient and Fisher information of one mission's expected log-likelihood at
+/// `weights` into `grad` and `fisher` (row-major `FEATURES x FEATURES`); returns the
+/// log-likelihood.
+pub fn accumulate_prior_step(
+    data: &PriorData<'_>,
+    weights: &[f64; FEATURES],
+    pi: &mut Vec<f64>,
+    grad: &mut [f64; FEATURES],
+    fisher: &mut [f64; FEATURES * FEATURES],
+) -> f64 {
+    prior_map(data.features, data.free, weights, data.expected, pi);
+    // Softmax-weighted feature mean: the normalisation's share of every derivative.
+    let total: f64 = pi.iter().sum();
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let mut mean = [0.0; FEATURES];
+    for (x, &p) in data.features.iter().zip(pi.iter()) {
+        for (m, &v) in mean.iter_mut().zip(x) {
+            *m += p * f64::from(v);
+        }
+    }
+    for m in &mut mean {
+        *m /= total;
+    }
+    let mut ll = 0.0;
+    for ((x, &p), &(r, wt)) in data.features.iter().zip(pi.iter()).zip(data.labels) {
+        if wt <= 0.0 || p <= 0.0 {
+            continue;
+        }
+        let p = p.min(MAX_PRIOR);
+        ll += wt * (r * p.ln() + (1.0 - r) * (1.0 - p).ln());
+        let c = wt * (r - p) / (1.0 - p);
+        let f = wt * p / (1.0 - p);
+        let mut d = [0.0; FEATURES];
+        for ((d, &v), m) in d.iter_mut().zip(x).zip(&mean) {
+            *d = f64::from(v) - m;
+        }
+        for a in 0..FEATURES {
+            grad[a] += c * d[a];
+            for b in 0..FEATURES {
+                fisher[a * FEATURES + b] += f * d[a] * d[b];
+            }
+        }
+    }
+    ll
+}
+
+/// Solves `(fisher + lambda I) delta = grad - lambda (w - anchor)` and returns the weights
+/// moved by `delta`, the step's length capped at `max_step`.
+pub fn newton_update(
+    weights: &[f64; FEATURES],
+    anchor: &[f64; FEATURES],
+    grad: &[f64; FEATURES],
+    fisher: &[f64; FEATURES * FEATURES],
+    lambda: f64,
+    max_step: f64,
+) -> [f64; FEATURES] {
+    let lambda = lambda.max(1e-6);
+    let mut a = *fisher;
+    let mut b = [0.0; FEATURES];
+    for i in 0..FEATURES {
+        a[i * FEATURES + i] += lambda;
+        b[i] = grad[i] - lambda * (weights[i] - anchor[i]);
+    }
+    let Some(delta) = solve_spd(&mut a, &mut b) else {
+        return *weights;
+    };
+    let norm = delta.iter().map(|d| d * d).sum::<f64>().sqrt();
+    let scale = if norm > max_step { max_step / norm } else { 1.0 };
+    let mut out = *weights;
+    for (o, d) in out.iter_mut().zip(delta) {
+        *o = (*o + scale * d).clamp(-MAX_WEIGHT, MAX_WEIGHT);
+    }
+    out
+}
+
+/// Cholesky solve of a small symmetric positive-definite system; `None` if it is not.
+fn solve_spd(
+    a: &mut [f64; FEATURES * FEATURES],
+    b: &mut [f64; FEATURES],
+) -> Option<[f64; FEATURES]> {
+    let n = FEATURES;
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if !(d > 0.0) || !d.is_finite() {
+            return None;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+        }
+    }
+    let mut y = [0.0; FEATURES];
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= a[i * n + k] * y[k];
+        }
+        y[i] = s / a[i * n + i];
+    }
+    let mut x = [0.0; FEATURES];
+    for i in (0..n).rev() {
+        let mut s = y[i];
+        for k in i + 1..n {
+            s -= a[k * n + i] * x[k];
+        }
+        x[i] = s / a[i * n + i];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Whether the belief learns or keeps what it is given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Mode {
+    /// Calibrates the sensor and adapts the prior from the scans.
+    Adaptive,
+    /// Keeps the given sensor values and prior (the evaluation ceiling).
+    Fixed,
+}
+
+/// The team's belief about the area: sensor estimates, survivor prior and per-kind scan
+/// counts. It writes the posterior into a [`Picture`]'s heat.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Belief {
+    mode: Mode,
+    config: BeliefConfig,
+    dims: Dims,
+    free: Vec<bool>,
+    expected: f64,
+    nominal: SensorEstimate,
+    estimate: SensorEstimate,
+    shipped: PriorModel,
+    model: PriorModel,
+    features: Vec<[f32; FEATURES]>,
+    prior: Vec<f64>,
+    /// Per cell and kind: positives and negatives.
+    pos: Vec<[u32; 3]>,
+    neg: Vec<[u32; 3]>,
+    /// Cells with at least one scan, in first-scan order.
+    scanned: Vec<u32>,
+    since_refit: u32,
+    refits: u64,
+}
+
+fn kind_index(kind: AgentKind) -> usize {
+    kind as usize
+}
+
+impl Belief {
+    /// The adaptive belief of a mission: nominal sensor values from `scenario`, the survivor
+    /// prior from `model`.
+    pub fn adaptive(
+        scenario: &Scenario,
+        map: &Map,
+        model: &PriorModel,
+        config: BeliefConfig,
+    ) -> Self {
+        let nominal = SensorEstimate {
+            pd: AgentKind::ALL.map(|k| scenario.detection_prob_of(k)),
+            fa: scenario.false_alarm_prob,
+        };
+        let mut b = Self::build(
+            Mode::Adaptive,
+            config,
+            map,
+            scenario.expected_survivors,
+            nominal,
+        );
+        b.shipped = model.clone();
+        b.model = model.clone();
+        b.estimate = SensorEstimate {
+            pd: nominal.pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
+            fa: nominal.fa.max(config.fa_floor).clamp(FA_RANGE.0, FA_RANGE.1),
+        };
+        b.refresh_prior();
+        b
+    }
+
+    /// A belief that keeps `prior` (per cell) and the sensor values `pd` (per kind) and `fa`.
+    pub fn fixed(map: &Map, prior: Vec<f64>, pd: [f64; 3], fa: f64) -> Self {
+        let sensor = SensorEstimate { pd, fa };
+        let mut b = Self::build(
+            Mode::Fixed,
+            BeliefConfig::default(),
+            map,
+            prior.iter().sum(),
+            sensor,
+        );
+        b.estimate = SensorEstimate {
+            pd: pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
+            fa: fa.clamp(1e-12, FA_RANGE.1),
+        };
+        if prior.len() == b.prior.len() {
+            for ((o, p), &f) in b.prior.iter_mut().zip(prior).zip(&b.free) {
+                *o = if f && p.is_finite() {
+                    p.clamp(0.0, MAX_PRIOR)
+                } else {
+                    0.0
+                };
+            }
+        }
+        b
+    }
+
+    fn build(
+        mode: Mode,
+        config: BeliefConfig,
+        map: &Map,
+        expected: f64,
+        nominal: SensorEstimate,
+    ) -> Self {
+        let n = map.dims.cells();
+        let free: Vec<bool> = map.obstacles.iter().map(|&o| !o).collect();
+        let features = match mode {
+            Mode::Adaptive => map_features(map),
+            Mode::Fixed => Vec::new(),
+        };
+        Self {
+            mode,
+            config,
+            dims: map.dims,
+            free,
+            expected,
+            nominal,
+            estimate: nominal,
+            shipped: PriorModel::default(),
+            model: PriorModel::default(),
+            features,
+            prior: vec![0.0; n],
+            pos: vec![[0; 3]; n],
+            neg: vec![[0; 3]; n],
+            scanned: Vec::new(),
+            since_refit: 0,
+            refits: 0,
+        }
+    }
+
+    /// A fresh picture whose heat is this belief's prior.
+    pub fn picture(&self, map: &Map, scan_requirement: u32) -> Picture {
+        let mut pic = Picture::new(map, 0.0, scan_requirement);
+        pic.heat.clone_from(&self.prior);
+        pic
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The current sensor estimates.
+    pub fn estimate(&self) -> SensorEstimate {
+        self.estimate
+    }
+
+    /// The nominal sensor values (the scenario's top level).
+    pub fn nominal(&self) -> SensorEstimate {
+        self.nominal
+    }
+
+    /// The current detection probability of a `kind` agent's scans.
+    pub fn pd(&self, kind: AgentKind) -> f64 {
+        self.estimate.pd[kind_index(kind)]
+    }
+
+    /// The prior model in use (adapted online) and the shipped one it started from.
+    pub fn prior_model(&self) -> (&PriorModel, &PriorModel) {
+        (&self.model, &self.shipped)
+    }
+
+    /// The current prior per cell.
+    pub fn prior(&self) -> &[f64] {
+        &self.prior
+    }
+
+    /// Mean prior over free cells (what relative heat channels compare with).
+    pub fn mean_prior(&self) -> f64 {
+        let free = self.free.iter().filter(|&&f| f).count().max(1);
+        self.prior.iter().sum::<f64>() / free as f64
+    }
+
+    /// Refits so far.
+    pub fn refits(&self) -> u64 {
+        self.refits
+    }
+
+    /// The posterior of cell `i` under the current estimates.
+    fn posterior(&self, i: usize) -> f64 {
+        let p = self.prior[i];
+        if p <= 0.0 {
+            return 0.0;
+        }
+        let fa = self.estimate.fa;
+        let mut llr = 0.0;
+        for k in 0..3 {
+            let (pos, neg) = (self.pos[i][k], self.neg[i][k]);
+            if pos > 0 {
+                llr += f64::from(pos) * (self.estimate.pd[k] / fa).ln();
+            }
+            if neg > 0 {
+                llr += f64::from(neg) * ((1.0 - self.estimate.pd[k]) / (1.0 - fa)).ln();
+            }
+        }
+        let logit = (p / (1.0 - p)).ln() + llr;
+        1.0 / (1.0 + (-logit).exp())
+    }
+
+    /// Folds one scanned cell into the belief and `pic` (whose counts and confirmations follow
+    /// the team rule of [`Picture::apply`]; its heat becomes the posterior).
+    pub fn apply(
+        &mut self,
+        pic: &mut Picture,
+        cell: Cell,
+        kind: AgentKind,
+        detected: bool,
+    ) -> ScanEffect {
+        let k = kind_index(kind);
+        let effect = pic.apply(cell, detected, self.estimate.pd[k], self.estimate.fa);
+        if effect == ScanEffect::Ignored {
+            return effect;
+        }
+        let i = self.dims.index(cell);
+        if self.pos[i] == [0; 3] && self.neg[i] == [0; 3] {
+            self.scanned.push(i as u32);
+        }
+        if detected {
+            self.pos[i][k] = self.pos[i][k].saturating_add(1);
+        } else {
+            self.neg[i][k] = self.neg[i][k].saturating_add(1);
+        }
+        match effect {
+            ScanEffect::Confirmed => {
+                if self.mode == Mode::Adaptive {
+                    self.add_near_confirmed(cell);
+                }
+            }
+            _ => pic.heat[i] = self.posterior(i),
+        }
+        self.since_refit += 1;
+        effect
+    }
+
+    fn add_near_confirmed(&mut self, cell: Cell) {
+        let (w, h) = (i32::from(self.dims.width), i32::from(self.dims.height));
+        let (cx, cy) = (i32::from(cell.x), i32::from(cell.y));
+        for dy in -NEAR_RADIUS..=NEAR_RADIUS {
+            for dx in -NEAR_RADIUS..=NEAR_RADIUS {
+                let (x, y) = (cx + dx, cy + dy);
+                if (dx, dy) == (0, 0) || x < 0 || y < 0 || x >= w || y >= h {
+                    continue;
+                }
+                let d2 = f64::from(dx * dx + dy * dy);
+                let v = &mut self.features[(y * w + x) as usize][NEAR_CONFIRMED];
+                // Saturates: a dense cluster says "here", a bigger number says no more.
+                *v = (f64::from(*v) + (-d2 / (2.0 * NEAR_SIGMA * NEAR_SIGMA)).exp()).min(3.0)
+                    as f32;
+            }
+        }
+    }
+
+    /// Refits when enough new scans arrived since the last refit; `true` when it did (the
+    /// heat of any cell may then have changed).
+    pub fn maybe_refit(&mut self, pic: &mut Picture) -> bool {
+        if self.mode != Mode::Adaptive || self.since_refit < self.config.refit_every {
+            return false;
+        }
+        self.refit(pic);
+        true
+    }
+
+    /// EM: re-estimates the sensor (and adapts the prior), then rewrites every cell's heat.
+    pub fn refit(&mut self, pic: &mut Picture) {
+        if self.mode != Mode::Adaptive {
+            return;
+        }
+        self.since_refit = 0;
+        self.refits += 1;
+        let s_pd = self.config.pd_strength.max(1e-6);
+        let s_fa = self.config.fa_strength.max(1e-6);
+        let fa0 = self.nominal.fa.max(self.config.fa_floor);
+        for _ in 0..self.config.em_rounds.max(1) {
+            let mut hit = [0.0; 3];
+            let mut looks = [0.0; 3];
+            let (mut false_pos, mut empty_looks) = (0.0, 0.0);
+            for &i in &self.scanned {
+                let i = i as usize;
+                let r = self.posterior(i);
+                for k in 0..3 {
+                    let (p, n) = (f64::from(self.pos[i][k]), f64::from(self.neg[i][k]));
+                    hit[k] += r * p;
+                    looks[k] += r * (p + n);
+                    false_pos += (1.0 - r) * p;
+                    empty_looks += (1.0 - r) * (p + n);
+                }
+            }
+            for k in 0..3 {
+                let pd = (s_pd * self.nominal.pd[k] + hit[k]) / (s_pd + looks[k]);
+                self.estimate.pd[k] = pd.clamp(PD_RANGE.0, PD_RANGE.1);
+            }
+            let fa = (s_fa * fa0 + false_pos) / (s_fa + empty_looks);
+            self.estimate.fa = fa.clamp(FA_RANGE.0, FA_RANGE.1);
+        }
+        if self.config.adapt_prior {
+            self.adapt_prior();
+        }
+        self.refresh_prior();
+        for i in 0..self.prior.len() {
+            if self.free[i] && !pic.confirmed[i] {
+                pic.heat[i] = self.posterior(i);
+            }
+        }
+    }
+
+    /// One damped Newton step of the prior weights on the scanned cells' posteriors.
+    fn adapt_prior(&mut self) {
+        let labels: Vec<(f64, f64)> = (0..self.prior.len())
+            .map(|i| {
+                if self.free[i] && (self.pos[i] != [0; 3] || self.neg[i] != [0; 3]) {
+                    (self.posterior(i), 1.0)
+                } else {
+                    (0.0, 0.0)
+                }
+            })
+            .collect();
+        let data = PriorData {
+            features: &self.features,
+            free: &self.free,
+            expected: self.expected,
+            labels: &labels,
+        };
+        let mut grad = [0.0; FEATURES];
+        let mut fisher = [0.0; FEATURES * FEATURES];
+        let mut pi = Vec::new();
+        accumulate_prior_step(&data, &self.model.weights, &mut pi, &mut grad, &mut fisher);
+        self.model.weights = newton_update(
+            &self.model.weights,
+            &self.shipped.weights,
+            &grad,
+            &fisher,
+            self.config.prior_pull,
+            1.0,
+        );
+    }
+
+    fn refresh_prior(&mut self) {
+        if self.mode != Mode::Adaptive {
+            return;
+        }
+        let mut prior = std::mem::take(&mut self.prior);
+        prior_map(
+            &self.features,
+            &self.free,
+            &self.model.weights,
+            self.expected,
+            &mut prior,
+        );
+        self.prior = prior;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::ScenarioFile;
+    use proptest::prelude::*;
+
+    fn scenario(fa: f64) -> Scenario {
+        let src = format!(
+            "name = \"t\"\nwidth = 20\nheight = 20\nhours = 6.0\nsurvivors = 20\n\
+             detection_prob = 0.7\nfalse_alarm_prob = {fa}\nscan_requirement = 3\n\
+             scan_range = 2\nobstacle_ratio = 0.2\n[agents]\nresponder = 2\ndrone = 1\n"
+        );
+        ScenarioFile::parse(&src, "t.toml")
+            .unwrap()
+            .resolve_seeded(0)
+    }
+
+    fn setup(fa: f64) -> (Scenario, Map, Belief, Picture) {
+        let s = scenario(fa);
+        let map = Map::generate(&s, 5).unwrap();
+        let b = Belief::adaptive(&s, &map, &PriorModel::default(), BeliefConfig::default());
+        let pic = b.picture(&map, s.scan_requirement);
+        (s, map, b, pic)
+    }
+
+    #[test]
+    fn the_uniform_model_gives_the_scenario_prior() {
+        let (s, map, b, pic) = setup(0.0);
+        for c in map.free_cells() {
+            let i = map.dims.index(c);
+            assert!((b.prior()[i] - s.prior()).abs() < 1e-12);
+            assert!((pic.heat[i] - s.prior()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn no_single_positive_is_a_certainty_even_when_the_file_says_no_false_alarms() {
+        let (_, map, mut b, mut pic) = setup(0.0);
+        let c = map.free_cells().nth(30).unwrap();
+        b.apply(&mut pic, c, AgentKind::Responder, true);
+        let p = pic.heat[map.dims.index(c)];
+        assert!(p < 0.99 && p > 0.5, "{p}");
+        // Negatives bring it down again.
+        for _ in 0..4 {
+            b.apply(&mut pic, c, AgentKind::Responder, false);
+        }
+        assert!(pic.heat[map.dims.index(c)] < 0.2);
+    }
+
+    #[test]
+    fn the_posterior_matches_the_sequential_rule_at_fixed_estimates() {
+        let (_, map, mut b, mut pic) = setup(0.05);
+        let mut seq = pic.clone();
+        let c = map.free_cells().nth(7).unwrap();
+        let i = map.dims.index(c);
+        let est = b.estimate();
+        for (k, d) in [
+            (AgentKind::Responder, true),
+            (AgentKind::Drone, false),
+            (AgentKind::Responder, false),
+        ] {
+            b.apply(&mut pic, c, k, d);
+            seq.apply(c, d, est.pd[k as usize], est.fa);
+        }
+        assert!((pic.heat[i] - seq.heat[i]).abs() < 1e-12);
+    }
+
+    /// Simulates scans of a world with known truth and checks that EM recovers it.
+    fn calibrate(true_pd: f64, true_fa: f64, nominal_fa: f64) -> SensorEstimate {
+        use rand::{RngExt, SeedableRng};
+        let (_, map, mut b, mut pic) = setup(nominal_fa);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let cells: Vec<Cell> = map.free_cells().collect();
+        let survivor: Vec<bool> = cells.iter().map(|_| rng.random_bool(0.06)).collect();
+        for _ in 0..6 {
+            for (c, &s) in cells.iter().zip(&survivor) {
+                let d = if s {
+                    rng.random_bool(true_pd)
+                } else {
+                    rng.random_bool(true_fa)
+                };
+                b.apply(&mut pic, *c, AgentKind::Responder, d);
+                b.maybe_refit(&mut pic);
+            }
+        }
+        b.refit(&mut pic);
+        b.estimate()
+    }
+
+    #[test]
+    fn em_finds_unknown_false_alarms_and_a_wrong_pd() {
+        let e = calibrate(0.45, 0.04, 0.0);
+        assert!((e.fa - 0.04).abs() < 0.012, "fa {}", e.fa);
+        assert!((e.pd[0] - 0.45).abs() < 0.12, "pd {}", e.pd[0]);
+        let e = calibrate(0.7, 0.0, 0.0);
+        assert!(e.fa < 0.004, "fa {}", e.fa);
+        assert!((e.pd[0] - 0.7).abs() < 0.1, "pd {}", e.pd[0]);
+        // Kinds without data keep their nominal values.
+        assert!((e.pd[2] - 0.7).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_prior_adapts_to_where_survivors_are_found() {
+        // Survivors only in the left half; the feature "near confirmed" should learn it.
+        let (_, map, mut b, mut pic) = setup(0.0);
+        let left: Vec<Cell> = map.free_cells().filter(|c| c.x < 4).collect();
+        for (n, c) in left.iter().enumerate().take(12) {
+            if n % 2 == 0 {
+                for _ in 0..3 {
+                    b.apply(&mut pic, *c, AgentKind::Responder, true);
+                }
+            }
+        }
+        for c in map.free_cells().filter(|c| c.x >= 14) {
+            for _ in 0..3 {
+                b.apply(&mut pic, c, AgentKind::Responder, false);
+            }
+        }
+        for _ in 0..5 {
+            b.refit(&mut pic);
+        }
+        let w = b.prior_model().0.weights;
+        assert!(w[NEAR_CONFIRMED] > 0.2, "{w:?}");
+        let near = left[1];
+        let far = map.free_cells().find(|c| c.x == 10).unwrap();
+        assert!(b.prior()[map.dims.index(near)] > b.prior()[map.dims.index(far)]);
+    }
+
+    #[test]
+    fn a_fixed_belief_keeps_its_values() {
+        let (s, map, _, _) = setup(0.0);
+        let prior = vec![0.05; map.dims.cells()];
+        let mut b = Belief::fixed(&map, prior, [0.7, 0.6, 0.7], 0.0);
+        let mut pic = b.picture(&map, s.scan_requirement);
+        let c = map.free_cells().nth(3).unwrap();
+        b.apply(&mut pic, c, AgentKind::Responder, true);
+        assert!(pic.heat[map.dims.index(c)] > 0.999_999, "fa 0: certain");
+        assert!(!b.maybe_refit(&mut pic));
+        assert_eq!(b.estimate().pd, [0.7, 0.6, 0.7]);
+    }
+
+    #[test]
+    fn prior_models_round_trip_through_aasq() {
+        let m = PriorModel {
+            weights: [0.5, -1.0, 2.0, 1.5, 0.25, -0.5, -2.0, 1.0],
+            version: 3,
+        };
+        let bytes = m.to_model("test").unwrap().to_bytes().unwrap();
+        assert!(bytes.len() < 16 * 1024);
+        let back = PriorModel::from_bytes(&bytes).unwrap();
+        assert_eq!(back.version, 3);
+        for (a, b) in back.weights.iter().zip(m.weights) {
+            assert!((a - b).abs() < 0.02, "{a} vs {b}");
+        }
+        assert!(PriorModel::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn heat_stays_a_probability(scans in prop::collection::vec((0usize..400, 0usize..3, any::<bool>()), 0..300)) {
+            let (_, map, mut b, mut pic) = setup(0.0);
+            for (i, k, d) in scans {
+                let c = map.dims.cell(i);
+                b.apply(&mut pic, c, AgentKind::ALL[k], d);
+                b.maybe_refit(&mut pic);
+            }
+            b.refit(&mut pic);
+            for (h, &o) in pic.heat.iter().zip(&map.obstacles) {
+                prop_assert!(h.is_finite() && (0.0..=1.0).contains(h));
+                if o { prop_assert_eq!(*h, 0.0); }
+            }
+            let e = b.estimate();
+            prop_assert!(e.fa > 0.0 && e.pd.iter().all(|p| (0.0..1.0).contains(p)));
+        }
+    }
+}
