@@ -26,6 +26,8 @@ pub enum Stream {
     Learner = 6,
     /// Injected link loss.
     Link = 7,
+    /// Drawing a training scenario's ranged `[truth]` values (only the world's crate).
+    TruthDraw = 8,
 }
 
 /// The generator for `stream` of `seed`.

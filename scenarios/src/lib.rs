@@ -6,6 +6,8 @@
 //! - [`world`]: [`World`], the multi-agent simulation (`reset(seed)`, `step(&actions)`).
 //! - [`sensor`]: ground truth ([`sensor::Truth`]) and the [`sensor::Sensor`] trait an agent
 //!   process senses through, with its simulated implementation.
+//! - [`truth`]: the `[truth]` table (real sensor values, survivor placement), read only
+//!   here.
 //! - [`knowledge`]: the team's knowledge (the protocol's shared picture folded from scans) and
 //!   the [`knowledge::Observation`] a policy decides from.
 //! - [`policy`]: the [`policy::Policy`] trait and the baselines `random-walk`, `sweep`,
@@ -20,6 +22,7 @@ pub mod mission;
 pub mod path;
 pub mod policy;
 pub mod sensor;
+pub mod truth;
 pub mod world;
 
 #[cfg(test)]

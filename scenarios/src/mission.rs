@@ -5,7 +5,9 @@ use xface_protocol::map::MapError;
 use xface_protocol::scenario::Scenario;
 use xface_protocol::seed;
 
-use crate::knowledge::{Observation, TeamKnowledge};
+use crate::knowledge::{Knowledge, Observation, TeamKnowledge};
+use crate::truth::WorldTruth;
+use xface_protocol::scenario::AgentKind;
 use crate::metrics::{Curve, Metrics};
 use crate::policy::{MissionStart, Policy};
 use crate::world::World;
@@ -19,10 +21,38 @@ pub fn run(scenario: &Scenario, seed: u64, policy: &mut dyn Policy) -> Result<Me
     run_in(&mut world, seed, policy)
 }
 
+/// Like [`run`] in a world whose truth differs from what the team is told.
+pub fn run_with_truth(
+    scenario: &Scenario,
+    truth: WorldTruth,
+    seed: u64,
+    policy: &mut dyn Policy,
+) -> Result<Metrics, MapError> {
+    let mut world = World::with_truth(scenario.clone(), truth, seed)?;
+    run_in(&mut world, seed, policy)
+}
+
+/// The team knowledge `policy` asks for in `world` (the truth only for `Knowledge::Truth`).
+pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
+    match policy.knowledge() {
+        Knowledge::Truth => {
+            let t = world.world_truth();
+            TeamKnowledge::from_truth(
+                world.scenario(),
+                world.map(),
+                world.truth().density(),
+                AgentKind::ALL.map(|k| t.detection_prob_of(k)),
+                t.false_alarm_prob,
+            )
+        }
+        k => TeamKnowledge::for_policy(&k, world.scenario(), world.map()),
+    }
+}
+
 /// Like [`run`], reusing a world (it is reset with `seed`).
 pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
     world.reset(seed)?;
-    let mut team = TeamKnowledge::new(world.scenario(), world.map());
+    let mut team = knowledge_for(world, policy);
     policy.start(&MissionStart {
         scenario: world.scenario(),
         map: world.map(),

@@ -12,6 +12,8 @@ use xface_protocol::map::{Map, MapError};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 
+use crate::truth::{Placement, WorldTruth};
+
 /// One scanned cell.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Reading {
@@ -20,18 +22,25 @@ pub struct Reading {
 }
 
 /// Where the survivors are.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Truth {
     survivor: Vec<bool>,
     count: usize,
+    /// Expected survivors per cell under the placement that drew them (`greedy-truth`'s prior).
+    density: Vec<f64>,
 }
 
 impl Truth {
     /// Places `n` survivors uniformly over distinct free cells, from the survivors stream of
     /// `seed` (never the map's, so the core's map is the world's map).
     pub fn place(map: &Map, n: usize, seed: u64) -> Self {
+        Self::place_with(map, n, &Placement::Uniform, seed)
+    }
+
+    /// Places `n` survivors by `placement` (uniform draws exactly as [`Truth::place`]).
+    pub fn place_with(map: &Map, n: usize, placement: &Placement, seed: u64) -> Self {
         let mut rng = seed::rng(seed, Stream::Survivors);
-        let picked = crate::world::sample_free(map, n, &mut rng);
+        let (picked, density) = crate::truth::place(map, n, placement, &mut rng);
         let mut survivor = vec![false; map.dims.cells()];
         for &i in &picked {
             survivor[i] = true;
@@ -39,7 +48,13 @@ impl Truth {
         Truth {
             survivor,
             count: picked.len(),
+            density,
         }
+    }
+
+    /// Expected survivors per cell under the placement (row-major).
+    pub fn density(&self) -> &[f64] {
+        &self.density
     }
 
     pub fn count(&self) -> usize {
@@ -116,14 +131,25 @@ impl SimSensor {
         kind: AgentKind,
         agent_index: u64,
     ) -> Result<Self, MapError> {
+        Self::with_truth(scenario, &WorldTruth::nominal(scenario), seed, kind, agent_index)
+    }
+
+    /// The sensor in a world whose truth differs from the team's nominal model.
+    pub fn with_truth(
+        scenario: &Scenario,
+        world: &WorldTruth,
+        seed: u64,
+        kind: AgentKind,
+        agent_index: u64,
+    ) -> Result<Self, MapError> {
         let map = Map::generate(scenario, seed)?;
-        let truth = Truth::place(&map, scenario.survivors as usize, seed);
+        let truth = Truth::place_with(&map, scenario.survivors as usize, &world.placement, seed);
         let cells = map.dims.cells();
         Ok(SimSensor {
             truth,
             footprint: Footprint::new(scenario.scan_range),
-            pd: scenario.detection_prob_of(kind),
-            fa: scenario.false_alarm_prob,
+            pd: world.detection_prob_of(kind),
+            fa: world.false_alarm_prob,
             flying: scenario.kind_params(kind).flying,
             confirmed: vec![false; cells],
             rng: seed::rng(seed::derive(seed, agent_index), Stream::Sensing),

@@ -10,10 +10,12 @@ use xface_protocol::map::{Map, MapError};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 
+use rand::Rng;
 use rand::seq::index;
 use rand_chacha::ChaCha8Rng;
 
 use crate::sensor::{Reading, Truth};
+use crate::truth::WorldTruth;
 
 /// One agent's physical state.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -85,6 +87,10 @@ pub enum Event {
 #[derive(Clone, Debug)]
 pub struct World {
     scenario: Scenario,
+    /// What the world really is (the nominal model unless the file has `[truth]`).
+    world_truth: WorldTruth,
+    /// The real detection probability of each agent's scans.
+    true_pd: Vec<f64>,
     map: Map,
     truth: Truth,
     footprint: Footprint,
@@ -107,12 +113,29 @@ pub struct World {
 }
 
 impl World {
-    /// A world for `scenario` (already resolved), reset with `seed`.
+    /// A world for `scenario` (already resolved) as the team believes it, reset with `seed`.
     pub fn new(scenario: Scenario, seed: u64) -> Result<Self, MapError> {
+        let truth = WorldTruth::nominal(&scenario);
+        Self::with_truth(scenario, truth, seed)
+    }
+
+    /// A world whose truth is `world_truth` while the team is told `scenario`.
+    pub fn with_truth(
+        scenario: Scenario,
+        world_truth: WorldTruth,
+        seed: u64,
+    ) -> Result<Self, MapError> {
         let map = Map::generate(&scenario, seed)?;
         let footprint = Footprint::new(scenario.scan_range);
         let mut world = World {
-            truth: Truth::place(&map, scenario.survivors as usize, seed),
+            truth: Truth::place_with(
+                &map,
+                scenario.survivors as usize,
+                &world_truth.placement,
+                seed,
+            ),
+            world_truth,
+            true_pd: Vec::new(),
             map,
             footprint,
             agents: Vec::with_capacity(scenario.agents.len()),
@@ -137,7 +160,12 @@ impl World {
     /// Starts a new episode of the same scenario with `seed`: new map, survivors and sensing.
     pub fn reset(&mut self, seed: u64) -> Result<(), MapError> {
         self.map = Map::generate(&self.scenario, seed)?;
-        self.truth = Truth::place(&self.map, self.scenario.survivors as usize, seed);
+        self.truth = Truth::place_with(
+            &self.map,
+            self.scenario.survivors as usize,
+            &self.world_truth.placement,
+            seed,
+        );
         self.reset_state(seed);
         Ok(())
     }
@@ -157,9 +185,11 @@ impl World {
         self.false_confirmations = 0;
         self.events.clear();
         self.agents.clear();
+        self.true_pd.clear();
         for &kind in &self.scenario.agents {
             self.agents
                 .push(AgentState::fresh(&self.scenario, kind, self.map.base));
+            self.true_pd.push(self.world_truth.detection_prob_of(kind));
         }
     }
 
@@ -218,8 +248,8 @@ impl World {
             &self.map,
             &self.footprint,
             a.pos,
-            a.detection_prob,
-            self.scenario.false_alarm_prob,
+            self.true_pd[i],
+            self.world_truth.false_alarm_prob,
             &self.confirmed,
             &mut self.sensing,
             &mut self.readings,
@@ -316,6 +346,11 @@ impl World {
         &self.truth
     }
 
+    /// The world's real sensor values and placement.
+    pub fn world_truth(&self) -> &WorldTruth {
+        &self.world_truth
+    }
+
     /// Number of team positives at a cell (ground truth's confirmation counter).
     pub fn positives_at(&self, cell: Cell) -> u32 {
         self.positives[self.map.dims.index(cell)]
@@ -326,15 +361,12 @@ impl World {
     }
 }
 
-/// Picks `n` distinct free cells uniformly (used by [`Truth::place`]).
-pub(crate) fn sample_free(map: &Map, n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
-    let free: Vec<usize> = (0..map.dims.cells())
-        .filter(|&i| !map.obstacles[i])
-        .collect();
-    let n = n.min(free.len());
-    let mut picked: Vec<usize> = index::sample(rng, free.len(), n)
+/// Picks `n` distinct entries of `cells` uniformly, sorted.
+pub(crate) fn sample_from<R: Rng + ?Sized>(cells: &[usize], n: usize, rng: &mut R) -> Vec<usize> {
+    let n = n.min(cells.len());
+    let mut picked: Vec<usize> = index::sample(rng, cells.len(), n)
         .into_iter()
-        .map(|k| free[k])
+        .map(|k| cells[k])
         .collect();
     picked.sort_unstable();
     picked

@@ -9,11 +9,14 @@
 //!
 //! Plans happen once per scan, each one BFS plus a footprint sum per cell.
 
+use std::sync::Arc;
+
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_protocol::grid::{Action, Direction};
 
 use super::{MissionStart, Policy};
-use crate::knowledge::Observation;
+use crate::knowledge::{Knowledge, Observation};
 use crate::path::PathFinder;
 
 /// Sectors are recomputed this often (ticks), as the core does periodically.
@@ -22,6 +25,7 @@ pub const SECTOR_PERIOD: u32 = 30;
 #[derive(Clone, Debug, Default)]
 pub struct Greedy {
     use_sectors: bool,
+    knowledge: Knowledge,
     assigner: Option<Assigner>,
     paths: Vec<Vec<Direction>>,
     heading: Vec<bool>,
@@ -71,32 +75,62 @@ impl Greedy {
             ..Self::default()
         }
     }
+
+    /// The shipped system: the core's assignment (sectors) on the belief with `prior`
+    /// (`adaptive`).
+    pub fn adaptive(prior: Arc<PriorModel>) -> Self {
+        Self {
+            use_sectors: true,
+            knowledge: Knowledge::Belief {
+                prior,
+                config: BeliefConfig::default(),
+            },
+            ..Self::default()
+        }
+    }
+
+    /// Greedy planning on the truth (`greedy-truth`, evaluation only).
+    pub fn on_truth() -> Self {
+        Self {
+            knowledge: Knowledge::Truth,
+            ..Self::default()
+        }
+    }
 }
 
 /// The assigner's view of the agents.
 pub fn seats(obs: &Observation<'_>) -> Vec<Seat> {
-    obs.agents
-        .iter()
-        .enumerate()
-        .filter(|(_, a)| a.active)
-        .map(|(i, a)| Seat {
-            id: i as u32,
-            position: a.pos,
-            flying: a.flying(),
-            perf: a.battery.max(0.05),
-            pd: a.detection_prob(),
-        })
+    (0..obs.agents.len())
+        .filter(|&i| obs.agents[i].active)
+        .map(|i| seat(obs, i))
         .collect()
+}
+
+/// The assigner's view of agent `i`: the detection probability the team believes in.
+pub fn seat(obs: &Observation<'_>, i: usize) -> Seat {
+    let a = &obs.agents[i];
+    Seat {
+        id: i as u32,
+        position: a.pos,
+        flying: a.flying(),
+        perf: a.battery.max(0.05),
+        pd: obs.team.detection_prob(a),
+    }
 }
 
 impl Policy for Greedy {
     fn name(&self) -> String {
-        if self.use_sectors {
-            "assigned"
-        } else {
-            "greedy"
+        match (&self.knowledge, self.use_sectors) {
+            (Knowledge::Belief { .. }, _) => "adaptive",
+            (Knowledge::Truth, _) => "greedy-truth",
+            (Knowledge::Nominal, true) => "assigned",
+            (Knowledge::Nominal, false) => "greedy",
         }
         .into()
+    }
+
+    fn knowledge(&self) -> Knowledge {
+        self.knowledge.clone()
     }
 
     fn start(&mut self, m: &MissionStart<'_>) {
@@ -139,14 +173,7 @@ impl Policy for Greedy {
                 *action = Action::Scan;
                 continue;
             }
-            let seat = Seat {
-                id: i as u32,
-                position: agent.pos,
-                flying: agent.flying(),
-                perf: agent.battery.max(0.05),
-                pd: agent.detection_prob(),
-            };
-            *action = match assigner.next_target(obs.map, pic, &seat) {
+            *action = match assigner.next_target(obs.map, pic, &seat(obs, i)) {
                 Some(target) if target != agent.pos => {
                     self.finder.search(obs.map, agent.pos, agent.flying());
                     self.finder.path_to(obs.map, target, &mut self.paths[i]);

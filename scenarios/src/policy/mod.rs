@@ -3,7 +3,8 @@
 //! - [`RandomWalk`]: the paper's mobility model (non-revisit random walk, scan on first entry).
 //! - [`Sweep`]: boustrophedon lanes over a balanced partition of the area.
 //! - [`Greedy`]: Bayesian search on the shared heatmap (`greedy`), or within the core's
-//!   sectors (`assigned`).
+//!   sectors (`assigned`); on the shipped belief (`adaptive`, what the core assigns); on the
+//!   truth (`greedy-truth`, the evaluation ceiling).
 //!
 //! Policies see an [`Observation`] (the team's knowledge and the agents' own states), never the
 //! world's ground truth.
@@ -20,7 +21,7 @@ use xface_protocol::grid::Action;
 use xface_protocol::map::Map;
 use xface_protocol::scenario::Scenario;
 
-use crate::knowledge::Observation;
+use crate::knowledge::{Knowledge, Observation};
 use crate::world::Event;
 
 /// What a policy learns about the mission before it starts.
@@ -43,10 +44,21 @@ pub trait Policy: Send {
     fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]);
     /// Sees the events of the tick just simulated (after the team knowledge absorbed them).
     fn absorb(&mut self, _events: &[Event]) {}
+    /// How the team's scans should be folded for this policy (default: nominal).
+    fn knowledge(&self) -> Knowledge {
+        Knowledge::Nominal
+    }
 }
 
 /// The baseline names `by_name` knows.
-pub const BASELINES: [&str; 4] = ["random-walk", "sweep", "greedy", "assigned"];
+pub const BASELINES: [&str; 6] = [
+    "random-walk",
+    "sweep",
+    "greedy",
+    "assigned",
+    "adaptive",
+    "greedy-truth",
+];
 
 /// A fresh baseline by name.
 pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
@@ -55,6 +67,9 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
         "sweep" => Some(Box::new(Sweep::default())),
         "greedy" => Some(Box::new(Greedy::anywhere())),
         "assigned" => Some(Box::new(Greedy::in_sectors())),
+        // With the uniform prior (calibration only); `xface-eval` hands it the shipped prior.
+        "adaptive" => Some(Box::new(Greedy::adaptive(Default::default()))),
+        "greedy-truth" => Some(Box::new(Greedy::on_truth())),
         _ => None,
     }
 }
