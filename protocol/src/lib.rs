@@ -38,4 +38,5 @@ pub mod picture;
 pub mod quant;
 pub mod scenario;
 pub mod seed;
+pub mod urban;
 pub mod wire;

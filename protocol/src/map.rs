@@ -123,14 +123,14 @@ impl Map {
 }
 
 /// Reusable buffers for the local connectivity test.
-struct ConnectivityScratch {
+pub(crate) struct ConnectivityScratch {
     mark: Vec<u32>,
     epoch: u32,
     queue: VecDeque<Cell>,
 }
 
 impl ConnectivityScratch {
-    fn new(cells: usize) -> Self {
+    pub(crate) fn new(cells: usize) -> Self {
         Self {
             mark: vec![0; cells],
             epoch: 0,
@@ -141,7 +141,7 @@ impl ConnectivityScratch {
     /// With `blocked` just made an obstacle, are its free neighbours still connected to each
     /// other? If they are, the free region stays one component (it was one before). The search
     /// stops as soon as every neighbour is reached, so it is usually local.
-    fn neighbours_still_connected(
+    pub(crate) fn neighbours_still_connected(
         &mut self,
         dims: Dims,
         obstacles: &[bool],
