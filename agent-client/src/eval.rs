@@ -11,11 +11,15 @@ use rayon::prelude::*;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 use thiserror::Error;
-use xface_protocol::scenario::{ScenarioError, ScenarioFile};
+use std::sync::Arc;
+
+use xface_protocol::belief::PriorModel;
+use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
 use xface_scenarios::metrics::Metrics;
 use xface_scenarios::mission;
-use xface_scenarios::policy::{self, Policy};
+use xface_scenarios::policy::{self, Greedy, Policy};
+use xface_scenarios::truth::WorldFile;
 
 use crate::search::policy::{DdqnPolicy, ModelLoadError};
 
@@ -24,7 +28,9 @@ use crate::search::policy::{DdqnPolicy, ModelLoadError};
 pub enum EvalError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
-    #[error("unknown policy `{0}` (expected random-walk, sweep, greedy, assigned or ddqn:PATH)")]
+    #[error(
+        "unknown policy `{0}` (expected random-walk, sweep, greedy, assigned, adaptive, greedy-truth or ddqn:PATH)"
+    )]
     UnknownPolicy(String),
     #[error(transparent)]
     Model(#[from] ModelLoadError),
@@ -50,6 +56,8 @@ pub enum PolicySpec {
 #[derive(Clone, Debug)]
 pub enum LoadedPolicy {
     Baseline(String),
+    /// The shipped belief with greedy planning in the core's sectors, on this prior.
+    Adaptive(Arc<PriorModel>),
     Ddqn(Box<DdqnPolicy>),
 }
 
@@ -59,7 +67,16 @@ impl LoadedPolicy {
             LoadedPolicy::Baseline(n) => {
                 policy::baseline(n).unwrap_or_else(|| Box::new(policy::Greedy::anywhere()))
             }
+            LoadedPolicy::Adaptive(prior) => Box::new(Greedy::adaptive(prior.clone())),
             LoadedPolicy::Ddqn(p) => Box::new((**p).clone()),
+        }
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            LoadedPolicy::Baseline(n) => n.clone(),
+            LoadedPolicy::Adaptive(_) => "adaptive".into(),
+            LoadedPolicy::Ddqn(p) => p.name(),
         }
     }
 }
@@ -83,14 +100,18 @@ impl PolicySpec {
         }
     }
 
-    /// Loads what the policy needs (a model file for `ddqn:`), once.
-    pub fn load(&self) -> Result<LoadedPolicy, EvalError> {
+    /// Loads what the policy needs (a model file for `ddqn:`), once; `prior` is the survivor
+    /// prior of the belief (`adaptive`, `ddqn:`).
+    pub fn load(&self, prior: &Arc<PriorModel>) -> Result<LoadedPolicy, EvalError> {
         match self {
+            PolicySpec::Baseline(n) if n == "adaptive" => Ok(LoadedPolicy::Adaptive(prior.clone())),
             PolicySpec::Baseline(n) => {
                 policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
                 Ok(LoadedPolicy::Baseline(n.clone()))
             }
-            PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(Box::new(DdqnPolicy::load(path)?))),
+            PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(Box::new(
+                DdqnPolicy::load(path)?.with_prior(prior.clone()),
+            ))),
         }
     }
 }
@@ -225,19 +246,16 @@ pub fn evaluate(
     if runs == 0 {
         return Err(EvalError::NoRuns);
     }
-    let file = ScenarioFile::load(path)?;
-    let name = match spec {
-        LoadedPolicy::Baseline(n) => n.clone(),
-        LoadedPolicy::Ddqn(p) => p.name(),
-    };
+    let file = WorldFile::load(path)?;
+    let name = spec.name();
     let started = Instant::now();
     let results: Result<Vec<Metrics>, EvalError> = (0..runs)
         .into_par_iter()
         .map(|k| {
             let s = plan.seed(seed, k);
-            let scenario = file.resolve_seeded(s);
+            let (scenario, truth) = file.resolve_seeded(s);
             let mut policy = spec.instantiate();
-            let m = mission::run(&scenario, s, policy.as_mut()).map_err(|e| EvalError::Run {
+            let m = mission::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| EvalError::Run {
                 file: path.display().to_string(),
                 run: k,
                 seed: s,
@@ -249,7 +267,7 @@ pub fn evaluate(
         .collect();
     let results = results?;
     Ok(Report::from_runs(
-        file.name.clone(),
+        file.scenario.name.clone(),
         path.display().to_string(),
         name,
         seed,

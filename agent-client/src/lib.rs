@@ -10,6 +10,7 @@
 //!   the on-disk report queue, and the loop of sensing, reporting, deciding, learning, syncing.
 //! - [`train`]: offline federated multi-grid training (`xface-train run`).
 //! - [`eval`]: offline evaluation of search policies over seeded runs (`xface-eval`).
+//! - [`prior`]: the shipped survivor prior (embedded) and `--prior FILE|none`.
 //! - [`plot`]: PNG charts of training curves and policy comparisons (plotters).
 //!
 //! Binaries: `xface-eval` (policy evaluation), `xface-train` (model tools and training).
@@ -17,6 +18,7 @@
 pub mod eval;
 pub mod learner;
 pub mod plot;
+pub mod prior;
 pub mod runtime;
 pub mod search;
 pub mod train;

@@ -223,19 +223,15 @@ pub fn map_features(map: &Map) -> Vec<[f32; FEATURES]> {
         }
         n as f32 / ((2 * r + 1) * (2 * r + 1) - 1) as f32
     };
-    let rubble = |min: i32| -> Vec<bool> {
+    let rubble = |min: u32| -> Vec<bool> {
+        let core = crate::urban::dense_rubble(&map.obstacles, dims, min);
         let mut zone = vec![false; dims.cells()];
-        for y in 0..h {
-            for x in 0..w {
-                if !blocked(x, y) || (share(x, y, 1) * 8.0).round() < min as f32 {
-                    continue;
-                }
-                for dy in -RUBBLE_REACH..=RUBBLE_REACH {
-                    for dx in -RUBBLE_REACH..=RUBBLE_REACH {
-                        let (zx, zy) = (x + dx, y + dy);
-                        if zx >= 0 && zy >= 0 && zx < w && zy < h {
-                            zone[(zy * w + zx) as usize] = true;
-                        }
+        for (i, _) in core.iter().enumerate().filter(|(_, d)| **d) {
+            let c = dims.cell(i);
+            for dy in -RUBBLE_REACH..=RUBBLE_REACH {
+                for dx in -RUBBLE_REACH..=RUBBLE_REACH {
+                    if let Some(z) = dims.checked(i32::from(c.x) + dx, i32::from(c.y) + dy) {
+                        zone[dims.index(z)] = true;
                     }
                 }
             }
@@ -595,6 +591,21 @@ impl Belief {
     /// The prior model in use (adapted online) and the shipped one it started from.
     pub fn prior_model(&self) -> (&PriorModel, &PriorModel) {
         (&self.model, &self.shipped)
+    }
+
+    /// Per cell features (the near-confirmed slot as of now; empty for a fixed belief).
+    pub fn features(&self) -> &[[f32; FEATURES]] {
+        &self.features
+    }
+
+    /// Free cells (row-major).
+    pub fn free(&self) -> &[bool] {
+        &self.free
+    }
+
+    /// The prior count of survivors `E`.
+    pub fn expected(&self) -> f64 {
+        self.expected
     }
 
     /// The current prior per cell.

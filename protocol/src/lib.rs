@@ -5,6 +5,8 @@
 //! - [`grid`]: cells, directions, actions, Manhattan footprints.
 //! - [`scenario`]: scenario files (TOML), ranges for training, validation with file/field/line
 //!   errors.
+//! - [`urban`]: the `map = "urban"` generator (buildings on a street grid, rubble at their
+//!   edges) and the dense-rubble test.
 //! - [`map`]: the map (size, obstacles, base) derived from a scenario and a seed, identically on
 //!   the core and in the simulated world. Survivors are not here: only `xface-scenarios` knows
 //!   them.

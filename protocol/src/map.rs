@@ -10,7 +10,8 @@ use rand::seq::SliceRandom;
 use thiserror::Error;
 
 use crate::grid::{Cell, Dims};
-use crate::scenario::Scenario;
+use crate::scenario::{MapKind, Scenario};
+use crate::urban::UrbanShape;
 use crate::seed::{self, Stream};
 
 /// Why a map could not be built.
@@ -34,9 +35,10 @@ pub struct Map {
 }
 
 impl Map {
-    /// Places `scenario.obstacle_count()` obstacles uniformly at random (seed stream
-    /// [`Stream::Map`]), skipping any cell whose blocking would cut a free cell off from the
-    /// base, so every free cell stays reachable.
+    /// Places `scenario.obstacle_count()` obstacles (seed stream [`Stream::Map`]): for
+    /// `map = "urban"` as buildings on a street grid ([`crate::urban`]); otherwise uniformly
+    /// at random, skipping any cell whose blocking would cut a free cell off from the base.
+    /// Either way every free cell stays reachable.
     pub fn generate(scenario: &Scenario, seed: u64) -> Result<Map, MapError> {
         let dims = scenario.dims();
         let base = scenario.base;
@@ -45,6 +47,18 @@ impl Map {
         }
         let wanted = scenario.obstacle_count();
         let mut rng = seed::rng(seed, Stream::Map);
+        if scenario.map == MapKind::Urban {
+            let shape = UrbanShape {
+                building_cells: scenario.building_cells,
+                street_cells: scenario.street_cells,
+            };
+            let obstacles = crate::urban::generate_urban(dims, base, wanted, shape, &mut rng)?;
+            return Ok(Map {
+                dims,
+                obstacles,
+                base,
+            });
+        }
         let mut order: Vec<usize> = (0..dims.cells())
             .filter(|&i| i != dims.index(base))
             .collect();

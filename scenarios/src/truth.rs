@@ -230,24 +230,7 @@ impl TruthFile {
 /// Obstacle cells with at least `neighbours` of their 8 neighbours blocked (off-grid counts
 /// as open).
 pub fn dense_rubble(map: &Map, neighbours: u32) -> Vec<bool> {
-    let dims = map.dims;
-    let (w, h) = (i32::from(dims.width), i32::from(dims.height));
-    let blocked =
-        |x: i32, y: i32| x >= 0 && y >= 0 && x < w && y < h && map.obstacles[(y * w + x) as usize];
-    (0..dims.cells())
-        .map(|i| {
-            let c = dims.cell(i);
-            let (x, y) = (i32::from(c.x), i32::from(c.y));
-            if !blocked(x, y) {
-                return false;
-            }
-            let n = (-1..=1)
-                .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
-                .filter(|&(dx, dy)| (dx, dy) != (0, 0) && blocked(x + dx, y + dy))
-                .count();
-            n as u32 >= neighbours
-        })
-        .collect()
+    xface_protocol::urban::dense_rubble(&map.obstacles, map.dims, neighbours)
 }
 
 /// Free cells within Chebyshev `radius` of a dense rubble cell.
@@ -428,7 +411,7 @@ mod tests {
     fn bad_truth_is_named_with_its_line() {
         let e = parse("\n[truth]\nfalse_alarm_prob = 0.9\n").unwrap_err();
         assert!(
-            e.to_string().contains(":15: field `truth.false_alarm_prob`"),
+            e.to_string().contains(":14: field `truth.false_alarm_prob`"),
             "{e}"
         );
         let e = parse("\n[truth]\ndetection_probability = 0.5\n").unwrap_err();

@@ -21,7 +21,8 @@ struct Args {
     /// Scenario file(s) (TOML); comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     scenario: Vec<PathBuf>,
-    /// Policy name(s): random-walk, sweep, greedy, assigned, ddqn:PATH; comma-separated or repeated.
+    /// Policy name(s): random-walk, sweep, greedy, assigned, adaptive, greedy-truth, ddqn:PATH;
+    /// comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     policy: Vec<String>,
     /// Missions per scenario and policy.
@@ -37,6 +38,10 @@ struct Args {
     /// from the base seed; for seed-by-seed comparison with live missions.
     #[arg(long)]
     consecutive_seeds: bool,
+    /// Survivor prior of the belief (`adaptive`, `ddqn:`): a prior model file, or `none` for
+    /// the uniform prior; default the shipped `agent-client/models/prior.xfm`.
+    #[arg(long)]
+    prior: Option<String>,
     /// Also write Fig. 4-style bar charts (one per metric, 95 % CI bars) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -58,10 +63,11 @@ fn run() -> Result<()> {
         bail!("--runs must be at least 1");
     }
     // Parse and load every policy before any work, so a bad name or model fails at once.
+    let prior = xface_agent::prior::from_flag(args.prior.as_deref())?;
     let specs: Vec<eval::LoadedPolicy> = args
         .policy
         .iter()
-        .map(|p| PolicySpec::parse(p).and_then(|s| s.load()))
+        .map(|p| PolicySpec::parse(p).and_then(|s| s.load(&prior)))
         .collect::<Result<_, _>>()?;
     let total = (args.runs * specs.len() * args.scenario.len()) as u64;
     let bar = ProgressBar::new(total).with_style(

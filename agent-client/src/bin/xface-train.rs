@@ -57,6 +57,85 @@ enum Command {
     Merge(MergeArgs),
     /// Federated multi-grid training: writes DIR/model.xfm, updates.csv, episodes.csv, plots.
     Run(RunArgs),
+    /// Federated training of the survivor prior: writes DIR/prior.xfm and DIR/prior_rounds.csv.
+    Prior(PriorArgs),
+}
+
+#[derive(Args)]
+struct PriorArgs {
+    /// Training scenario files (comma-separated or repeated).
+    #[arg(long, required = true, value_delimiter = ',')]
+    scenario: Vec<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Sites (teams) training in parallel.
+    #[arg(long, default_value_t = 4)]
+    sites: usize,
+    /// Federated rounds.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// Missions per site and round.
+    #[arg(long, default_value_t = 6)]
+    missions: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+fn prior(args: &PriorArgs) -> Result<()> {
+    use xface_agent::train::prior::{PriorTrainConfig, train_prior};
+    if args.sites == 0 || args.missions == 0 {
+        bail!("--sites and --missions must be at least 1");
+    }
+    let cfg = PriorTrainConfig {
+        scenarios: args.scenario.clone(),
+        sites: args.sites,
+        rounds: args.rounds,
+        missions: args.missions,
+        seed: args.seed,
+        ..PriorTrainConfig::default()
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
+    let mut csv = String::from("round,log_likelihood,labelled_cells,survivors_labelled,upload_bytes,weights\n");
+    let out = train_prior(&cfg, |r| {
+        eprintln!(
+            "round {}: log-likelihood {:.4} over {} labelled cells ({} survivors), uploads {} B, weights {:?}",
+            r.round,
+            r.log_likelihood,
+            r.labelled_cells,
+            r.survivors_labelled,
+            r.upload_bytes,
+            r.weights.iter().map(|w| (w * 100.0).round() / 100.0).collect::<Vec<_>>()
+        );
+        let w: Vec<String> = r.weights.iter().map(|w| format!("{w:.4}")).collect();
+        csv.push_str(&format!(
+            "{},{:.6},{},{},{},{}\n",
+            r.round,
+            r.log_likelihood,
+            r.labelled_cells,
+            r.survivors_labelled,
+            r.upload_bytes,
+            w.join(" ")
+        ));
+    })?;
+    let path = args.out.join("prior.xfm");
+    std::fs::write(&path, &out.model_bytes).with_context(|| format!("{}", path.display()))?;
+    let rounds_csv = args.out.join("prior_rounds.csv");
+    std::fs::write(&rounds_csv, csv).with_context(|| format!("{}", rounds_csv.display()))?;
+    outln!(
+        "prior: {} ({} bytes, version {}) in {:.0} s; weights {}",
+        path.display(),
+        out.model_bytes.len(),
+        out.model.version,
+        out.wall_s,
+        xface_protocol::belief::FEATURE_NAMES
+            .iter()
+            .zip(out.model.weights)
+            .map(|(n, w)| format!("{n} {w:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
 }
 
 #[derive(Args)]
@@ -422,6 +501,7 @@ fn main() -> ExitCode {
         Command::Quantize(a) => quantize(a),
         Command::Merge(a) => merge(a),
         Command::Run(a) => run(a),
+        Command::Prior(a) => prior(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,11 +8,11 @@
 //! Target rule (the core applies the same): an agent keeps its target until it completes a
 //! scan, anywhere, or the target is confirmed; then it is given the next one.
 
-use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::assign::{AssignConfig, Assigner};
 use xface_protocol::grid::{Action, Cell, Direction, Footprint};
 use xface_scenarios::knowledge::Observation;
 use xface_scenarios::policy::MissionStart;
-use xface_scenarios::policy::greedy::{SectorClock, seats};
+use xface_scenarios::policy::greedy::{SectorClock, seat, seats};
 use xface_scenarios::world::Event;
 
 use super::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
@@ -89,15 +89,7 @@ impl Brain {
         let pic = &obs.team.picture;
         let stale = self.targets[i].is_none_or(|t| pic.confirmed[pic.dims.index(t)]);
         if self.needs_target[i] || stale {
-            let a = &obs.agents[i];
-            let seat = Seat {
-                id: i as u32,
-                position: a.pos,
-                flying: a.flying(),
-                perf: a.battery.max(0.05),
-                pd: a.detection_prob(),
-            };
-            self.targets[i] = self.assigner.next_target(obs.map, pic, &seat);
+            self.targets[i] = self.assigner.next_target(obs.map, pic, &seat(obs, i));
             self.needs_target[i] = false;
         }
         self.targets[i]

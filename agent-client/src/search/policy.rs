@@ -3,12 +3,14 @@
 //! same global model, as after a federated round.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use thiserror::Error;
 use xface_protocol::grid::Action;
 use xface_protocol::model::QuantModel;
 use xface_protocol::params::{DuelingSpec, ParamSet};
-use xface_scenarios::knowledge::Observation;
+use xface_protocol::belief::{BeliefConfig, PriorModel};
+use xface_scenarios::knowledge::{Knowledge, Observation};
 use xface_scenarios::policy::{MissionStart, Policy};
 
 use super::brain::{Brain, masked_argmax};
@@ -64,10 +66,11 @@ pub fn net_from_params(params: &ParamSet) -> Result<(DuelingNet, ObsConfig), Str
     Ok((net, obs))
 }
 
-/// A trained model playing every agent of the team.
+/// A trained model playing every agent of the team, on the shipped belief.
 #[derive(Clone, Debug)]
 pub struct DdqnPolicy {
     name: String,
+    knowledge: Knowledge,
     net: DuelingNet,
     config: ObsConfig,
     brain: Option<Brain>,
@@ -78,11 +81,24 @@ impl DdqnPolicy {
     pub fn new(name: String, net: DuelingNet, config: ObsConfig) -> Self {
         Self {
             obs_buf: vec![0.0; config.input_len()],
+            knowledge: Knowledge::Belief {
+                prior: Arc::new(PriorModel::default()),
+                config: BeliefConfig::default(),
+            },
             name,
             net,
             config,
             brain: None,
         }
+    }
+
+    /// The same model on the belief with survivor prior `prior`.
+    pub fn with_prior(mut self, prior: Arc<PriorModel>) -> Self {
+        self.knowledge = Knowledge::Belief {
+            prior,
+            config: BeliefConfig::default(),
+        };
+        self
     }
 
     /// Loads a `.xfm` model file.
@@ -110,6 +126,10 @@ impl Policy for DdqnPolicy {
 
     fn start(&mut self, m: &MissionStart<'_>) {
         self.brain = Some(Brain::new(self.config, m));
+    }
+
+    fn knowledge(&self) -> Knowledge {
+        self.knowledge.clone()
     }
 
     fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]) {

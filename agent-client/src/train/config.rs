@@ -111,6 +111,10 @@ pub struct TrainConfig {
     pub max_agents: usize,
     #[serde(default)]
     pub reward: RewardWeights,
+    /// Survivor prior of the belief the learner reads: a prior model file (relative to the
+    /// configuration), `none` (uniform), or absent for the shipped prior.
+    #[serde(default)]
+    pub prior: Option<String>,
 }
 
 fn d_seed() -> u64 {
@@ -211,6 +215,12 @@ impl TrainConfig {
             if s.is_relative() {
                 *s = base.join(&*s);
             }
+        }
+        if let Some(p) = &mut cfg.prior
+            && p != "none"
+            && Path::new(p.as_str()).is_relative()
+        {
+            *p = base.join(p.as_str()).display().to_string();
         }
         cfg.validate().map_err(invalid)?;
         Ok(cfg)

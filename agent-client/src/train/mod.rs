@@ -1,9 +1,12 @@
-//! Offline federated multi-grid training (`xface-train run`).
+//! Offline federated training: the policy (`xface-train run`) and the survivor prior
+//! (`xface-train prior`).
 //!
 //! - [`config`]: the TOML configuration.
 //! - [`run`]: the training loop and its outputs.
 //! - [`plots`]: its charts.
+//! - [`prior`]: federated training of the survivor prior.
 
 pub mod config;
 pub mod plots;
+pub mod prior;
 pub mod run;

@@ -21,7 +21,8 @@ use xface_protocol::aggregate::{
 use xface_protocol::grid::Action;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{DuelingSpec, ParamSet};
-use xface_protocol::scenario::ScenarioFile;
+use xface_protocol::belief::{Belief, BeliefConfig};
+use xface_scenarios::truth::WorldFile;
 use xface_protocol::seed::{self, Stream};
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::mission::metrics_of;
@@ -46,6 +47,8 @@ pub enum TrainError {
     Learner(#[from] crate::learner::LearnerError),
     #[error("quantization: {0}")]
     Quant(String),
+    #[error("{0}")]
+    Prior(String),
 }
 
 /// One row of `updates.csv`.
@@ -128,11 +131,14 @@ pub fn train(
     mut on_episode: impl FnMut(&EpisodeRecord),
 ) -> Result<TrainOutput, TrainError> {
     let started = Instant::now();
-    let files: Vec<ScenarioFile> = cfg
+    let files: Vec<WorldFile> = cfg
         .scenarios
         .iter()
-        .map(ScenarioFile::load)
+        .map(WorldFile::load)
         .collect::<Result<_, _>>()?;
+    // Learning reads the belief the live agent will read: calibrated sensor, shipped prior.
+    let prior = crate::prior::from_flag(cfg.prior.as_deref())
+        .map_err(|e| TrainError::Prior(e.to_string()))?;
     let spec = spec_of(cfg);
     let obs_cfg = ObsConfig { window: cfg.window };
     let n_learners = if cfg.mode == Mode::Centralised {
@@ -196,13 +202,20 @@ pub fn train(
     for episode in 0..cfg.episodes {
         let ep_seed = seed::derive(cfg.seed, u64::from(episode));
         let file = &files[episode as usize % files.len()];
-        let scenario = file.resolve_seeded(ep_seed);
-        let mut world = World::new(scenario, ep_seed).map_err(|e| TrainError::World {
-            episode,
-            reason: e.to_string(),
-        })?;
+        let (scenario, truth) = file.resolve_seeded(ep_seed);
+        let mut world =
+            World::with_truth(scenario, truth, ep_seed).map_err(|e| TrainError::World {
+                episode,
+                reason: e.to_string(),
+            })?;
         let n_agents = world.agents().len().min(cfg.max_agents);
-        let mut team = TeamKnowledge::new(world.scenario(), world.map());
+        let belief = Belief::adaptive(
+            world.scenario(),
+            world.map(),
+            &prior,
+            BeliefConfig::default(),
+        );
+        let mut team = TeamKnowledge::with_belief(world.scenario(), world.map(), belief);
         let mut brain = Brain::new(
             obs_cfg,
             &MissionStart {
@@ -248,7 +261,6 @@ pub fn train(
         let mut decisions = vec![0u32; world.agents().len()];
         let mut actions = vec![Action::Scan; world.agents().len()];
         let mut rounds_this_episode = 0;
-        let pd_of: Vec<f64> = world.agents().iter().map(|a| a.detection_prob()).collect();
         while !world.done() && !world.settled() {
             let obs = Observation {
                 tick: world.tick(),
@@ -302,7 +314,7 @@ pub fn train(
                 let act = Action::ALL[action];
                 let mut outcome = Outcome::default();
                 if act == Action::Scan {
-                    let (expected, revisited) = brain.scan_prospects(&obs, i, pd_of[i]);
+                    let (expected, revisited) = brain.scan_prospects(&obs, i, team.detection_prob(&obs.agents[i]));
                     outcome.expected_detections = expected;
                     outcome.revisited_share = revisited;
                 }
