@@ -7,7 +7,8 @@
 # up until Ctrl-C; every child is stopped on exit.
 #
 # Environment: PORT (default 8080), LOSS (0.1), TICK_MS (55: 1080 ticks in about a minute),
-# SEED (7), MODEL (default agent-client/models/default.xfm).
+# SEED (7), MODEL (default agent-client/models/default.xfm), PRIOR (the core's survivor prior
+# model, default agent-client/models/prior.xfm; `none` for the uniform prior).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,6 +18,7 @@ TICK_MS="${TICK_MS:-55}"
 SEED="${SEED:-7}"
 SCENARIO=deploy/mission-A.toml
 MODEL="${MODEL:-agent-client/models/default.xfm}"
+PRIOR="${PRIOR:-agent-client/models/prior.xfm}"
 URL="http://127.0.0.1:${PORT}"
 RUN_DIR="$(mktemp -d "${TMPDIR:-/tmp}/xface-mission.XXXXXX")"
 TARGET="${CARGO_TARGET_DIR:-target}"
@@ -40,7 +42,7 @@ if [[ ! -f "$MODEL" ]]; then
 fi
 
 "$TARGET/release/xface-core" --bind "127.0.0.1:${PORT}" --data-dir "$RUN_DIR/core" \
-  --scenario "$SCENARIO" --seed "$SEED" --model "$MODEL" \
+  --scenario "$SCENARIO" --seed "$SEED" --model "$MODEL" --prior "$PRIOR" \
   --round-deadline-s 5 --agent-timeout-s 10 >"$RUN_DIR/core.log" 2>&1 &
 PIDS+=("$!")
 for _ in $(seq 100); do
@@ -88,6 +90,12 @@ for a in d.get("agents", []):
 print()
 print("coverage %.1f%%, confirmed survivors %d/15, federation rounds %d, global model v%s, mission time %.1f h" % (
     100 * d["coverage_ratio"], d["confirmed_survivors"], d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+b = d.get("belief")
+if b:
+    pd = b["detection_prob"]
+    print("belief: false alarms %.4f (file %.4f), detection responder %.2f drone %.2f robot %.2f, prior v%d, %d refits" % (
+        b["false_alarm_prob"], b["nominal_false_alarm_prob"], pd["responder"], pd["drone"], pd["robot"],
+        b["prior_version"], b["refits"]))
 EOF
 status() { curl -sf "$URL/status" 2>/dev/null || echo '{}'; }
 progress() { python3 "$RUN_DIR/progress.py"; }

@@ -2,3 +2,4 @@
 
 mod eval_cli;
 mod mission;
+mod truth;

@@ -10,8 +10,8 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
-use thiserror::Error;
 use std::sync::Arc;
+use thiserror::Error;
 
 use xface_protocol::belief::PriorModel;
 use xface_protocol::scenario::ScenarioError;
@@ -255,11 +255,13 @@ pub fn evaluate(
             let s = plan.seed(seed, k);
             let (scenario, truth) = file.resolve_seeded(s);
             let mut policy = spec.instantiate();
-            let m = mission::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| EvalError::Run {
-                file: path.display().to_string(),
-                run: k,
-                seed: s,
-                reason: e.to_string(),
+            let m = mission::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| {
+                EvalError::Run {
+                    file: path.display().to_string(),
+                    run: k,
+                    seed: s,
+                    reason: e.to_string(),
+                }
             })?;
             progress();
             Ok(m)

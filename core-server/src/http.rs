@@ -19,8 +19,8 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use xface_protocol::grid::{Cell, Dims};
 use xface_protocol::wire::{
-    CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
-    ReportRequest, ReportResponse, StatusResponse, UploadResponse,
+    BeliefStatus, CoverageResponse, HealthResponse, JoinRequest, JoinResponse,
+    MODEL_VERSION_HEADER, ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
 use crate::auth::{RateLimiter, Tokens};
@@ -349,6 +349,7 @@ async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
         map_version: m.version(),
         reports: m.reports_total(),
         scenario: st.scenario_name.to_string(),
+        belief: Some(BeliefStatus::of(m.belief())),
     })
 }
 

@@ -1,8 +1,9 @@
 //! `xface-core`: the X-FACE mission daemon on the team leader's mini-PC.
 //!
-//! It keeps the team's shared picture (map, per-agent scans, the Bayesian heatmap,
-//! confirmations), shares the area into one sector per active agent, runs the federation rounds
-//! that merge the agents' models, and makes every acknowledged write durable.
+//! It keeps the team's shared picture (map, per-agent scans, the heatmap as the posterior of
+//! the team's belief, confirmations), shares the area into one sector per active agent, runs
+//! the federation rounds that merge the agents' models, and makes every acknowledged write
+//! durable.
 //!
 //! # Layout
 //!
@@ -12,7 +13,8 @@
 //! - [`writer`]: the single writer thread, group commit, "an answer means durable".
 //! - [`store`]: the append-only journal, snapshots and torn-tail recovery.
 //! - [`state`]: mission plus federation behind one std `Mutex`, and replay.
-//! - [`mission`]: agents, heatmap (via [`xface_protocol::picture`]), confirmations, and the
+//! - [`mission`]: agents, heatmap (the posterior of [`xface_protocol::belief`]: calibrated
+//!   sensor, learned survivor prior from `--prior`), confirmations, and the
 //!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
@@ -41,6 +43,7 @@ use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, oneshot};
+use xface_protocol::belief::{PriorError, PriorModel};
 use xface_protocol::map::Map;
 use xface_protocol::scenario::ScenarioFile;
 
@@ -49,7 +52,7 @@ use crate::federation::{FedConfig, Federation};
 use crate::http::{AppState, Limits};
 use crate::metrics::Metrics;
 use crate::mission::{Mission, MissionConfig};
-use crate::settings::Settings;
+use crate::settings::{PriorSource, Settings};
 use crate::state::{Core, Shared};
 use crate::store::Journal;
 use crate::writer::{Command, WriterConfig};
@@ -65,6 +68,8 @@ pub enum CoreError {
     Tokens(#[from] auth::TokenFileError),
     #[error("initial model {path}: {reason}")]
     Model { path: String, reason: String },
+    #[error("prior model {path}: {reason}")]
+    Prior { path: String, reason: String },
     #[error("data dir: {0}")]
     Store(#[from] store::StoreError),
     #[error("recovery: {0}")]
@@ -105,6 +110,7 @@ impl Application {
             })?),
             None => None,
         };
+        let prior = load_prior(&settings.prior)?;
         let fed_config = FedConfig {
             quorum: settings.quorum,
             deadline_ms: (settings.round_deadline_s * 1000.0) as u64,
@@ -128,7 +134,7 @@ impl Application {
         let dims = map.dims;
         let scenario_name: Arc<str> = scenario.name.as_str().into();
         let mut core = Core {
-            mission: Mission::new(scenario, map, mission_config),
+            mission: Mission::new(scenario, map, &prior, mission_config),
             fed,
         };
         let (journal, recovered) = Journal::open(&settings.data_dir)?;
@@ -136,6 +142,12 @@ impl Application {
         if let Some((lsn, payload)) = &recovered.snapshot {
             core.restore(payload)?;
             tracing::info!(lsn, "snapshot restored");
+            if core.mission.belief().prior_model().1 != &prior {
+                tracing::warn!(
+                    "the snapshot's belief started from another prior model than --prior; \
+                     it is kept (the prior applies to a new data dir)"
+                );
+            }
         }
         for record in recovered.records {
             core.replay(record)?;
@@ -238,6 +250,30 @@ impl Application {
         tracing::info!("xface-core stopped; state flushed");
         served.map_err(CoreError::Io)
     }
+}
+
+/// Reads the survivor prior model (`--prior`); the uniform one for `none`.
+fn load_prior(source: &PriorSource) -> Result<PriorModel, CoreError> {
+    let path = match source {
+        PriorSource::Uniform => {
+            tracing::info!("survivor prior: uniform (no --prior file)");
+            return Ok(PriorModel::default());
+        }
+        PriorSource::File(p) => p,
+    };
+    let err = |reason: String| CoreError::Prior {
+        path: path.display().to_string(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
+    let model = PriorModel::from_bytes(&bytes).map_err(|e| {
+        err(match e {
+            PriorError::Decode(d) => d.to_string(),
+            PriorError::Layout(l) => l,
+        })
+    })?;
+    tracing::info!(path = %path.display(), version = model.version, "survivor prior loaded");
+    Ok(model)
 }
 
 /// Resolves on SIGINT (ctrl-c) or SIGTERM.

@@ -1,5 +1,14 @@
 //! The mission state: map, heatmap, scans, confirmations, agents and sectors.
 //!
+//! # The heatmap is the belief's posterior: [`xface_protocol::belief`]
+//!
+//! The mission keeps an adaptive [`Belief`] (sensor calibrated online by EM, survivor prior
+//! from the model given to [`Mission::new`], `--prior`). The picture starts at that prior,
+//! scans are folded with [`Belief::apply`], and [`Belief::maybe_refit`] runs once per applied
+//! report. A refit may move any cell's heat: every free unconfirmed cell that moved from what
+//! agents were last sent by more than max([`REFIT_REL`] of it, [`REFIT_ABS`]) is logged at the
+//! report's version like a scanned cell. Belief and sent heat are in the snapshot (pure folds).
+//!
 //! # Sectors and targets: [`xface_protocol::assign`]
 //!
 //! The core computes assignments with the same [`Assigner`] that offline training and
@@ -14,8 +23,8 @@
 //!   scans arrived since the last allocation ([`MissionConfig::sector_period_ms`]); never per
 //!   report. Each agent's sector cell list is cached at allocation time.
 //! - **Seats**: `Seat { id, position, flying, perf, pd }` with `flying` from the agent kind,
-//!   `pd = scenario.detection_prob_of(kind)` and `perf = battery * comm_success_rate` floored
-//!   at 0.05. (Offline, `Brain` uses the battery alone: the simulated link is not measured
+//!   `pd = belief.pd(kind)` (calibrated) and `perf = battery * comm_success_rate` floored at
+//!   0.05. (Offline, `Brain` uses the battery alone: the simulated link is not measured
 //!   there; the core measures the real one, so it uses it.)
 //! - **Targets** (`Assigner::next_target`): the cell with the most expected detections per
 //!   tick of travel plus scan, own-sector cells favoured (`AssignConfig::sector_preference`,
@@ -42,12 +51,13 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
 use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::wire::{
-    AgentStatus, Assignment, CellChange, Confirmation, CoverageResponse, JoinRequest,
+    AgentStatus, Assignment, BeliefStatus, CellChange, Confirmation, CoverageResponse, JoinRequest,
     ReportRequest, ReportResponse, sector_fingerprint,
 };
 
@@ -62,7 +72,8 @@ pub struct MissionConfig {
     /// loss).
     pub sector_period_ms: u64,
     /// Most changed cells one answer lists (more are paged, see the module docs). An answer
-    /// may exceed it by the cells of one report, since it is cut at version boundaries only.
+    /// may exceed it by the cells of one report, since it is cut at version boundaries only
+    /// (a report that triggered a refit may carry up to every free cell).
     pub max_changes: usize,
 }
 
@@ -79,6 +90,16 @@ impl Default for MissionConfig {
 
 /// Default of [`MissionConfig::max_changes`]: about 40 kB of JSON.
 pub const DEFAULT_MAX_CHANGES: usize = 512;
+
+/// A refit re-sends a cell whose heat moved by more than this share of what agents hold...
+pub const REFIT_REL: f64 = 0.10;
+/// ...and by more than this much.
+pub const REFIT_ABS: f64 = 1e-3;
+
+/// Whether a refit moved a cell's heat from `sent` to `now` enough to send it again.
+fn moved(now: f64, sent: f64) -> bool {
+    (now - sent).abs() > (REFIT_REL * sent.abs()).max(REFIT_ABS)
+}
 
 /// One agent as the core knows it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -148,7 +169,13 @@ pub struct ReportOutcome {
 /// The persisted part of the mission (a snapshot).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MissionSnapshot {
+    /// Its heat is the belief's posterior.
     pub picture: Picture,
+    /// Sensor estimates, survivor prior and per-kind scan counts.
+    pub belief: Belief,
+    /// Per cell, its heat as of its last change-log entry (for an unlogged cell, the initial
+    /// prior): what agents were last sent, which refits compare with.
+    pub sent_heat: Vec<f64>,
     pub changed_at: Vec<u64>,
     pub version: u64,
     pub agents: BTreeMap<u32, AgentRecord>,
@@ -181,11 +208,16 @@ pub struct Mission {
 }
 
 impl Mission {
-    pub fn new(scenario: Scenario, map: Map, config: MissionConfig) -> Self {
-        let picture = Picture::new(&map, scenario.prior(), scenario.scan_requirement);
+    /// A fresh mission whose belief starts from the survivor prior `prior`
+    /// ([`PriorModel::default`]: uniform).
+    pub fn new(scenario: Scenario, map: Map, prior: &PriorModel, config: MissionConfig) -> Self {
+        let belief = Belief::adaptive(&scenario, &map, prior, BeliefConfig::default());
+        let picture = belief.picture(&map, scenario.scan_requirement);
         let n = map.dims.cells();
         let state = MissionSnapshot {
+            sent_heat: picture.heat.clone(),
             picture,
+            belief,
             changed_at: vec![0; n],
             version: 0,
             agents: BTreeMap::new(),
@@ -230,7 +262,15 @@ impl Mission {
         let n = self.map.dims.cells();
         let fits = snap.picture.dims == self.map.dims
             && snap.picture.obstacles == self.map.obstacles
-            && snap.changed_at.len() == n;
+            && snap.changed_at.len() == n
+            && snap.sent_heat.len() == n
+            && snap.belief.free().len() == n
+            && snap
+                .belief
+                .free()
+                .iter()
+                .zip(&self.map.obstacles)
+                .all(|(&f, &o)| f != o);
         if fits {
             self.state = snap;
             self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
@@ -252,6 +292,11 @@ impl Mission {
 
     pub fn picture(&self) -> &Picture {
         &self.state.picture
+    }
+
+    /// The team's belief (sensor estimates and survivor prior) behind the heatmap.
+    pub fn belief(&self) -> &Belief {
+        &self.state.belief
     }
 
     pub fn agents(&self) -> &BTreeMap<u32, AgentRecord> {
@@ -346,16 +391,17 @@ impl Mission {
         rec.step = rec.step.max(req.step);
         let kind = rec.kind;
         let time_s = req.step as f64 * self.scenario.tick_s();
-        let pd = self.scenario.detection_prob_of(kind);
-        let fa = self.scenario.false_alarm_prob;
         let st = &mut self.state;
         st.version += 1;
         st.reports_total += 1;
         st.max_step = st.max_step.max(req.step);
         let mut confirmed = Vec::new();
         let mut applied = 0;
+        let logged_from = self.change_log.len();
         for scan in &req.scans {
-            let effect = st.picture.apply(scan.cell, scan.detected, pd, fa);
+            let effect = st
+                .belief
+                .apply(&mut st.picture, scan.cell, kind, scan.detected);
             if effect == ScanEffect::Ignored {
                 continue;
             }
@@ -382,6 +428,26 @@ impl Mission {
             }
         }
         st.scans_total += applied;
+        let refit = st.belief.maybe_refit(&mut st.picture);
+        // The cells of this report are sent as they stand now (after the refit).
+        for &(_, i) in &self.change_log[logged_from..] {
+            st.sent_heat[i as usize] = st.picture.heat[i as usize];
+        }
+        if refit {
+            let pic = &st.picture;
+            for i in 0..st.changed_at.len() {
+                if st.changed_at[i] == st.version
+                    || pic.obstacles[i]
+                    || pic.confirmed[i]
+                    || !moved(pic.heat[i], st.sent_heat[i])
+                {
+                    continue;
+                }
+                st.changed_at[i] = st.version;
+                st.sent_heat[i] = pic.heat[i];
+                self.change_log.push((st.version, i as u32));
+            }
+        }
         if let Some(rec) = st.agents.get_mut(&id) {
             rec.scans_received += req.scans.len() as u64;
             rec.scans_applied += applied;
@@ -444,6 +510,7 @@ impl Mission {
             truncated: through < version,
             changes_through: Some(through),
             teammates,
+            belief: Some(BeliefStatus::of(&self.state.belief)),
         }
     }
 
@@ -521,7 +588,7 @@ impl Mission {
             position: a.position,
             flying: self.scenario.kind_params(a.kind).flying,
             perf: (a.battery.clamp(0.0, 1.0) * a.comm_success_rate()).max(0.05),
-            pd: self.scenario.detection_prob_of(a.kind),
+            pd: self.state.belief.pd(a.kind),
         }
     }
 
@@ -656,7 +723,7 @@ responder = 2
             .unwrap()
             .resolve_seeded(1);
         let map = Map::generate(&scenario, 1).unwrap();
-        Mission::new(scenario, map, config)
+        Mission::new(scenario, map, &PriorModel::default(), config)
     }
 
     fn join(m: &mut Mission, id: u32, at_ms: u64) {
@@ -858,6 +925,92 @@ responder = 2
         assert_eq!(seen, want);
         let r = report(&mut m, 1, 5, Cell::new(0, 0), &[]);
         assert!(r.changes.is_empty() && !r.truncated);
+    }
+
+    /// Agent 1's picture as it applies the changes of its answers.
+    fn track(mirror: &mut [f64], m: &Mission, r: &ReportResponse) {
+        for c in &r.changes {
+            mirror[m.map.dims.index(c.cell)] = c.heat;
+        }
+    }
+
+    /// Two rows a report, scanned negatively (the cell `hot` left out).
+    fn sweep_rows(seq: u64, hot: Cell) -> Vec<(Cell, bool)> {
+        let rows = [(2 * seq % 10) as u16, (2 * seq % 10 + 1) as u16];
+        rows.iter()
+            .flat_map(|&y| (0..10).map(move |x| (Cell::new(x, y), false)))
+            .filter(|&(c, _)| c != hot)
+            .collect()
+    }
+
+    #[test]
+    fn refits_send_every_cell_whose_heat_moved() {
+        let mut m = mission(MissionConfig {
+            max_changes: 100_000,
+            ..MissionConfig::default()
+        });
+        join(&mut m, 1, 0);
+        let mut mirror = m.picture().heat.clone();
+        let hot = Cell::new(5, 5);
+        let ih = m.map.dims.index(hot);
+        let r = report(&mut m, 1, 1, hot, &[(hot, true)]);
+        track(&mut mirror, &m, &r);
+        let pending = m.picture().heat[ih];
+        assert!(pending > 0.5 && pending < 0.99, "{pending}");
+        let mut refits_seen = 0;
+        for seq in 2..=13u64 {
+            let before = m.belief().refits();
+            let r = report(&mut m, 1, seq, Cell::new(0, 0), &sweep_rows(seq, hot));
+            track(&mut mirror, &m, &r);
+            assert_eq!(r.belief, Some(BeliefStatus::of(m.belief())));
+            if m.belief().refits() > before {
+                refits_seen += 1;
+                // The refit lowered the false-alarm estimate: the pending cell, not scanned
+                // in this report, is sent with its new posterior once it moved enough.
+                if let Some(sent) = r.changes.iter().find(|c| c.cell == hot) {
+                    assert_eq!(sent.heat, m.picture().heat[ih]);
+                }
+            }
+            // Whatever the refits did, the agent holds every cell within the tolerance.
+            for (i, (&core, &agent)) in m.picture().heat.iter().zip(&mirror).enumerate() {
+                assert!(!moved(core, agent), "cell {i}: core {core} agent {agent}");
+            }
+        }
+        assert!(refits_seen >= 2, "{refits_seen}");
+        let est = m.belief().estimate();
+        assert!(est.fa < BeliefConfig::default().fa_floor, "{est:?}");
+        assert!(m.picture().heat[ih] > pending);
+        // Seats use the calibrated detection probability.
+        let seat = m.seat(&m.state.agents[&1]);
+        assert_eq!(seat.pd, m.belief().pd(AgentKind::Responder));
+        assert_ne!(seat.pd, m.scenario.detection_prob_of(AgentKind::Responder));
+    }
+
+    #[test]
+    fn a_restored_snapshot_continues_the_same_belief() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let hot = Cell::new(5, 5);
+        report(&mut m, 1, 1, hot, &[(hot, true)]);
+        for seq in 2..=5u64 {
+            report(&mut m, 1, seq, Cell::new(0, 0), &sweep_rows(seq, hot));
+        }
+        assert!(m.belief().refits() > 0);
+        let mut back = mission(MissionConfig::default());
+        assert!(back.restore(m.snapshot()));
+        assert_eq!(back.belief(), m.belief());
+        for seq in 6..=12u64 {
+            let a = report(&mut m, 1, seq, Cell::new(0, 0), &sweep_rows(seq, hot));
+            let b = report(&mut back, 1, seq, Cell::new(0, 0), &sweep_rows(seq, hot));
+            assert_eq!(a.changes, b.changes);
+            assert_eq!(a.belief, b.belief);
+        }
+        assert_eq!(back.coverage().heatmap, m.coverage().heatmap);
+        assert_eq!(back.belief(), m.belief());
+        // A snapshot that does not fit the map is refused.
+        let mut snap = m.snapshot();
+        snap.sent_heat.pop();
+        assert!(!back.restore(snap));
     }
 
     #[test]

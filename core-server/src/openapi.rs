@@ -24,6 +24,34 @@ fn cell() -> Value {
            "description": "[x, y]: x the column, y the row, [0, 0] the north-west corner"})
 }
 
+/// The `belief` property of `/status` and report answers (always present from this core;
+/// absent from an older one).
+fn belief_ref(what: &str) -> Value {
+    json!({"$ref": "#/components/schemas/BeliefStatus", "description": what})
+}
+
+fn belief_schema() -> Value {
+    let kinds =
+        |what: &str| json!({"$ref": "#/components/schemas/KindValues", "description": what});
+    json!({"type": "object", "required": ["false_alarm_prob", "detection_prob", "nominal_false_alarm_prob", "nominal_detection_prob", "prior_version", "prior_weights", "refits"],
+    "description": "the team's belief: sensor estimates (calibrated online by EM over the scans) and the survivor prior model; the heatmap is its posterior",
+    "properties": {
+        "false_alarm_prob": {"type": "number", "minimum": 0, "maximum": 1, "description": "estimated false-alarm probability per scanned empty cell"},
+        "detection_prob": kinds("estimated detection probability per agent kind"),
+        "nominal_false_alarm_prob": {"type": "number", "minimum": 0, "maximum": 1, "description": "the scenario file's value; the estimate started from it, floored at a small positive prior mean"},
+        "nominal_detection_prob": kinds("the scenario file's values per agent kind"),
+        "prior_version": {"type": "integer", "minimum": 0, "description": "version of the shipped (federated) prior model in use; 0 for the uniform prior (--prior none)"},
+        "prior_weights": {"type": "array", "items": {"type": "number"}, "minItems": xface_protocol::belief::FEATURES, "maxItems": xface_protocol::belief::FEATURES,
+            "description": format!("the prior's weights as adapted online, one per feature: {}", xface_protocol::belief::FEATURE_NAMES.join(", "))},
+        "refits": {"type": "integer", "minimum": 0, "description": "EM refits so far"}
+    }})
+}
+
+fn kind_values_schema() -> Value {
+    json!({"type": "object", "required": ["responder", "drone", "robot"], "description": "one number per agent kind", "properties": {
+        "responder": {"type": "number"}, "drone": {"type": "number"}, "robot": {"type": "number"}}})
+}
+
 fn err_responses() -> Value {
     let e = json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
     json!({"400": e, "401": e, "403": e, "404": e, "409": e, "413": e, "422": e, "429": e, "503": e})
@@ -45,7 +73,7 @@ pub fn document() -> Value {
     let bearer = json!([{"bearer": []}]);
     let id_param = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 0}}]);
     let json_body = |s: &str| json!({"required": true, "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{s}")}}}});
-    json!({
+    let mut doc = json!({
         "openapi": "3.1.0",
         "info": {"title": "xface-core", "version": env!("CARGO_PKG_VERSION"),
                  "description": "X-FACE mission core: shared picture, sectors, federation rounds"},
@@ -90,14 +118,16 @@ pub fn document() -> Value {
                     "map_version": {"type": "integer"}, "changes": {"type": "array", "items": {"$ref": "#/components/schemas/CellChange"}}, "confirmed": {"type": "array", "items": cell()}, "model_version": {"type": ["integer", "null"]},
                     "truncated": {"type": "boolean", "description": "changes cut at the core's bound: complete through changes_through only"},
                     "changes_through": {"type": ["integer", "null"], "description": "the map version changes is complete through"},
-                    "teammates": {"type": "array", "items": cell(), "description": "where the other active agents last reported standing"}}},
+                    "teammates": {"type": "array", "items": cell(), "description": "where the other active agents last reported standing"},
+                    "belief": belief_ref("the core's belief after this report")}},
                 "UploadResponse": {"type": "object", "properties": {"duplicate": {"type": "boolean"}, "round": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}, "round_closed": {"type": "boolean"}}},
                 "Status": {"type": "object", "required": ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"], "properties": {
                     "agents": {"type": "array", "items": {"$ref": "#/components/schemas/AgentStatus"}},
                     "agents_active": {"type": "integer"}, "confirmed_survivors": {"type": "integer"}, "coverage_ratio": {"type": "number"},
                     "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"},
                     "map_version": {"type": "integer"}, "reports": {"type": "integer", "description": "reports applied, all agents"},
-                    "scenario": {"type": "string"}}},
+                    "scenario": {"type": "string"},
+                    "belief": belief_ref("the current belief")}},
                 "AgentStatus": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"], "properties": {
                     "id": {"type": "integer"}, "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(),
                     "battery": {"type": "number"}, "active": {"type": "boolean", "description": "heard from within the timeout"},
@@ -118,7 +148,13 @@ pub fn document() -> Value {
                     "agents": {"type": "array", "items": {"type": "integer"}, "description": "agents whose positives confirmed it, in order"}}}
             }
         }
-    })
+    });
+    // Added outside the macro, which is at serde_json's recursion limit.
+    if let Some(schemas) = doc["components"]["schemas"].as_object_mut() {
+        schemas.insert("BeliefStatus".into(), belief_schema());
+        schemas.insert("KindValues".into(), kind_values_schema());
+    }
+    doc
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Configuration, loaded in layers: defaults, then an optional TOML file (`--config`), then
 //! environment variables (`XFACE_*`) and flags, validated once at start-up.
 
+use std::ffi::OsString;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
@@ -16,6 +17,8 @@ pub struct Settings {
     pub seed: u64,
     pub token_file: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// The survivor prior model (`--prior FILE|none`).
+    pub prior: PriorSource,
     pub log_json: bool,
     /// Require a token on the read endpoints too.
     pub protect_reads: bool,
@@ -49,6 +52,7 @@ impl Settings {
             seed: 0,
             token_file: None,
             model: None,
+            prior: PriorSource::Uniform,
             log_json: false,
             protect_reads: false,
             agent_timeout_s: 30.0,
@@ -108,6 +112,33 @@ impl Settings {
     }
 }
 
+/// Where the survivor prior model comes from: a `.xfm` file, or `none` for the uniform prior.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum PriorSource {
+    /// All weights 0 (`PriorModel::default()`): every free cell equally likely.
+    #[default]
+    Uniform,
+    /// A prior model file (`PriorModel::from_bytes`).
+    File(PathBuf),
+}
+
+impl From<OsString> for PriorSource {
+    /// `none` is the uniform prior, anything else a file.
+    fn from(v: OsString) -> Self {
+        if v == "none" {
+            Self::Uniform
+        } else {
+            Self::File(v.into())
+        }
+    }
+}
+
+impl From<PathBuf> for PriorSource {
+    fn from(p: PathBuf) -> Self {
+        p.into_os_string().into()
+    }
+}
+
 /// Why the settings were refused.
 #[derive(Debug, thiserror::Error)]
 pub enum SettingsError {
@@ -140,6 +171,9 @@ pub struct Cli {
     /// Initial global model (.xfm).
     #[arg(long, env = "XFACE_MODEL")]
     pub model: Option<PathBuf>,
+    /// Survivor prior model (.xfm), or `none` for the uniform prior (the default).
+    #[arg(long, env = "XFACE_PRIOR", value_name = "FILE|none")]
+    pub prior: Option<PriorSource>,
     /// Optional TOML file with any of the settings (flags and env win).
     #[arg(long, env = "XFACE_CONFIG")]
     pub config: Option<PathBuf>,
@@ -179,6 +213,8 @@ pub struct FileSettings {
     pub seed: Option<u64>,
     pub token_file: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// A file, or `"none"`.
+    pub prior: Option<PathBuf>,
     pub log_json: Option<bool>,
     pub protect_reads: Option<bool>,
     pub agent_timeout_s: Option<f64>,
@@ -249,6 +285,9 @@ impl Cli {
         );
         s.token_file = self.token_file.or(file.token_file);
         s.model = self.model.or(file.model);
+        if let Some(p) = self.prior.or(file.prior.map(PriorSource::from)) {
+            s.prior = p;
+        }
         s.quorum = self.quorum.or(file.quorum);
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);
@@ -272,5 +311,33 @@ mod tests {
         s.exhausted_ratio = file.exhausted_ratio.unwrap();
         s.validate().unwrap();
         assert_eq!(s.max_changes, crate::mission::DEFAULT_MAX_CHANGES);
+        assert!(matches!(
+            file.prior.map(PriorSource::from),
+            Some(PriorSource::File(_))
+        ));
+    }
+
+    fn parse(args: &[&str]) -> Settings {
+        let mut all = vec!["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
+        all.extend_from_slice(args);
+        Cli::try_parse_from(all).unwrap().settings().unwrap()
+    }
+
+    #[test]
+    fn the_prior_is_a_file_or_none_and_uniform_by_default() {
+        // The variable may be set in the environment of whoever runs the tests.
+        if std::env::var_os("XFACE_PRIOR").is_none() {
+            assert_eq!(parse(&[]).prior, PriorSource::Uniform);
+        }
+        assert_eq!(parse(&["--prior", "none"]).prior, PriorSource::Uniform);
+        assert_eq!(
+            parse(&["--prior", "models/prior.xfm"]).prior,
+            PriorSource::File("models/prior.xfm".into())
+        );
+        let file: FileSettings = toml::from_str("prior = \"none\"").unwrap();
+        assert_eq!(
+            file.prior.map(PriorSource::from),
+            Some(PriorSource::Uniform)
+        );
     }
 }

@@ -108,7 +108,7 @@ pub enum StoreError {
 /// Layout version of the journal entries and snapshots, kept in `DATA_DIR/FORMAT`. Postcard is
 /// not self-describing, so data of another layout would decode as garbage: bump this on any
 /// change to [`Record`] or the snapshot's types, and such data is refused instead.
-pub const FORMAT: u32 = 2;
+pub const FORMAT: u32 = 3;
 
 const FORMAT_FILE: &str = "FORMAT";
 
@@ -518,6 +518,10 @@ mod tests {
         fs::write(&marker, "xface-store 999\n").unwrap();
         let e = Journal::open(dir.path()).err().unwrap();
         assert!(e.to_string().contains("format 999"), "{e}");
+        // Format 2 snapshots had no belief: refused, never decoded.
+        fs::write(&marker, "xface-store 2\n").unwrap();
+        let e = Journal::open(dir.path()).err().unwrap();
+        assert!(e.to_string().contains("format 2,"), "{e}");
         // Data from before the marker existed is refused too.
         fs::remove_file(&marker).unwrap();
         assert!(matches!(

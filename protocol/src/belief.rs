@@ -44,9 +44,9 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::codec::DecodeError;
 use crate::grid::{Cell, Dims};
 use crate::map::Map;
-use crate::codec::DecodeError;
 use crate::model::{ModelMeta, QuantModel};
 use crate::params::{Architecture, ParamSet, TensorSpec};
 use crate::picture::{Picture, ScanEffect};
@@ -69,6 +69,8 @@ pub const FEATURE_NAMES: [&str; FEATURES] = [
 
 /// Index of the one feature that changes during a mission.
 pub const NEAR_CONFIRMED: usize = 7;
+/// Index of the dense-rubble feature, the one weight adapted online by default.
+pub const NEAR_DENSE_RUBBLE: usize = 3;
 /// Kernel width (cells) of the nearness to confirmed survivors.
 const NEAR_SIGMA: f64 = 3.0;
 /// The kernel is cut at this Chebyshev radius (3 sigma).
@@ -96,6 +98,14 @@ pub struct BeliefConfig {
     pub prior_pull: f64,
     /// Whether the prior adapts online (the sensor always calibrates).
     pub adapt_prior: bool,
+    /// Whether pending detections count towards "near confirmed", weighted by their
+    /// posterior (a find is evidence of its neighbourhood before it is confirmed).
+    pub pending_evidence: bool,
+    /// Newton steps of the prior per refit.
+    pub prior_steps: u32,
+    /// Which weights adapt online (bit `j` for feature `j`); the others keep the shipped
+    /// value. Few free weights keep a uniform world from being fitted to noise.
+    pub adapt_mask: u32,
 }
 
 impl Default for BeliefConfig {
@@ -106,8 +116,13 @@ impl Default for BeliefConfig {
             fa_floor: 0.01,
             refit_every: 64,
             em_rounds: 3,
-            prior_pull: 2.0,
+            prior_pull: 0.5,
             adapt_prior: true,
+            pending_evidence: false,
+            prior_steps: 3,
+            // Only the dense-rubble weight (RESULTS.md: freeing all eight fitted noise in
+            // uniform worlds and cost up to 2 pt of `audc_2h` on C).
+            adapt_mask: 1 << NEAR_DENSE_RUBBLE,
         }
     }
 }
@@ -385,7 +400,11 @@ pub fn newton_update(
         return *weights;
     };
     let norm = delta.iter().map(|d| d * d).sum::<f64>().sqrt();
-    let scale = if norm > max_step { max_step / norm } else { 1.0 };
+    let scale = if norm > max_step {
+        max_step / norm
+    } else {
+        1.0
+    };
     let mut out = *weights;
     for (o, d) in out.iter_mut().zip(delta) {
         *o = (*o + scale * d).clamp(-MAX_WEIGHT, MAX_WEIGHT);
@@ -404,7 +423,7 @@ fn solve_spd(
         for k in 0..j {
             d -= a[j * n + k] * a[j * n + k];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return None;
         }
         let d = d.sqrt();
@@ -459,6 +478,8 @@ pub struct Belief {
     shipped: PriorModel,
     model: PriorModel,
     features: Vec<[f32; FEATURES]>,
+    /// "Near confirmed" from confirmed cells alone (features hold it plus pending evidence).
+    near_base: Vec<f32>,
     prior: Vec<f64>,
     /// Per cell and kind: positives and negatives.
     pos: Vec<[u32; 3]>,
@@ -497,7 +518,10 @@ impl Belief {
         b.model = model.clone();
         b.estimate = SensorEstimate {
             pd: nominal.pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
-            fa: nominal.fa.max(config.fa_floor).clamp(FA_RANGE.0, FA_RANGE.1),
+            fa: nominal
+                .fa
+                .max(config.fa_floor)
+                .clamp(FA_RANGE.0, FA_RANGE.1),
         };
         b.refresh_prior();
         b
@@ -553,6 +577,7 @@ impl Belief {
             shipped: PriorModel::default(),
             model: PriorModel::default(),
             features,
+            near_base: vec![0.0; n],
             prior: vec![0.0; n],
             pos: vec![[0; 3]; n],
             neg: vec![[0; 3]; n],
@@ -681,6 +706,17 @@ impl Belief {
     }
 
     fn add_near_confirmed(&mut self, cell: Cell) {
+        let mut base = std::mem::take(&mut self.near_base);
+        self.spread(cell, 1.0, &mut base);
+        for (x, &b) in self.features.iter_mut().zip(&base) {
+            x[NEAR_CONFIRMED] = x[NEAR_CONFIRMED].max(b);
+        }
+        self.near_base = base;
+    }
+
+    /// Adds `weight` times the kernel around `cell` (not at it) into `near`, saturating at 3:
+    /// a dense cluster says "here", a bigger number says no more.
+    fn spread(&self, cell: Cell, weight: f64, near: &mut [f32]) {
         let (w, h) = (i32::from(self.dims.width), i32::from(self.dims.height));
         let (cx, cy) = (i32::from(cell.x), i32::from(cell.y));
         for dy in -NEAR_RADIUS..=NEAR_RADIUS {
@@ -690,11 +726,30 @@ impl Belief {
                     continue;
                 }
                 let d2 = f64::from(dx * dx + dy * dy);
-                let v = &mut self.features[(y * w + x) as usize][NEAR_CONFIRMED];
-                // Saturates: a dense cluster says "here", a bigger number says no more.
-                *v = (f64::from(*v) + (-d2 / (2.0 * NEAR_SIGMA * NEAR_SIGMA)).exp()).min(3.0)
-                    as f32;
+                let v = &mut near[(y * w + x) as usize];
+                *v = (f64::from(*v) + weight * (-d2 / (2.0 * NEAR_SIGMA * NEAR_SIGMA)).exp())
+                    .min(3.0) as f32;
             }
+        }
+    }
+
+    /// The near-confirmed feature: confirmed cells, plus pending detections weighted by their
+    /// posterior when configured.
+    fn refresh_near(&mut self, pic: &Picture) {
+        let mut near = self.near_base.clone();
+        if self.config.pending_evidence {
+            for &i in &self.scanned {
+                let i = i as usize;
+                if self.pos[i] != [0; 3] && !pic.confirmed[i] {
+                    let r = self.posterior(i);
+                    if r > 0.05 {
+                        self.spread(self.dims.cell(i), r, &mut near);
+                    }
+                }
+            }
+        }
+        for (x, v) in self.features.iter_mut().zip(near) {
+            x[NEAR_CONFIRMED] = v;
         }
     }
 
@@ -740,8 +795,11 @@ impl Belief {
             let fa = (s_fa * fa0 + false_pos) / (s_fa + empty_looks);
             self.estimate.fa = fa.clamp(FA_RANGE.0, FA_RANGE.1);
         }
+        self.refresh_near(pic);
         if self.config.adapt_prior {
-            self.adapt_prior();
+            for _ in 0..self.config.prior_steps.max(1) {
+                self.adapt_prior();
+            }
         }
         self.refresh_prior();
         for i in 0..self.prior.len() {
@@ -772,6 +830,17 @@ impl Belief {
         let mut fisher = [0.0; FEATURES * FEATURES];
         let mut pi = Vec::new();
         accumulate_prior_step(&data, &self.model.weights, &mut pi, &mut grad, &mut fisher);
+        // A frozen weight: no gradient, no coupling, unit curvature, so its step is 0.
+        for j in 0..FEATURES {
+            if self.config.adapt_mask & (1 << j) == 0 {
+                grad[j] = 0.0;
+                for k in 0..FEATURES {
+                    fisher[j * FEATURES + k] = 0.0;
+                    fisher[k * FEATURES + j] = 0.0;
+                }
+                fisher[j * FEATURES + j] = 1.0;
+            }
+        }
         self.model.weights = newton_update(
             &self.model.weights,
             &self.shipped.weights,
@@ -902,7 +971,13 @@ mod tests {
     #[test]
     fn the_prior_adapts_to_where_survivors_are_found() {
         // Survivors only in the left half; the feature "near confirmed" should learn it.
-        let (_, map, mut b, mut pic) = setup(0.0);
+        let (s, map, _, _) = setup(0.0);
+        let config = BeliefConfig {
+            adapt_mask: u32::MAX,
+            ..BeliefConfig::default()
+        };
+        let mut b = Belief::adaptive(&s, &map, &PriorModel::default(), config);
+        let mut pic = b.picture(&map, s.scan_requirement);
         let left: Vec<Cell> = map.free_cells().filter(|c| c.x < 4).collect();
         for (n, c) in left.iter().enumerate().take(12) {
             if n % 2 == 0 {

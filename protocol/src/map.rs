@@ -11,8 +11,8 @@ use thiserror::Error;
 
 use crate::grid::{Cell, Dims};
 use crate::scenario::{MapKind, Scenario};
-use crate::urban::UrbanShape;
 use crate::seed::{self, Stream};
+use crate::urban::UrbanShape;
 
 /// Why a map could not be built.
 #[derive(Debug, Error, PartialEq, Eq)]

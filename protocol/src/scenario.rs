@@ -623,18 +623,22 @@ impl ScenarioFile {
         if b_lo == 0 || b_lo > b_hi || b_hi > MAX_SIDE {
             return Err(fail(
                 "building_cells",
-                format!("must be [low, high] with 1 <= low <= high <= {MAX_SIDE}, got [{b_lo}, {b_hi}]"),
+                format!(
+                    "must be [low, high] with 1 <= low <= high <= {MAX_SIDE}, got [{b_lo}, {b_hi}]"
+                ),
             ));
         }
         int("street_cells", self.street_cells, 1, 10)?;
         if let Some(geo) = self.geo {
             let [lat, lon] = geo.origin;
-            if !(lat.is_finite() && (-90.0..=90.0).contains(&lat))
-                || !(lon.is_finite() && (-180.0..=180.0).contains(&lon))
-            {
+            let lat_ok = lat.is_finite() && (-90.0..=90.0).contains(&lat);
+            let lon_ok = lon.is_finite() && (-180.0..=180.0).contains(&lon);
+            if !(lat_ok && lon_ok) {
                 return Err(fail(
                     "geo.origin",
-                    format!("must be [lat, lon] in degrees, lat in [-90, 90], lon in [-180, 180], got [{lat}, {lon}]"),
+                    format!(
+                        "must be [lat, lon] in degrees, lat in [-90, 90], lon in [-180, 180], got [{lat}, {lon}]"
+                    ),
                 ));
             }
             if !geo.rotation_deg.is_finite() {
@@ -902,7 +906,9 @@ responder = 4
             "map = \"urban\"\nbuilding_cells = [2, 5]\nstreet_cells = 2\n{A}\n\
              [geo]\norigin = [38.2682, 140.8694]\nrotation_deg = 12.5\n"
         );
-        let s = ScenarioFile::parse(&src, "u.toml").unwrap().resolve_seeded(0);
+        let s = ScenarioFile::parse(&src, "u.toml")
+            .unwrap()
+            .resolve_seeded(0);
         assert_eq!(s.map, MapKind::Urban);
         assert_eq!((s.building_cells, s.street_cells), ([2, 5], 2));
         let geo = s.geo.unwrap();

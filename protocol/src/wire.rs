@@ -156,6 +156,65 @@ pub struct ReportResponse {
     /// channel); empty from an older core.
     #[serde(default)]
     pub teammates: Vec<Cell>,
+    /// The core's current belief (sensor estimates, prior model); absent from an older core.
+    #[serde(default)]
+    pub belief: Option<BeliefStatus>,
+}
+
+/// What the team currently believes about its sensors and survivor prior
+/// (`protocol::belief`), as `/status` and report answers show it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BeliefStatus {
+    /// Estimated false-alarm probability per scanned empty cell.
+    pub false_alarm_prob: f64,
+    /// Estimated detection probability per agent kind.
+    pub detection_prob: KindValues,
+    /// The nominal values of the scenario file, which the estimates started from.
+    pub nominal_false_alarm_prob: f64,
+    pub nominal_detection_prob: KindValues,
+    /// Version of the shipped (federated) prior model in use; 0 for the uniform prior.
+    pub prior_version: u64,
+    /// The prior's weights as adapted online, in `belief::FEATURE_NAMES` order.
+    pub prior_weights: Vec<f64>,
+    /// Refits (EM passes) so far.
+    pub refits: u64,
+}
+
+/// One number per agent kind.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KindValues {
+    pub responder: f64,
+    pub drone: f64,
+    pub robot: f64,
+}
+
+impl KindValues {
+    pub fn from_array(v: [f64; 3]) -> Self {
+        Self {
+            responder: v[0],
+            drone: v[1],
+            robot: v[2],
+        }
+    }
+
+    pub fn to_array(self) -> [f64; 3] {
+        [self.responder, self.drone, self.robot]
+    }
+}
+
+impl BeliefStatus {
+    pub fn of(b: &crate::belief::Belief) -> Self {
+        let (model, shipped) = b.prior_model();
+        Self {
+            false_alarm_prob: b.estimate().fa,
+            detection_prob: KindValues::from_array(b.estimate().pd),
+            nominal_false_alarm_prob: b.nominal().fa,
+            nominal_detection_prob: KindValues::from_array(b.nominal().pd),
+            prior_version: shipped.version,
+            prior_weights: model.weights.to_vec(),
+            refits: b.refits(),
+        }
+    }
 }
 
 /// The answer to `POST /v1/model`.
@@ -228,6 +287,9 @@ pub struct StatusResponse {
     pub reports: u64,
     #[serde(default)]
     pub scenario: String,
+    /// The current belief: sensor estimates and the prior model's version.
+    #[serde(default)]
+    pub belief: Option<BeliefStatus>,
 }
 
 /// One confirmed survivor.

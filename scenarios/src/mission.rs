@@ -6,11 +6,11 @@ use xface_protocol::scenario::Scenario;
 use xface_protocol::seed;
 
 use crate::knowledge::{Knowledge, Observation, TeamKnowledge};
-use crate::truth::WorldTruth;
-use xface_protocol::scenario::AgentKind;
 use crate::metrics::{Curve, Metrics};
 use crate::policy::{MissionStart, Policy};
+use crate::truth::WorldTruth;
 use crate::world::World;
+use xface_protocol::scenario::AgentKind;
 
 /// Runs `policy` on `scenario` with mission `seed` and returns the mission's metrics.
 ///

@@ -131,7 +131,13 @@ impl SimSensor {
         kind: AgentKind,
         agent_index: u64,
     ) -> Result<Self, MapError> {
-        Self::with_truth(scenario, &WorldTruth::nominal(scenario), seed, kind, agent_index)
+        Self::with_truth(
+            scenario,
+            &WorldTruth::nominal(scenario),
+            seed,
+            kind,
+            agent_index,
+        )
     }
 
     /// The sensor in a world whose truth differs from the team's nominal model.

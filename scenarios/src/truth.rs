@@ -285,8 +285,7 @@ pub fn place(
             neighbours,
         } => {
             let zone = rubble_zone(map, radius, neighbours);
-            let (inside, outside): (Vec<usize>, Vec<usize>) =
-                free.iter().partition(|&&i| zone[i]);
+            let (inside, outside): (Vec<usize>, Vec<usize>) = free.iter().partition(|&&i| zone[i]);
             let k_in = ((share * n as f64).round() as usize).min(inside.len());
             let k_out = (n - k_in).min(outside.len());
             let k_in = n - k_out;
@@ -411,7 +410,8 @@ mod tests {
     fn bad_truth_is_named_with_its_line() {
         let e = parse("\n[truth]\nfalse_alarm_prob = 0.9\n").unwrap_err();
         assert!(
-            e.to_string().contains(":14: field `truth.false_alarm_prob`"),
+            e.to_string()
+                .contains(":14: field `truth.false_alarm_prob`"),
             "{e}"
         );
         let e = parse("\n[truth]\ndetection_probability = 0.5\n").unwrap_err();

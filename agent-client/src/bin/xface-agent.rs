@@ -1,5 +1,9 @@
 //! `xface-agent`: one live X-FACE agent (DESIGN.md, "Command-line contracts"). Parses flags
 //! and runs [`xface_agent::runtime::run`]; exits 0 when its mission time is over.
+//!
+//! The simulated sensor senses the world as the scenario's `[truth]` table says it is; the
+//! agent decides on its belief (the nominal scenario, the survivor prior of `--prior FILE|none`,
+//! absent = the shipped prior, and the sensor estimates the core calibrates and sends back).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -30,6 +34,10 @@ struct Cli {
     /// Start from this model (.xfm) instead of the core's global model.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Survivor prior of the agent's local belief: a prior model file (.xfm), or `none` for
+    /// the uniform prior (default: the shipped prior). Give the same as the core's --prior.
+    #[arg(long, value_name = "FILE|none")]
+    prior: Option<String>,
     /// Injected link loss probability per exchange, in [0, 1].
     #[arg(long, default_value_t = 0.0)]
     loss: f64,
@@ -106,6 +114,7 @@ fn run_cli() -> anyhow::Result<()> {
     cfg.token = cli.token;
     cfg.kind = cli.kind;
     cfg.model = cli.model;
+    cfg.prior = cli.prior;
     cfg.loss = cli.loss;
     cfg.tick = cli.tick_ms.map(Duration::from_millis);
     cfg.seed = cli.seed;

@@ -96,7 +96,9 @@ fn prior(args: &PriorArgs) -> Result<()> {
         ..PriorTrainConfig::default()
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
-    let mut csv = String::from("round,log_likelihood,labelled_cells,survivors_labelled,upload_bytes,weights\n");
+    let mut csv = String::from(
+        "round,log_likelihood,labelled_cells,survivors_labelled,upload_bytes,weights\n",
+    );
     let out = train_prior(&cfg, |r| {
         eprintln!(
             "round {}: log-likelihood {:.4} over {} labelled cells ({} survivors), uploads {} B, weights {:?}",
@@ -105,7 +107,10 @@ fn prior(args: &PriorArgs) -> Result<()> {
             r.labelled_cells,
             r.survivors_labelled,
             r.upload_bytes,
-            r.weights.iter().map(|w| (w * 100.0).round() / 100.0).collect::<Vec<_>>()
+            r.weights
+                .iter()
+                .map(|w| (w * 100.0).round() / 100.0)
+                .collect::<Vec<_>>()
         );
         let w: Vec<String> = r.weights.iter().map(|w| format!("{w:.4}")).collect();
         csv.push_str(&format!(

@@ -10,23 +10,28 @@ use serde::Serialize;
 use thiserror::Error;
 use xface_protocol::aasq::{self, AasqConfig, LayerActivityWindow};
 use xface_protocol::aggregate::ReliabilityInputs;
+use xface_protocol::belief::{Belief, BeliefConfig, SensorEstimate};
 use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
 use xface_protocol::grid::{Action, Cell, Footprint};
 use xface_protocol::map::Map;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{Architecture, DuelingSpec, ParamSet};
 use xface_protocol::picture::{Picture, ScanEffect};
-use xface_protocol::scenario::{AgentKind, Scenario, ScenarioFile};
+use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
-use xface_protocol::wire::{CellChange, JoinRequest, ReportRequest, ReportResponse, ScanReport};
+use xface_protocol::wire::{
+    BeliefStatus, CellChange, JoinRequest, ReportRequest, ReportResponse, ScanReport,
+};
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::sensor::{Reading, Sensor, SimSensor};
+use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::AgentState;
 
 use super::body::Body;
 use super::link::{Backoff, Link, LinkConfig, LinkError, LinkStats};
 use super::queue::{QueueError, ReportQueue};
 use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
+use crate::prior::{self, PriorLoadError};
 use crate::search::brain::{Brain, masked_argmax, push_activity, random_valid};
 use crate::search::observation::{Assignment, Encoder, ObsConfig, SharedFeatures};
 use crate::search::policy::net_from_params;
@@ -50,6 +55,9 @@ pub struct AgentConfig {
     pub kind: Option<AgentKind>,
     /// Start from this model instead of the core's global one.
     pub model: Option<PathBuf>,
+    /// The survivor prior of the local belief: a prior model file (`.xfm`), `none` for the
+    /// uniform prior, `None` for the shipped one (the same as the core's `--prior`).
+    pub prior: Option<String>,
     pub loss: f64,
     pub delay: Duration,
     pub jitter: Duration,
@@ -85,6 +93,7 @@ impl AgentConfig {
             token: None,
             kind: None,
             model: None,
+            prior: None,
             loss: 0.0,
             delay: Duration::ZERO,
             jitter: Duration::ZERO,
@@ -109,6 +118,8 @@ pub enum RuntimeError {
     Config(String),
     #[error(transparent)]
     Scenario(#[from] xface_protocol::scenario::ScenarioError),
+    #[error("prior: {0}")]
+    Prior(#[from] PriorLoadError),
     #[error("model: {0}")]
     Model(String),
     #[error(transparent)]
@@ -165,8 +176,9 @@ struct Agent {
     scenario: Scenario,
     map: Map,
     kind: AgentKind,
-    pd: f64,
-    fa: f64,
+    /// The sensor estimates own scans are folded with: the core's as of its last answer,
+    /// until then the local belief's initial ones.
+    estimate: SensorEstimate,
     sensor: SimSensor,
     body: Body,
     template: AgentState,
@@ -238,6 +250,27 @@ fn learner_for(params: &ParamSet, seed: u64) -> Result<(Dqn, ObsConfig, DuelingS
     Ok((dqn, obs, spec))
 }
 
+/// The simulated sensor of agent `index`, sensing the world as `file`'s `[truth]` says it is.
+fn sim_sensor(
+    file: &WorldFile,
+    seed: u64,
+    kind: AgentKind,
+    index: u64,
+) -> Result<SimSensor, RuntimeError> {
+    // Truth only reaches the sensor: the team's knowledge, brain and learner must not see it.
+    let (scenario, truth) = file.resolve_seeded(seed);
+    SimSensor::with_truth(&scenario, &truth, seed, kind, index)
+        .map_err(|e| RuntimeError::Config(format!("sensor: {e}")))
+}
+
+/// The sensor estimates in a core's belief, when they are usable probabilities.
+fn estimate_of(b: &BeliefStatus) -> Option<SensorEstimate> {
+    let pd = b.detection_prob.to_array();
+    let fa = b.false_alarm_prob;
+    let ok = pd.iter().all(|p| (0.0..=1.0).contains(p)) && (0.0..1.0).contains(&fa);
+    ok.then_some(SensorEstimate { pd, fa })
+}
+
 /// Makes the local picture agree with the core's state of one cell.
 fn overwrite(pic: &mut Picture, ch: &CellChange) {
     let confirmed_here = pic.dims.contains(ch.cell) && pic.confirmed[pic.dims.index(ch.cell)];
@@ -266,7 +299,9 @@ impl Agent {
                 cfg.loss
             )));
         }
-        let scenario = ScenarioFile::load(&cfg.scenario)?.resolve_seeded(cfg.seed);
+        let world = WorldFile::load(&cfg.scenario)?;
+        let scenario = world.scenario.resolve_seeded(cfg.seed);
+        let prior = prior::from_flag(cfg.prior.as_deref())?;
         let map = Map::generate(&scenario, cfg.seed)
             .map_err(|e| RuntimeError::Config(format!("{}: map: {e}", cfg.scenario.display())))?;
         let kind = cfg.kind.unwrap_or_else(|| {
@@ -298,8 +333,7 @@ impl Agent {
             );
         }
         let sensor_index = u64::from(cfg.id) | (u64::from(start_tick) << 32);
-        let sensor = SimSensor::new(&scenario, cfg.seed, kind, sensor_index)
-            .map_err(|e| RuntimeError::Config(format!("sensor: {e}")))?;
+        let sensor = sim_sensor(&world, cfg.seed, kind, sensor_index)?;
         let mut link = Link::new(LinkConfig {
             core: cfg.core.clone(),
             token: cfg.token.clone(),
@@ -351,14 +385,15 @@ impl Agent {
         let activity = LayerActivityWindow::for_dueling(&spec, 512)
             .map_err(|e| RuntimeError::Learner(e.to_string()))?;
         let template = AgentState::fresh(&scenario, kind, map.base);
-        let team = TeamKnowledge::new(&scenario, &map);
+        let belief = Belief::adaptive(&scenario, &map, &prior, BeliefConfig::default());
+        let estimate = belief.estimate();
+        let team = TeamKnowledge::with_belief(&scenario, &map, belief);
         let team_size = scenario.agents.len().max(1) as u64;
         let sync_every = cfg.sync_every.unwrap_or(1000 / team_size).max(1);
         let now = Instant::now();
         queue.compact()?;
         let agent = Self {
-            pd: scenario.detection_prob_of(kind),
-            fa: scenario.false_alarm_prob,
+            estimate,
             encoder: Encoder::new(obs_cfg, scenario.prior()),
             shared: SharedFeatures::default(),
             teammates: Vec::new(),
@@ -411,6 +446,11 @@ impl Agent {
 
     fn id(&self) -> u32 {
         self.cfg.id
+    }
+
+    /// The estimated detection probability of my scans.
+    fn pd(&self) -> f64 {
+        self.estimate.pd[self.kind as usize]
     }
 
     async fn try_join(&mut self) -> Result<bool, RuntimeError> {
@@ -478,6 +518,9 @@ impl Agent {
         }
         for &c in &ans.confirmed {
             self.sensor.mark_confirmed(c);
+        }
+        if let Some(est) = ans.belief.as_ref().and_then(estimate_of) {
+            self.estimate = est;
         }
         self.set_assignment(&ans.assignment);
         self.note_model(ans.model_version);
@@ -558,13 +601,14 @@ impl Agent {
     fn sense(&mut self) {
         self.readings.clear();
         self.sensor.scan(self.body.pos, &mut self.readings);
+        let (pd, fa) = (self.pd(), self.estimate.fa);
         let pic = &mut self.team.picture;
         for r in &self.readings {
             let i = pic.dims.index(r.cell);
             if pic.confirmed[i] {
                 continue; // nothing left to learn there; the core would ignore it
             }
-            let effect = pic.apply(r.cell, r.detected, self.pd, self.fa);
+            let effect = pic.apply(r.cell, r.detected, pd, fa);
             if let Some(p) = self.prev.as_mut() {
                 match effect {
                     ScanEffect::Pending(_) => p.outcome.detections += 1,
@@ -641,11 +685,12 @@ impl Agent {
         let act = Action::from_index(action).unwrap_or(Action::Scan);
         let mut outcome = Outcome::default();
         if act == Action::Scan {
+            let pd = self.pd() as f32;
             let pic = &self.team.picture;
             let dims = pic.dims;
             let here = dims.index(self.body.pos);
             outcome.expected_detections =
-                self.shared.scan_value.get(here).copied().unwrap_or(0.0) * self.pd as f32;
+                self.shared.scan_value.get(here).copied().unwrap_or(0.0) * pd;
             let (mut cells, mut worn) = (0u32, 0u32);
             for c in self.footprint.cells(dims, self.body.pos) {
                 let k = dims.index(c);
@@ -941,4 +986,56 @@ pub async fn run(cfg: AgentConfig) -> Result<Summary, RuntimeError> {
         .map_err(|e| RuntimeError::Config(format!("summary: {e}")))?;
     write_atomic(&agent.cfg.data_dir.join("summary.json"), &json)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use xface_protocol::wire::KindValues;
+
+    fn status(pd: [f64; 3], fa: f64) -> BeliefStatus {
+        BeliefStatus {
+            false_alarm_prob: fa,
+            detection_prob: KindValues::from_array(pd),
+            nominal_false_alarm_prob: 0.0,
+            nominal_detection_prob: KindValues::from_array([0.85; 3]),
+            prior_version: 1,
+            prior_weights: vec![0.0; xface_protocol::belief::FEATURES],
+            refits: 2,
+        }
+    }
+
+    #[test]
+    fn the_cores_belief_gives_the_estimates_and_nonsense_is_refused() {
+        let e = estimate_of(&status([0.6, 0.5, 0.4], 0.03)).unwrap();
+        assert_eq!(e.pd, [0.6, 0.5, 0.4]);
+        assert_eq!(e.fa, 0.03);
+        assert!(estimate_of(&status([f64::NAN, 0.5, 0.4], 0.03)).is_none());
+        assert!(estimate_of(&status([0.6, 1.5, 0.4], 0.03)).is_none());
+        assert!(estimate_of(&status([0.6, 0.5, 0.4], 1.0)).is_none());
+    }
+
+    /// The sensor senses the `[truth]` (false alarms) while the nominal scenario says none.
+    #[test]
+    fn the_sensor_senses_the_truth_and_the_scenario_stays_nominal() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/eval/A.toml");
+        let src = std::fs::read_to_string(path).unwrap();
+        let file =
+            WorldFile::parse(&format!("{src}\n[truth]\nfalse_alarm_prob = 0.5\n"), path).unwrap();
+        let scenario = file.scenario.resolve_seeded(3);
+        assert_eq!(scenario.false_alarm_prob, 0.0);
+        let map = Map::generate(&scenario, 3).unwrap();
+        let mut sensor = sim_sensor(&file, 3, AgentKind::Responder, 1).unwrap();
+        let mut readings = Vec::new();
+        for _ in 0..10 {
+            sensor.scan(map.base, &mut readings);
+        }
+        // About half the scans of ~20 cells, at most 15 of which hold a survivor.
+        let hits = readings.iter().filter(|r| r.detected).count();
+        assert!(
+            hits > readings.len() / 4 && hits < readings.len(),
+            "{hits} of {}",
+            readings.len()
+        );
+    }
 }

@@ -2,12 +2,17 @@
 //!
 //! Per tick the agent advances its own [`body::Body`] by the world's rules; at each decision
 //! it queues a report (position, battery, the scans since the last one) on disk, sends the
-//! queue head-first through the lossy [`link::Link`], folds the core's answer (assignment and
-//! map changes) into its local picture, encodes the observation with the core's assignment,
-//! chooses an action with its DDQN (small masked epsilon), stores the transition and learns
-//! online, and every `sync_every` decisions uploads its AASQ-quantized parameters and fetches
-//! the global model when a newer version exists. When the core cannot be reached it keeps
-//! searching on its local picture (the last map plus its own scans) and catches up later.
+//! queue head-first through the lossy [`link::Link`], folds the core's answer (assignment, map
+//! changes and the sensor estimates of the team's belief) into its local picture, encodes the
+//! observation with the core's assignment, chooses an action with its DDQN (small masked
+//! epsilon), stores the transition and learns online, and every `sync_every` decisions
+//! uploads its AASQ-quantized parameters and fetches the global model when a newer version
+//! exists. When the core cannot be reached it keeps searching on its local picture (the last
+//! map plus its own scans, folded with the last estimates) and catches up later.
+//!
+//! The simulated sensor senses the world as the scenario file's `[truth]` says it is; every
+//! decision is made from the nominal scenario and the belief (`xface_protocol::belief`), never
+//! from the truth.
 //!
 //! # Layout
 //!

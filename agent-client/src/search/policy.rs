@@ -6,10 +6,10 @@ use std::path::Path;
 use std::sync::Arc;
 
 use thiserror::Error;
+use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_protocol::grid::Action;
 use xface_protocol::model::QuantModel;
 use xface_protocol::params::{DuelingSpec, ParamSet};
-use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_scenarios::knowledge::{Knowledge, Observation};
 use xface_scenarios::policy::{MissionStart, Policy};
 

@@ -163,7 +163,12 @@ fn fly(file: &WorldFile, seed: u64, prior: &Arc<PriorModel>) -> Result<MissionLa
 }
 
 /// Fits weights on `data`, starting from and pulled towards `global`.
-fn fit(data: &[MissionLabels], global: &[f64; FEATURES], steps: usize, pull: f64) -> [f64; FEATURES] {
+fn fit(
+    data: &[MissionLabels],
+    global: &[f64; FEATURES],
+    steps: usize,
+    pull: f64,
+) -> [f64; FEATURES] {
     let mut w = *global;
     let mut pi = Vec::new();
     for _ in 0..steps {
@@ -299,7 +304,12 @@ pub fn train_prior(
         let (ll, labelled) = log_likelihood(&all, &global.weights);
         let survivors_labelled = all
             .iter()
-            .map(|m| m.labels.iter().filter(|(r, w)| *w > 0.0 && *r > 0.5).count())
+            .map(|m| {
+                m.labels
+                    .iter()
+                    .filter(|(r, w)| *w > 0.0 && *r > 0.5)
+                    .count()
+            })
             .sum();
         let rec = RoundRecord {
             round,

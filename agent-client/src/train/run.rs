@@ -18,15 +18,15 @@ use xface_protocol::aasq::{self, AasqConfig, LayerActivityWindow};
 use xface_protocol::aggregate::{
     self, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig,
 };
+use xface_protocol::belief::{Belief, BeliefConfig};
 use xface_protocol::grid::Action;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{DuelingSpec, ParamSet};
-use xface_protocol::belief::{Belief, BeliefConfig};
-use xface_scenarios::truth::WorldFile;
 use xface_protocol::seed::{self, Stream};
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::mission::metrics_of;
 use xface_scenarios::policy::MissionStart;
+use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::{Event, World};
 
 use super::config::{Aggregation, Mode, Scheme, TrainConfig, linear};
@@ -314,7 +314,8 @@ pub fn train(
                 let act = Action::ALL[action];
                 let mut outcome = Outcome::default();
                 if act == Action::Scan {
-                    let (expected, revisited) = brain.scan_prospects(&obs, i, team.detection_prob(&obs.agents[i]));
+                    let (expected, revisited) =
+                        brain.scan_prospects(&obs, i, team.detection_prob(&obs.agents[i]));
                     outcome.expected_detections = expected;
                     outcome.revisited_share = revisited;
                 }

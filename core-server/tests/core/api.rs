@@ -4,7 +4,9 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::harness::{Fixture, TestApp, free_cells, token};
+use xface_protocol::scenario::{AgentKind, ScenarioFile};
+
+use crate::harness::{Fixture, SCENARIO, TestApp, free_cells, token};
 
 #[tokio::test]
 async fn read_routes_answer() {
@@ -107,7 +109,12 @@ async fn join_report_heatmap_and_confirmation() {
     let cov = app.get_json("/coverage").await;
     let w = cov["width"].as_u64().unwrap();
     let ia = (a[1] * w + a[0]) as usize;
-    let want = prior * 0.2 / (1.0 - prior * 0.8);
+    // The posterior under the belief: its false-alarm rate is positive even though the
+    // scenario says 0.
+    let fa = r["belief"]["false_alarm_prob"].as_f64().unwrap();
+    let pd = r["belief"]["detection_prob"]["responder"].as_f64().unwrap();
+    assert!(fa > 0.0 && pd == 0.8, "{}", r["belief"]);
+    let want = prior * (1.0 - pd) / (prior * (1.0 - pd) + (1.0 - prior) * (1.0 - fa));
     let got = cov["heatmap"][ia].as_f64().unwrap();
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
     // Agent 2's positive on b confirms it (scan_requirement = 2), with both agents credited.
@@ -122,6 +129,76 @@ async fn join_report_heatmap_and_confirmation() {
     assert_eq!(status["confirmed_survivors"], 1);
     assert_eq!(status["agents_active"], 2);
     assert!(status["sim_time_s"].as_f64().unwrap() > 0.0);
+    app.stop().await;
+}
+
+/// Cell `c`'s entry of a row-major `/coverage` array.
+fn at(cov: &Value, key: &str, c: [u64; 2]) -> f64 {
+    let w = cov["width"].as_u64().unwrap();
+    cov[key][(c[1] * w + c[0]) as usize].as_f64().unwrap()
+}
+
+#[tokio::test]
+async fn one_positive_is_no_certainty_though_the_scenario_says_no_false_alarms() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    app.join(1).await;
+    let free = free_cells(&app.get_json("/coverage").await);
+    let c = free[10];
+    let (s, r) = app
+        .report(1, 1, json!([{"cell": c, "detected": true}]))
+        .await;
+    assert_eq!(s, 200, "{r}");
+    let cov = app.get_json("/coverage").await;
+    let heat = at(&cov, "heatmap", c);
+    assert!(heat > 5.0 / 80.0 && heat < 0.99, "{heat}");
+    assert_eq!(at(&cov, "scans", c), 1.0);
+    assert_eq!(r["changes"][0]["heat"].as_f64(), Some(heat));
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn status_shows_the_belief_and_negative_scans_lower_the_false_alarm_estimate() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    app.join(1).await;
+    let b0 = app.get_json("/status").await["belief"].clone();
+    let fa0 = b0["false_alarm_prob"].as_f64().unwrap();
+    assert!(fa0 > 0.0, "{b0}");
+    // The scenario's values (false_alarm_prob unset: 0), which the estimates start from.
+    assert_eq!(b0["nominal_false_alarm_prob"], 0.0);
+    let scenario = ScenarioFile::parse(SCENARIO, "test.toml")
+        .unwrap()
+        .resolve_seeded(0);
+    for kind in AgentKind::ALL {
+        let name = serde_json::to_value(kind).unwrap();
+        let name = name.as_str().unwrap();
+        let nominal = scenario.detection_prob_of(kind);
+        assert_eq!(b0["nominal_detection_prob"][name], nominal, "{b0}");
+        assert_eq!(b0["detection_prob"][name], nominal, "{b0}");
+    }
+    assert_eq!(b0["refits"], 0);
+    assert_eq!(b0["prior_version"], 0);
+    assert_eq!(b0["prior_weights"], json!(vec![0.0; 8]));
+    // Every free cell scanned three times, never a detection: a few refits.
+    let free = free_cells(&app.get_json("/coverage").await);
+    let scans: Vec<Value> = free
+        .iter()
+        .map(|c| json!({"cell": c, "detected": false}))
+        .collect();
+    let mut last = Value::Null;
+    for seq in 1..=12u64 {
+        let chunk = &scans[(seq as usize - 1) % 4 * 20..][..20];
+        let (s, r) = app.report(1, seq, json!(chunk)).await;
+        assert_eq!(s, 200, "{r}");
+        last = r["belief"].clone();
+    }
+    let b = app.get_json("/status").await["belief"].clone();
+    assert_eq!(b, last, "the last answer and /status show the same belief");
+    assert!(b["refits"].as_u64().unwrap() >= 2, "{b}");
+    let fa = b["false_alarm_prob"].as_f64().unwrap();
+    assert!(fa > 0.0 && fa < fa0, "{fa} vs {fa0}");
+    assert_eq!(b["nominal_false_alarm_prob"], 0.0);
     app.stop().await;
 }
 

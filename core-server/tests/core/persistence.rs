@@ -4,6 +4,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use serde_json::{Value, json};
+use xface_protocol::belief::PriorModel;
 
 use crate::federation::{envelope, global, model_bytes, params, upload};
 use crate::harness::{Fixture, TestApp, free_cells};
@@ -21,9 +22,10 @@ fn free_port() -> u16 {
         .port()
 }
 
-async fn start_binary(fx: &Fixture, port: u16) -> Daemon {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_xface-core"))
-        .args(["--bind", &format!("127.0.0.1:{port}")])
+/// The binary with the fixture's paths and `extra` flags.
+fn core_command(fx: &Fixture, port: u16, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_xface-core"));
+    cmd.args(["--bind", &format!("127.0.0.1:{port}")])
         .arg("--data-dir")
         .arg(fx.path("data"))
         .arg("--scenario")
@@ -33,6 +35,17 @@ async fn start_binary(fx: &Fixture, port: u16) -> Daemon {
         .arg("--model")
         .arg(fx.path("init.xfm"))
         .args(["--rate-per-s", "0"])
+        .args(extra)
+        .env_remove("XFACE_PRIOR");
+    cmd
+}
+
+async fn start_binary(fx: &Fixture, port: u16) -> Daemon {
+    start_binary_with(fx, port, &[]).await
+}
+
+async fn start_binary_with(fx: &Fixture, port: u16, extra: &[&str]) -> Daemon {
+    let mut child = core_command(fx, port, extra)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -99,6 +112,7 @@ async fn kill_dash_nine_loses_nothing_acknowledged() {
         "rounds",
         "sim_time_s",
         "map_version",
+        "belief",
     ] {
         assert_eq!(before_status[key], after_status[key], "{key}");
     }
@@ -118,6 +132,99 @@ async fn kill_dash_nine_loses_nothing_acknowledged() {
     d.child.wait().unwrap();
 }
 
+/// A prior model that is not uniform (and says which version it is).
+fn prior_file(fx: &Fixture) -> String {
+    let mut weights = [0.0; 8];
+    weights[0] = 1.5; // blocked_r1: survivors near obstacles
+    weights[6] = -1.0; // base_distance: and near the base
+    let model = PriorModel {
+        weights,
+        version: 4,
+    };
+    let path = fx.path("prior.xfm");
+    std::fs::write(&path, model.to_model("test").unwrap().to_bytes().unwrap()).unwrap();
+    path.display().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_core_holds_the_same_belief_and_heatmap() {
+    let fx = Fixture::new();
+    std::fs::write(fx.path("init.xfm"), model_bytes(&params(1.0), 0)).unwrap();
+    let prior = prior_file(&fx);
+    let flags = ["--prior", prior.as_str(), "--snapshot-every", "9"];
+    let port = free_port();
+    let mut d = start_binary_with(&fx, port, &flags).await;
+    let cov = d.app.get_json("/coverage").await;
+    let heat: Vec<f64> = serde_json::from_value(cov["heatmap"].clone()).unwrap();
+    let free = free_cells(&cov);
+    let spread = free.iter().map(|c| heat[(c[1] * 10 + c[0]) as usize]);
+    let (lo, hi) = spread.fold((1.0f64, 0.0f64), |(lo, hi), h| (lo.min(h), hi.max(h)));
+    assert!(
+        hi > 1.5 * lo,
+        "the prior file's prior is not uniform: {lo}..{hi}"
+    );
+    d.app.join(1).await;
+    d.app.join(2).await;
+    // 24 reports of 8 scans (a snapshot every 9 records, refits every 64 scans), a few
+    // detections among them.
+    for seq in 1..=12u64 {
+        for id in [1, 2] {
+            let scans: Vec<Value> = (0..8u64)
+                .map(|k| {
+                    let c = free[((seq * 16 + u64::from(id) * 8 + k) as usize) % free.len()];
+                    json!({"cell": c, "detected": (seq + k) % 11 == 0})
+                })
+                .collect();
+            let (s, r) = d.app.report(id, seq, json!(scans)).await;
+            assert_eq!(s, 200, "{r}");
+        }
+    }
+    let before = d.app.get_json("/status").await["belief"].clone();
+    let before_cov = d.app.get_json("/coverage").await;
+    assert!(before["refits"].as_u64().unwrap() >= 2, "{before}");
+    assert_eq!(before["prior_version"], 4);
+    d.child.kill().unwrap(); // SIGKILL: the newest snapshot plus the journal after it
+    d.child.wait().unwrap();
+
+    let mut d = start_binary_with(&fx, port, &flags).await;
+    assert_eq!(d.app.get_json("/status").await["belief"], before);
+    let after_cov = d.app.get_json("/coverage").await;
+    for key in ["heatmap", "scans", "confirmed"] {
+        assert_eq!(before_cov[key], after_cov[key], "{key}");
+    }
+    // The restored belief keeps folding like the one before the restart.
+    let (s, r) = d
+        .app
+        .report(1, 13, json!([{"cell": free[0], "detected": false}]))
+        .await;
+    assert_eq!(s, 200, "{r}");
+    assert_eq!(r["belief"]["prior_version"], 4);
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+}
+
+#[test]
+fn a_bad_prior_file_is_a_one_line_startup_error_naming_it() {
+    let fx = Fixture::new();
+    std::fs::write(fx.path("init.xfm"), model_bytes(&params(1.0), 0)).unwrap();
+    let bad = fx.path("bad-prior.xfm");
+    std::fs::write(&bad, b"not a model").unwrap();
+    for path in [bad, fx.path("missing-prior.xfm")] {
+        let name = path.display().to_string();
+        let out = core_command(&fx, free_port(), &["--prior", &name])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.lines().last().unwrap_or_default();
+        assert!(
+            last.starts_with("xface-core: ") && last.contains(&name),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
 #[tokio::test]
 async fn graceful_restart_through_snapshots_and_a_torn_tail() {
     let fx = Fixture::new();
@@ -130,6 +237,7 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
             .await;
     }
     let before = app.get_json("/coverage").await;
+    let before_belief = app.get_json("/status").await["belief"].clone();
     app.stop().await;
     let snaps = std::fs::read_dir(fx.path("data"))
         .unwrap()
@@ -160,7 +268,9 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
     let after = app.get_json("/coverage").await;
     assert_eq!(before["scans"], after["scans"]);
     assert_eq!(before["heatmap"], after["heatmap"]);
-    assert_eq!(app.get_json("/status").await["reports"], 30);
+    let status = app.get_json("/status").await;
+    assert_eq!(status["reports"], 30);
+    assert_eq!(status["belief"], before_belief);
     let (s, r) = app.report(1, 31, json!([])).await;
     assert_eq!((s, r["duplicate"].as_bool()), (200, Some(false)));
     app.stop().await;
