@@ -9,11 +9,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use xface_agent::plot::{HeatPanel, heatmap_panels};
-use xface_protocol::grid::Action;
-use xface_protocol::seed;
-use xface_scenarios::knowledge::Observation;
-use xface_scenarios::mission::knowledge_for;
-use xface_scenarios::policy::{Greedy, MissionStart, Policy};
+use xface_scenarios::mission::play;
+use xface_scenarios::policy::Greedy;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::World;
 
@@ -29,28 +26,9 @@ fn main() -> Result<()> {
     let seed = xface_agent::eval::run_seed(run, 0);
     let (scenario, truth) = file.resolve_seeded(seed);
     let mut world = World::with_truth(scenario, truth, seed)?;
-    let mut policy = Greedy::adaptive(xface_agent::prior::shipped()?);
-    let mut team = knowledge_for(&world, &policy);
-    policy.start(&MissionStart {
-        scenario: world.scenario(),
-        map: world.map(),
-        seed: seed::derive(seed, 0x5eed),
-    });
+    let mut policy = Greedy::adaptive(xface_agent::prior::shipped()?, Default::default());
     let two_hours = world.scenario().hours_to_ticks(2.0);
-    let mut actions = vec![Action::Scan; world.agents().len()];
-    while world.tick() < two_hours && !world.settled() {
-        let obs = Observation {
-            tick: world.tick(),
-            mission_ticks: world.mission_ticks(),
-            map: world.map(),
-            agents: world.agents(),
-            team: &team,
-        };
-        policy.decide(&obs, &mut actions);
-        world.step(&actions);
-        team.absorb(world.events(), world.agents());
-        policy.absorb(world.events());
-    }
+    let team = play(&mut world, seed, &mut policy, two_hours);
     let dims = world.map().dims;
     let (w, h) = (usize::from(dims.width), usize::from(dims.height));
     let survivors: Vec<(usize, usize)> = (0..dims.cells())

@@ -13,7 +13,7 @@ use statrs::distribution::{ContinuousCDF, StudentsT};
 use std::sync::Arc;
 use thiserror::Error;
 
-use xface_protocol::belief::PriorModel;
+use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
 use xface_scenarios::metrics::Metrics;
@@ -43,6 +43,15 @@ pub enum EvalError {
     },
     #[error("--runs must be at least 1")]
     NoRuns,
+    #[error("--belief: {0}")]
+    Belief(String),
+}
+
+/// Belief tunables from `KEY=VALUE,...` (the fields of [`BeliefConfig`]; others keep their
+/// defaults), e.g. `prior_pull=2,adapt_mask=255`.
+pub fn parse_belief(s: &str) -> Result<BeliefConfig, EvalError> {
+    let doc = s.split(',').map(str::trim).collect::<Vec<_>>().join("\n");
+    toml::from_str(&doc).map_err(|e| EvalError::Belief(e.message().trim().to_string()))
 }
 
 /// A parsed `--policy` value.
@@ -57,7 +66,7 @@ pub enum PolicySpec {
 pub enum LoadedPolicy {
     Baseline(String),
     /// The shipped belief with greedy planning in the core's sectors, on this prior.
-    Adaptive(Arc<PriorModel>),
+    Adaptive(Arc<PriorModel>, BeliefConfig),
     Ddqn(Box<DdqnPolicy>),
 }
 
@@ -67,7 +76,9 @@ impl LoadedPolicy {
             LoadedPolicy::Baseline(n) => {
                 policy::baseline(n).unwrap_or_else(|| Box::new(policy::Greedy::anywhere()))
             }
-            LoadedPolicy::Adaptive(prior) => Box::new(Greedy::adaptive(prior.clone())),
+            LoadedPolicy::Adaptive(prior, config) => {
+                Box::new(Greedy::adaptive(prior.clone(), *config))
+            }
             LoadedPolicy::Ddqn(p) => Box::new((**p).clone()),
         }
     }
@@ -75,7 +86,7 @@ impl LoadedPolicy {
     pub fn name(&self) -> String {
         match self {
             LoadedPolicy::Baseline(n) => n.clone(),
-            LoadedPolicy::Adaptive(_) => "adaptive".into(),
+            LoadedPolicy::Adaptive(..) => "adaptive".into(),
             LoadedPolicy::Ddqn(p) => p.name(),
         }
     }
@@ -100,17 +111,23 @@ impl PolicySpec {
         }
     }
 
-    /// Loads what the policy needs (a model file for `ddqn:`), once; `prior` is the survivor
-    /// prior of the belief (`adaptive`, `ddqn:`).
-    pub fn load(&self, prior: &Arc<PriorModel>) -> Result<LoadedPolicy, EvalError> {
+    /// Loads what the policy needs (a model file for `ddqn:`), once; `prior` and `belief` are
+    /// the survivor prior and tunables of the belief (`adaptive`, `ddqn:`).
+    pub fn load(
+        &self,
+        prior: &Arc<PriorModel>,
+        belief: BeliefConfig,
+    ) -> Result<LoadedPolicy, EvalError> {
         match self {
-            PolicySpec::Baseline(n) if n == "adaptive" => Ok(LoadedPolicy::Adaptive(prior.clone())),
+            PolicySpec::Baseline(n) if n == "adaptive" => {
+                Ok(LoadedPolicy::Adaptive(prior.clone(), belief))
+            }
             PolicySpec::Baseline(n) => {
                 policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
                 Ok(LoadedPolicy::Baseline(n.clone()))
             }
             PolicySpec::Ddqn(path) => Ok(LoadedPolicy::Ddqn(Box::new(
-                DdqnPolicy::load(path)?.with_prior(prior.clone()),
+                DdqnPolicy::load(path)?.with_belief(prior.clone(), belief),
             ))),
         }
     }
@@ -366,6 +383,18 @@ mod tests {
             s.ci95
         );
         assert_eq!(Stat::of(&[5.0]).ci95, 0.0);
+    }
+
+    #[test]
+    fn belief_tunables_parse_and_bad_keys_are_named() {
+        let c = parse_belief("prior_pull=2, adapt_mask=255,pending_evidence=true").unwrap();
+        assert_eq!(c.prior_pull, 2.0);
+        assert_eq!(c.adapt_mask, 255);
+        assert!(c.pending_evidence);
+        assert_eq!(c.fa_strength, BeliefConfig::default().fa_strength);
+        let e = parse_belief("prior_pul=2").unwrap_err().to_string();
+        assert!(e.contains("prior_pul"), "{e}");
+        assert!(parse_belief("prior_pull=x").is_err());
     }
 
     #[test]

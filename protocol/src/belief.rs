@@ -32,11 +32,12 @@
 //! building edges, distance to the base, and nearness to confirmed survivors), scaled so the
 //! prior expects the commander's count `E` (`expected_survivors`). `theta` ships in
 //! `agent-client/models/prior.xfm` (trained across missions, federated like the policy), and
-//! is adapted online by the same EM: one damped Newton step on the expected log-likelihood
-//! `sum_i r_i ln pi_i + (1 - r_i) ln(1 - pi_i)`, with a Gaussian pull
-//! `lambda/2 |theta - theta_shipped|^2` back to the shipped model. Unscanned cells have
-//! `r_i = pi_i` and contribute nothing but the normalisation, so the data decide where the
-//! team has looked, and the shipped model elsewhere.
+//! is adapted online by the same EM: damped Newton steps ([`BeliefConfig::prior_steps`]) on
+//! the expected log-likelihood `sum_i r_i ln pi_i + (1 - r_i) ln(1 - pi_i)`, with a Gaussian
+//! pull `lambda/2 |theta - theta_shipped|^2` back to the shipped model, over the weights of
+//! [`BeliefConfig::adapt_mask`] (by default the dense-rubble weight alone). Unscanned cells
+//! have `r_i = pi_i` and contribute nothing but the normalisation, so the data decide where
+//! the team has looked, and the shipped model elsewhere.
 //!
 //! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
 //! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
@@ -76,13 +77,15 @@ const NEAR_SIGMA: f64 = 3.0;
 /// The kernel is cut at this Chebyshev radius (3 sigma).
 const NEAR_RADIUS: i32 = 9;
 /// "Near" rubble: within this Chebyshev distance of a rubble cell.
-const RUBBLE_REACH: i32 = 2;
+const RUBBLE_REACH: u32 = 2;
 
 /// Name of the prior model's one weight tensor in the `.xfm` file.
 pub const PRIOR_TENSOR: &str = "prior.weight";
 
-/// Tunables of the adaptive belief.
+/// Tunables of the adaptive belief (absent keys take the defaults, so `xface-eval --belief`
+/// can name only what it changes).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct BeliefConfig {
     /// Pseudo-scans behind the nominal detection probability.
     pub pd_strength: f64,
@@ -121,7 +124,7 @@ impl Default for BeliefConfig {
             pending_evidence: false,
             prior_steps: 3,
             // Only the dense-rubble weight (RESULTS.md: freeing all eight fitted noise in
-            // uniform worlds and cost up to 2 pt of `audc_2h` on C).
+            // uniform worlds and cost up to 2.4 pt of `audc_2h` on C).
             adapt_mask: 1 << NEAR_DENSE_RUBBLE,
         }
     }
@@ -238,23 +241,8 @@ pub fn map_features(map: &Map) -> Vec<[f32; FEATURES]> {
         }
         n as f32 / ((2 * r + 1) * (2 * r + 1) - 1) as f32
     };
-    let rubble = |min: u32| -> Vec<bool> {
-        let core = crate::urban::dense_rubble(&map.obstacles, dims, min);
-        let mut zone = vec![false; dims.cells()];
-        for (i, _) in core.iter().enumerate().filter(|(_, d)| **d) {
-            let c = dims.cell(i);
-            for dy in -RUBBLE_REACH..=RUBBLE_REACH {
-                for dx in -RUBBLE_REACH..=RUBBLE_REACH {
-                    if let Some(z) = dims.checked(i32::from(c.x) + dx, i32::from(c.y) + dy) {
-                        zone[dims.index(z)] = true;
-                    }
-                }
-            }
-        }
-        zone
-    };
-    let dense = rubble(5);
-    let loose = rubble(4);
+    let dense = crate::urban::rubble_zone(&map.obstacles, dims, RUBBLE_REACH, 5);
+    let loose = crate::urban::rubble_zone(&map.obstacles, dims, RUBBLE_REACH, 4);
     let base = map.base;
     let span = f32::from(dims.width) + f32::from(dims.height);
     (0..dims.cells())
@@ -279,8 +267,8 @@ pub fn map_features(map: &Map) -> Vec<[f32; FEATURES]> {
         .collect()
 }
 
-/// The prior `pi_i` of every cell under `weights`, scaled to expect `expected` survivors:
-/// written into `out` (0 on obstacles); returns the softmax normaliser's log.
+/// The prior `pi_i` of every cell under `weights`, scaled to expect `expected` survivors,
+/// written into `out` (0 on obstacles).
 pub fn prior_map(
     features: &[[f32; FEATURES]],
     free: &[bool],
@@ -638,32 +626,55 @@ impl Belief {
         &self.prior
     }
 
-    /// Mean prior over free cells (what relative heat channels compare with).
-    pub fn mean_prior(&self) -> f64 {
-        let free = self.free.iter().filter(|&&f| f).count().max(1);
-        self.prior.iter().sum::<f64>() / free as f64
-    }
-
     /// Refits so far.
     pub fn refits(&self) -> u64 {
         self.refits
     }
 
-    /// The posterior of cell `i` under the current estimates.
-    fn posterior(&self, i: usize) -> f64 {
+    /// Per kind, the log-likelihood ratio of a positive and of a negative scan under the
+    /// current estimates: computed once per pass over the cells, not once per cell.
+    fn log_ratios(&self) -> [(f64, f64); 3] {
+        let fa = self.estimate.fa;
+        self.estimate
+            .pd
+            .map(|pd| ((pd / fa).ln(), ((1.0 - pd) / (1.0 - fa)).ln()))
+    }
+
+    /// The posterior of cell `i` given the log ratios of the current estimates (a pass over
+    /// many cells).
+    fn posterior(&self, i: usize, ratios: &[(f64, f64); 3]) -> f64 {
+        self.posterior_by(i, |k| ratios[k].0, |k| ratios[k].1)
+    }
+
+    /// The posterior of one cell: only the ratios its counts need (the report path).
+    fn posterior_of(&self, i: usize) -> f64 {
+        let (pd, fa) = (self.estimate.pd, self.estimate.fa);
+        self.posterior_by(
+            i,
+            |k| (pd[k] / fa).ln(),
+            |k| ((1.0 - pd[k]) / (1.0 - fa)).ln(),
+        )
+    }
+
+    /// `logit pi_i + sum_k pos_ik hit(k) + neg_ik miss(k)`, through the logistic.
+    fn posterior_by(
+        &self,
+        i: usize,
+        hit: impl Fn(usize) -> f64,
+        miss: impl Fn(usize) -> f64,
+    ) -> f64 {
         let p = self.prior[i];
         if p <= 0.0 {
             return 0.0;
         }
-        let fa = self.estimate.fa;
         let mut llr = 0.0;
         for k in 0..3 {
             let (pos, neg) = (self.pos[i][k], self.neg[i][k]);
             if pos > 0 {
-                llr += f64::from(pos) * (self.estimate.pd[k] / fa).ln();
+                llr += f64::from(pos) * hit(k);
             }
             if neg > 0 {
-                llr += f64::from(neg) * ((1.0 - self.estimate.pd[k]) / (1.0 - fa)).ln();
+                llr += f64::from(neg) * miss(k);
             }
         }
         let logit = (p / (1.0 - p)).ln() + llr;
@@ -699,7 +710,7 @@ impl Belief {
                     self.add_near_confirmed(cell);
                 }
             }
-            _ => pic.heat[i] = self.posterior(i),
+            _ => pic.heat[i] = self.posterior_of(i),
         }
         self.since_refit += 1;
         effect
@@ -736,15 +747,18 @@ impl Belief {
     /// The near-confirmed feature: confirmed cells, plus pending detections weighted by their
     /// posterior when configured.
     fn refresh_near(&mut self, pic: &Picture) {
+        if !self.config.pending_evidence {
+            // The feature already holds `near_base` (kept by `add_near_confirmed`).
+            return;
+        }
+        let ratios = self.log_ratios();
         let mut near = self.near_base.clone();
-        if self.config.pending_evidence {
-            for &i in &self.scanned {
-                let i = i as usize;
-                if self.pos[i] != [0; 3] && !pic.confirmed[i] {
-                    let r = self.posterior(i);
-                    if r > 0.05 {
-                        self.spread(self.dims.cell(i), r, &mut near);
-                    }
+        for &i in &self.scanned {
+            let i = i as usize;
+            if self.pos[i] != [0; 3] && !pic.confirmed[i] {
+                let r = self.posterior(i, &ratios);
+                if r > 0.05 {
+                    self.spread(self.dims.cell(i), r, &mut near);
                 }
             }
         }
@@ -774,12 +788,13 @@ impl Belief {
         let s_fa = self.config.fa_strength.max(1e-6);
         let fa0 = self.nominal.fa.max(self.config.fa_floor);
         for _ in 0..self.config.em_rounds.max(1) {
+            let ratios = self.log_ratios();
             let mut hit = [0.0; 3];
             let mut looks = [0.0; 3];
             let (mut false_pos, mut empty_looks) = (0.0, 0.0);
             for &i in &self.scanned {
                 let i = i as usize;
-                let r = self.posterior(i);
+                let r = self.posterior(i, &ratios);
                 for k in 0..3 {
                     let (p, n) = (f64::from(self.pos[i][k]), f64::from(self.neg[i][k]));
                     hit[k] += r * p;
@@ -802,19 +817,21 @@ impl Belief {
             }
         }
         self.refresh_prior();
+        let ratios = self.log_ratios();
         for i in 0..self.prior.len() {
             if self.free[i] && !pic.confirmed[i] {
-                pic.heat[i] = self.posterior(i);
+                pic.heat[i] = self.posterior(i, &ratios);
             }
         }
     }
 
     /// One damped Newton step of the prior weights on the scanned cells' posteriors.
     fn adapt_prior(&mut self) {
+        let ratios = self.log_ratios();
         let labels: Vec<(f64, f64)> = (0..self.prior.len())
             .map(|i| {
                 if self.free[i] && (self.pos[i] != [0; 3] || self.neg[i] != [0; 3]) {
-                    (self.posterior(i), 1.0)
+                    (self.posterior(i, &ratios), 1.0)
                 } else {
                     (0.0, 0.0)
                 }

@@ -44,6 +44,15 @@ pub enum ScenarioError {
     },
 }
 
+/// A scenario file's text and the name its errors give it.
+pub fn read_source(path: &Path) -> Result<(String, String), ScenarioError> {
+    let file = path.display().to_string();
+    match std::fs::read_to_string(path) {
+        Ok(src) => Ok((src, file)),
+        Err(source) => Err(ScenarioError::Io { file, source }),
+    }
+}
+
 impl ScenarioError {
     /// An invalid `field` (table-qualified) of the file `file` whose text is `src`, at the
     /// line where the field is set. Other parsers of scenario files (the world's `[truth]`)
@@ -406,12 +415,7 @@ impl Scenario {
 impl ScenarioFile {
     /// Reads and validates a scenario file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let src = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            file: file.clone(),
-            source,
-        })?;
+        let (src, file) = read_source(path.as_ref())?;
         Self::parse(&src, &file)
     }
 

@@ -76,6 +76,29 @@ pub fn dense_rubble(obstacles: &[bool], dims: Dims, neighbours: u32) -> Vec<bool
         .collect()
 }
 
+/// Cells within Chebyshev `radius` of a dense-rubble cell ([`dense_rubble`] with
+/// `neighbours`), obstacles included: the zone where survivors of a rubble placement lie and
+/// the belief's "near rubble" features.
+pub fn rubble_zone(obstacles: &[bool], dims: Dims, radius: u32, neighbours: u32) -> Vec<bool> {
+    let mut zone = vec![false; dims.cells()];
+    let r = radius as i32;
+    for (i, _) in dense_rubble(obstacles, dims, neighbours)
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| **d)
+    {
+        let c = dims.cell(i);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                if let Some(z) = dims.checked(i32::from(c.x) + dx, i32::from(c.y) + dy) {
+                    zone[dims.index(z)] = true;
+                }
+            }
+        }
+    }
+    zone
+}
+
 /// [`generate_urban`], also returning how many obstacles are buildings (the rest is rubble),
 /// which the tests hold against the wanted count.
 fn build(

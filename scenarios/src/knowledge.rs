@@ -13,10 +13,10 @@
 
 use std::sync::Arc;
 
-use xface_protocol::belief::{Belief, BeliefConfig, PriorModel, SensorEstimate};
+use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
 use xface_protocol::map::Map;
 use xface_protocol::picture::Picture;
-use xface_protocol::scenario::{AgentKind, Scenario};
+use xface_protocol::scenario::Scenario;
 
 use crate::world::{AgentState, Event};
 
@@ -99,55 +99,29 @@ impl TeamKnowledge {
         }
     }
 
-    /// Sensor values in force (the nominal ones for the nominal rule).
-    pub fn sensor(&self, scenario: &Scenario) -> SensorEstimate {
-        match &self.belief {
-            Some(b) => b.estimate(),
-            None => SensorEstimate {
-                pd: AgentKind::ALL.map(|k| scenario.detection_prob_of(k)),
-                fa: scenario.false_alarm_prob,
-            },
-        }
-    }
-
-    /// The mean prior of a free cell, for channels relative to the prior.
-    pub fn mean_prior(&self, scenario: &Scenario) -> f64 {
-        match &self.belief {
-            Some(b) => b.mean_prior(),
-            None => scenario.prior(),
-        }
-    }
-
     /// Folds a tick's scan events into the picture (the core does the same with reports).
     pub fn absorb(&mut self, events: &[Event], agents: &[AgentState]) {
-        match &mut self.belief {
-            None => {
-                for e in events {
-                    if let Event::Scan {
-                        agent,
-                        cell,
-                        detected,
-                    } = *e
-                    {
+        for e in events {
+            if let Event::Scan {
+                agent,
+                cell,
+                detected,
+            } = *e
+            {
+                match &mut self.belief {
+                    Some(belief) => {
+                        belief.apply(&mut self.picture, cell, agents[agent].kind, detected);
+                    }
+                    None => {
                         let pd = agents[agent].detection_prob();
                         self.picture
                             .apply(cell, detected, pd, self.false_alarm_prob);
                     }
                 }
             }
-            Some(belief) => {
-                for e in events {
-                    if let Event::Scan {
-                        agent,
-                        cell,
-                        detected,
-                    } = *e
-                    {
-                        belief.apply(&mut self.picture, cell, agents[agent].kind, detected);
-                    }
-                }
-                belief.maybe_refit(&mut self.picture);
-            }
+        }
+        if let Some(belief) = &mut self.belief {
+            belief.maybe_refit(&mut self.picture);
         }
     }
 }

@@ -2,7 +2,7 @@
 
 use xface_protocol::grid::Action;
 use xface_protocol::map::MapError;
-use xface_protocol::scenario::Scenario;
+use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed;
 
 use crate::knowledge::{Knowledge, Observation, TeamKnowledge};
@@ -10,7 +10,6 @@ use crate::metrics::{Curve, Metrics};
 use crate::policy::{MissionStart, Policy};
 use crate::truth::WorldTruth;
 use crate::world::World;
-use xface_protocol::scenario::AgentKind;
 
 /// Runs `policy` on `scenario` with mission `seed` and returns the mission's metrics.
 ///
@@ -52,6 +51,13 @@ pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
 /// Like [`run`], reusing a world (it is reset with `seed`).
 pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
     world.reset(seed)?;
+    play(world, seed, policy, u32::MAX);
+    Ok(metrics_of(world))
+}
+
+/// Plays `policy` in `world` (fresh for mission `seed`) until tick `until`, the end of the
+/// mission, or until nothing can change; returns what the team knows then.
+pub fn play(world: &mut World, seed: u64, policy: &mut dyn Policy, until: u32) -> TeamKnowledge {
     let mut team = knowledge_for(world, policy);
     policy.start(&MissionStart {
         scenario: world.scenario(),
@@ -59,7 +65,7 @@ pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<M
         seed: seed::derive(seed, 0x5eed),
     });
     let mut actions = vec![Action::Scan; world.agents().len()];
-    while !world.done() && !world.settled() {
+    while world.tick() < until && !world.done() && !world.settled() {
         let obs = Observation {
             tick: world.tick(),
             mission_ticks: world.mission_ticks(),
@@ -72,7 +78,7 @@ pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<M
         team.absorb(world.events(), world.agents());
         policy.absorb(world.events());
     }
-    Ok(metrics_of(world))
+    team
 }
 
 /// The metrics of a world's mission so far.

@@ -27,12 +27,7 @@ pub struct WorldFile {
 
 impl WorldFile {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let src = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            file: file.clone(),
-            source,
-        })?;
+        let (src, file) = xface_protocol::scenario::read_source(path.as_ref())?;
         Self::parse(&src, &file)
     }
 
@@ -227,28 +222,11 @@ impl TruthFile {
     }
 }
 
-/// Obstacle cells with at least `neighbours` of their 8 neighbours blocked (off-grid counts
-/// as open).
-pub fn dense_rubble(map: &Map, neighbours: u32) -> Vec<bool> {
-    xface_protocol::urban::dense_rubble(&map.obstacles, map.dims, neighbours)
-}
-
 /// Free cells within Chebyshev `radius` of a dense rubble cell.
 pub fn rubble_zone(map: &Map, radius: u32, neighbours: u32) -> Vec<bool> {
-    let dims = map.dims;
-    let dense = dense_rubble(map, neighbours);
-    let mut zone = vec![false; dims.cells()];
-    let r = radius as i32;
-    for (i, _) in dense.iter().enumerate().filter(|(_, d)| **d) {
-        let c = dims.cell(i);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                if let Some(z) = dims.checked(i32::from(c.x) + dx, i32::from(c.y) + dy) {
-                    let zi = dims.index(z);
-                    zone[zi] = !map.obstacles[zi];
-                }
-            }
-        }
+    let mut zone = xface_protocol::urban::rubble_zone(&map.obstacles, map.dims, radius, neighbours);
+    for (z, &o) in zone.iter_mut().zip(&map.obstacles) {
+        *z &= !o;
     }
     zone
 }

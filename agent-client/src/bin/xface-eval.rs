@@ -42,6 +42,10 @@ struct Args {
     /// the uniform prior; default the shipped `agent-client/models/prior.xfm`.
     #[arg(long)]
     prior: Option<String>,
+    /// Belief tunables as `KEY=VALUE,...` (fields of `protocol::belief::BeliefConfig`, e.g.
+    /// `prior_pull=2,adapt_mask=255`); default the shipped settings.
+    #[arg(long)]
+    belief: Option<String>,
     /// Also write Fig. 4-style bar charts (one per metric, 95 % CI bars) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -64,10 +68,14 @@ fn run() -> Result<()> {
     }
     // Parse and load every policy before any work, so a bad name or model fails at once.
     let prior = xface_agent::prior::from_flag(args.prior.as_deref())?;
+    let belief = match &args.belief {
+        Some(s) => eval::parse_belief(s)?,
+        None => Default::default(),
+    };
     let specs: Vec<eval::LoadedPolicy> = args
         .policy
         .iter()
-        .map(|p| PolicySpec::parse(p).and_then(|s| s.load(&prior)))
+        .map(|p| PolicySpec::parse(p).and_then(|s| s.load(&prior, belief)))
         .collect::<Result<_, _>>()?;
     let total = (args.runs * specs.len() * args.scenario.len()) as u64;
     let bar = ProgressBar::new(total).with_style(

@@ -92,12 +92,9 @@ impl DdqnPolicy {
         }
     }
 
-    /// The same model on the belief with survivor prior `prior`.
-    pub fn with_prior(mut self, prior: Arc<PriorModel>) -> Self {
-        self.knowledge = Knowledge::Belief {
-            prior,
-            config: BeliefConfig::default(),
-        };
+    /// The same model on the belief with survivor prior `prior` and tunables `config`.
+    pub fn with_belief(mut self, prior: Arc<PriorModel>, config: BeliefConfig) -> Self {
+        self.knowledge = Knowledge::Belief { prior, config };
         self
     }
 

@@ -22,15 +22,13 @@ use xface_protocol::aggregate::{
     self, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig,
 };
 use xface_protocol::belief::{
-    FEATURES, PriorData, PriorModel, accumulate_prior_step, newton_update,
+    BeliefConfig, FEATURES, PriorData, PriorModel, accumulate_prior_step, newton_update,
 };
 use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
-use xface_protocol::grid::Action;
 use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
-use xface_scenarios::knowledge::{Knowledge, Observation};
-use xface_scenarios::mission::knowledge_for;
-use xface_scenarios::policy::{Greedy, MissionStart, Policy};
+use xface_scenarios::mission::play;
+use xface_scenarios::policy::Greedy;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::World;
 
@@ -117,28 +115,8 @@ impl MissionLabels {
 fn fly(file: &WorldFile, seed: u64, prior: &Arc<PriorModel>) -> Result<MissionLabels, String> {
     let (scenario, truth) = file.resolve_seeded(seed);
     let mut world = World::with_truth(scenario, truth, seed).map_err(|e| e.to_string())?;
-    let mut policy = Greedy::adaptive(prior.clone());
-    debug_assert!(matches!(policy.knowledge(), Knowledge::Belief { .. }));
-    let mut team = knowledge_for(&world, &policy);
-    policy.start(&MissionStart {
-        scenario: world.scenario(),
-        map: world.map(),
-        seed: seed::derive(seed, 0x5eed),
-    });
-    let mut actions = vec![Action::Scan; world.agents().len()];
-    while !world.done() && !world.settled() {
-        let obs = Observation {
-            tick: world.tick(),
-            mission_ticks: world.mission_ticks(),
-            map: world.map(),
-            agents: world.agents(),
-            team: &team,
-        };
-        policy.decide(&obs, &mut actions);
-        world.step(&actions);
-        team.absorb(world.events(), world.agents());
-        policy.absorb(world.events());
-    }
+    let mut policy = Greedy::adaptive(prior.clone(), BeliefConfig::default());
+    let team = play(&mut world, seed, &mut policy, u32::MAX);
     let belief = team.belief().ok_or("the adaptive policy has no belief")?;
     let pic = &team.picture;
     let labels = (0..pic.dims.cells())
@@ -160,6 +138,15 @@ fn fly(file: &WorldFile, seed: u64, prior: &Arc<PriorModel>) -> Result<MissionLa
         expected: belief.expected(),
         labels,
     })
+}
+
+/// The `.xfm` bytes of a prior model (AASQ).
+fn encode(model: &PriorModel) -> Result<Vec<u8>, PriorTrainError> {
+    let encode_err = |e: String| PriorTrainError::Encode(e);
+    let q = model
+        .to_model("xface-train prior")
+        .map_err(|e| encode_err(e.to_string()))?;
+    q.to_bytes().map_err(|e| encode_err(e.to_string()))
 }
 
 /// Fits weights on `data`, starting from and pulled towards `global`.
@@ -244,13 +231,7 @@ pub fn train_prior(
                 weights: fit(data, &global.weights, cfg.local_steps, cfg.pull),
                 version: global.version,
             };
-            let model = local
-                .to_model("xface-train prior")
-                .and_then(|m| {
-                    m.to_bytes()
-                        .map_err(|e| xface_protocol::quant::QuantError::Config(e.to_string()))
-                })
-                .map_err(|e| PriorTrainError::Encode(e.to_string()))?;
+            let model = encode(&local)?;
             let (ll, _) = log_likelihood(data, &local.weights);
             let reliability = ReliabilityInputs {
                 comm_success_rate: 1.0,
@@ -322,11 +303,7 @@ pub fn train_prior(
         on_round(&rec);
         rounds.push(rec);
     }
-    let model_bytes = global
-        .to_model("xface-train prior")
-        .map_err(|e| PriorTrainError::Encode(e.to_string()))?
-        .to_bytes()
-        .map_err(|e| PriorTrainError::Encode(e.to_string()))?;
+    let model_bytes = encode(&global)?;
     Ok(PriorTrainOutput {
         model: global,
         model_bytes,

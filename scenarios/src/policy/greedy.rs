@@ -76,15 +76,12 @@ impl Greedy {
         }
     }
 
-    /// The shipped system: the core's assignment (sectors) on the belief with `prior`
-    /// (`adaptive`).
-    pub fn adaptive(prior: Arc<PriorModel>) -> Self {
+    /// The shipped system: the core's assignment (sectors) on the belief with `prior` and
+    /// `config` (`adaptive`).
+    pub fn adaptive(prior: Arc<PriorModel>, config: BeliefConfig) -> Self {
         Self {
             use_sectors: true,
-            knowledge: Knowledge::Belief {
-                prior,
-                config: BeliefConfig::default(),
-            },
+            knowledge: Knowledge::Belief { prior, config },
             ..Self::default()
         }
     }

@@ -68,7 +68,10 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
         "greedy" => Some(Box::new(Greedy::anywhere())),
         "assigned" => Some(Box::new(Greedy::in_sectors())),
         // With the uniform prior (calibration only); `xface-eval` hands it the shipped prior.
-        "adaptive" => Some(Box::new(Greedy::adaptive(Default::default()))),
+        "adaptive" => Some(Box::new(Greedy::adaptive(
+            Default::default(),
+            Default::default(),
+        ))),
         "greedy-truth" => Some(Box::new(Greedy::on_truth())),
         _ => None,
     }
