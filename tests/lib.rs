@@ -68,6 +68,18 @@ pub struct Core {
 impl Core {
     /// Starts the core binary; waits until `/health` answers.
     pub fn start(port: u16, data: &Path, scenario: &Path, seed: u64, model: &Path) -> Core {
+        Self::start_with(port, data, scenario, seed, model, &[])
+    }
+
+    /// [`Core::start`] with extra flags (`--cot-url ...`, `--protect-reads`, ...).
+    pub fn start_with(
+        port: u16,
+        data: &Path,
+        scenario: &Path,
+        seed: u64,
+        model: &Path,
+        extra: &[&str],
+    ) -> Core {
         let child = Command::new(binary("xface-core", "xface-core"))
             .args(["--bind", &format!("127.0.0.1:{port}")])
             .arg("--data-dir")
@@ -79,6 +91,7 @@ impl Core {
             .arg(model)
             .args(["--round-deadline-s", "2", "--agent-timeout-s", "10"])
             .args(["--rate-per-s", "0"])
+            .args(extra)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .spawn()

@@ -19,8 +19,8 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use xface_protocol::grid::{Cell, Dims};
 use xface_protocol::wire::{
-    BeliefStatus, CoverageResponse, HealthResponse, JoinRequest, JoinResponse,
-    MODEL_VERSION_HEADER, ReportRequest, ReportResponse, StatusResponse, UploadResponse,
+    CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
+    ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
 use crate::auth::{RateLimiter, Tokens};
@@ -335,22 +335,8 @@ async fn health(State(st): State<AppState>) -> (StatusCode, Json<HealthResponse>
 }
 
 async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
-    let now = now_ms();
-    let core = st.shared.lock();
-    let m = &core.mission;
-    Json(StatusResponse {
-        agents: m.agent_statuses(now),
-        agents_active: m.active_count(),
-        confirmed_survivors: m.picture().confirmed_count(),
-        coverage_ratio: m.picture().coverage(),
-        model_version: core.fed.version(),
-        rounds: core.fed.rounds_closed(),
-        sim_time_s: m.sim_time_s(),
-        map_version: m.version(),
-        reports: m.reports_total(),
-        scenario: st.scenario_name.to_string(),
-        belief: Some(BeliefStatus::of(m.belief())),
-    })
+    let body = crate::view::status(&st.shared.lock(), &st.scenario_name, now_ms());
+    Json(body)
 }
 
 async fn coverage(State(st): State<AppState>) -> Json<CoverageResponse> {

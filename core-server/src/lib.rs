@@ -27,6 +27,7 @@
 pub mod auth;
 pub mod error;
 pub mod federation;
+pub mod geo;
 pub mod http;
 pub mod metrics;
 pub mod mission;
@@ -34,6 +35,7 @@ pub mod openapi;
 pub mod settings;
 pub mod state;
 pub mod store;
+pub mod view;
 pub mod writer;
 
 use std::future::Future;

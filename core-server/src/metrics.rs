@@ -43,6 +43,12 @@ pub struct Metrics {
     pub agents_lost: Counter,
     pub journal_batch: Histogram,
     pub requests: Family<RouteLabel, Histogram, fn() -> Histogram>,
+    pub viewers: Gauge,
+    pub viewers_dropped: Counter,
+    pub events_published: Counter,
+    pub cot_sent: Counter,
+    pub cot_dropped: Counter,
+    pub cot_connects: Counter,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -73,6 +79,12 @@ impl Metrics {
             agents_lost: Counter::default(),
             journal_batch: Histogram::new(exponential_buckets(1.0, 2.0, 10)),
             requests: Family::new_with_constructor(latency_histogram),
+            viewers: Gauge::default(),
+            viewers_dropped: Counter::default(),
+            events_published: Counter::default(),
+            cot_sent: Counter::default(),
+            cot_dropped: Counter::default(),
+            cot_connects: Counter::default(),
             registry: Registry::default(),
         };
         registry.register("reports", "Reports applied", m.reports.clone());
@@ -114,6 +126,36 @@ impl Metrics {
             "http_request_duration_seconds",
             "HTTP request latency",
             m.requests.clone(),
+        );
+        registry.register(
+            "viewers",
+            "Live-view clients connected to /v1/events",
+            m.viewers.clone(),
+        );
+        registry.register(
+            "viewers_dropped",
+            "Live-view clients dropped for falling behind",
+            m.viewers_dropped.clone(),
+        );
+        registry.register(
+            "events_published",
+            "Live-view events published",
+            m.events_published.clone(),
+        );
+        registry.register(
+            "cot_sent",
+            "Cursor-on-Target events sent",
+            m.cot_sent.clone(),
+        );
+        registry.register(
+            "cot_dropped",
+            "Cursor-on-Target events dropped (queue full or link down)",
+            m.cot_dropped.clone(),
+        );
+        registry.register(
+            "cot_connects",
+            "Cursor-on-Target connections made",
+            m.cot_connects.clone(),
         );
         Self { registry, ..m }
     }

@@ -184,6 +184,45 @@ pub struct MissionSnapshot {
     pub reports_total: u64,
     pub scans_total: u64,
     pub max_step: u64,
+    /// Where each agent has been, for the live views and exports.
+    pub tracks: BTreeMap<u32, Track>,
+}
+
+/// Most points kept per agent track; past it the older half is thinned to every other point,
+/// so a track of any length stays within this bound and keeps its shape.
+pub const MAX_TRACK_POINTS: usize = 2048;
+
+/// One point of an agent's track: where it was at a mission time.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrackPoint {
+    /// Mission time (s) from the report's step.
+    pub t_s: f64,
+    pub cell: Cell,
+}
+
+/// Where one agent has been: a point at each move (a cell change), thinned past
+/// [`MAX_TRACK_POINTS`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Track {
+    pub points: Vec<TrackPoint>,
+}
+
+impl Track {
+    /// Records a position; a report that did not move adds nothing.
+    pub fn push(&mut self, t_s: f64, cell: Cell) {
+        if self.points.last().is_some_and(|p| p.cell == cell) {
+            return;
+        }
+        if self.points.len() >= MAX_TRACK_POINTS {
+            let half = self.points.len() / 2;
+            let mut i = 0;
+            self.points.retain(|_| {
+                i += 1;
+                i > half || i % 2 == 1
+            });
+        }
+        self.points.push(TrackPoint { t_s, cell });
+    }
 }
 
 /// The whole mission picture on the core.
@@ -226,6 +265,7 @@ impl Mission {
             reports_total: 0,
             scans_total: 0,
             max_step: 0,
+            tracks: BTreeMap::new(),
         };
         let assigner = Self::new_assigner(&scenario, &map, &config);
         Self {
@@ -292,6 +332,11 @@ impl Mission {
 
     pub fn picture(&self) -> &Picture {
         &self.state.picture
+    }
+
+    /// Each agent's track.
+    pub fn tracks(&self) -> &BTreeMap<u32, Track> {
+        &self.state.tracks
     }
 
     /// The team's belief (sensor estimates and survivor prior) behind the heatmap.
@@ -392,6 +437,7 @@ impl Mission {
         let kind = rec.kind;
         let time_s = req.step as f64 * self.scenario.tick_s();
         let st = &mut self.state;
+        st.tracks.entry(id).or_default().push(time_s, req.position);
         st.version += 1;
         st.reports_total += 1;
         st.max_step = st.max_step.max(req.step);

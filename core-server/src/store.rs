@@ -108,7 +108,7 @@ pub enum StoreError {
 /// Layout version of the journal entries and snapshots, kept in `DATA_DIR/FORMAT`. Postcard is
 /// not self-describing, so data of another layout would decode as garbage: bump this on any
 /// change to [`Record`] or the snapshot's types, and such data is refused instead.
-pub const FORMAT: u32 = 3;
+pub const FORMAT: u32 = 4;
 
 const FORMAT_FILE: &str = "FORMAT";
 

@@ -1,0 +1,147 @@
+//! One consistent copy of the mission picture for the read-only outputs: the live page's
+//! snapshot, the exports and the Cursor-on-Target stream.
+//!
+//! It is taken under the state lock in one go ([`MissionView::capture`]) and used outside it,
+//! so a slow export never holds up the report path. Search-theory figures per sector are
+//! derived here, once, so the page, GeoJSON and TAK agree:
+//!
+//! - POA (probability of area) = the sector's share of the survivor prior's mass, `Σ prior /
+//!   Σ prior over the map`: where the team believed survivors were before searching;
+//! - POD (probability of detection so far) = `1 - Σ posterior / Σ prior` within the sector,
+//!   clamped to [0, 1]: how much of that mass the scans (and finds) have removed;
+//! - POS (probability of success) = POA x POD.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use xface_protocol::grid::Cell;
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::{BeliefStatus, CoverageResponse, StatusResponse};
+
+use crate::mission::TrackPoint;
+use crate::state::Core;
+
+/// The mission picture at one moment.
+#[derive(Clone, Debug, Serialize)]
+pub struct MissionView {
+    pub status: StatusResponse,
+    pub coverage: CoverageResponse,
+    /// Unconfirmed positive detections per cell (row-major): the pending finds.
+    pub positives: Vec<u32>,
+    /// The belief's survivor prior per cell (row-major), before any scan.
+    pub prior: Vec<f64>,
+    /// Scans a cell needs to count as covered (and positives to confirm).
+    pub scan_requirement: u32,
+    /// Each agent's track, oldest point first.
+    pub tracks: BTreeMap<u32, Vec<TrackPoint>>,
+    pub cell_m: f64,
+    /// Mission seconds per agent step.
+    pub tick_s: f64,
+    /// Wall-clock time (ms since the Unix epoch) of the capture.
+    pub captured_ms: u64,
+}
+
+/// Search-theory figures of one agent's sector.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SectorSummary {
+    pub agent: u32,
+    /// `None` when the owner is not (or no longer) a known agent.
+    pub kind: Option<AgentKind>,
+    pub cells: Vec<Cell>,
+    pub poa: f64,
+    pub pod: f64,
+    pub pos: f64,
+}
+
+impl MissionView {
+    /// Copies the picture out of the state (call with the lock held, as briefly as this).
+    pub fn capture(core: &Core, scenario_name: &str, now_ms: u64) -> Self {
+        let m = &core.mission;
+        Self {
+            status: status(core, scenario_name, now_ms),
+            coverage: m.coverage(),
+            positives: m.picture().positives.clone(),
+            prior: m.belief().prior().to_vec(),
+            scan_requirement: m.picture().scan_requirement,
+            tracks: m
+                .tracks()
+                .iter()
+                .map(|(&id, t)| (id, t.points.clone()))
+                .collect(),
+            cell_m: m.scenario.cell_m,
+            tick_s: m.scenario.tick_s(),
+            captured_ms: now_ms,
+        }
+    }
+
+    /// Wall-clock time (ms since the epoch) of a mission time, on a clock that ends at the
+    /// capture: `captured_ms - (sim_time_s - t_s)`. In a real-time mission that is when it
+    /// happened; in an accelerated simulation it keeps order and spacing in mission seconds.
+    pub fn wall_ms(&self, t_s: f64) -> u64 {
+        let back_ms = ((self.status.sim_time_s - t_s).max(0.0) * 1000.0) as u64;
+        self.captured_ms.saturating_sub(back_ms)
+    }
+
+    /// Every sector (one per owning agent, by id) with its POA, POD and POS.
+    pub fn sectors(&self) -> Vec<SectorSummary> {
+        let dims = xface_protocol::grid::Dims::new(self.coverage.width, self.coverage.height);
+        let total_prior: f64 = self.prior.iter().sum();
+        let mut by_agent: BTreeMap<u32, (Vec<Cell>, f64, f64)> = BTreeMap::new();
+        for (i, &owner) in self.coverage.sectors.iter().enumerate() {
+            let Ok(agent) = u32::try_from(owner) else {
+                continue;
+            };
+            let e = by_agent.entry(agent).or_default();
+            e.0.push(dims.cell(i));
+            e.1 += self.prior.get(i).copied().unwrap_or(0.0);
+            e.2 += self.coverage.heatmap.get(i).copied().unwrap_or(0.0);
+        }
+        by_agent
+            .into_iter()
+            .map(|(agent, (cells, prior, post))| {
+                let poa = if total_prior > 0.0 {
+                    prior / total_prior
+                } else {
+                    0.0
+                };
+                let pod = if prior > 0.0 {
+                    (1.0 - post / prior).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let kind = self
+                    .status
+                    .agents
+                    .iter()
+                    .find(|a| a.id == agent)
+                    .map(|a| a.kind);
+                SectorSummary {
+                    agent,
+                    kind,
+                    cells,
+                    poa,
+                    pod,
+                    pos: poa * pod,
+                }
+            })
+            .collect()
+    }
+}
+
+/// The `/status` body.
+pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
+    let m = &core.mission;
+    StatusResponse {
+        agents: m.agent_statuses(now_ms),
+        agents_active: m.active_count(),
+        confirmed_survivors: m.picture().confirmed_count(),
+        coverage_ratio: m.picture().coverage(),
+        model_version: core.fed.version(),
+        rounds: core.fed.rounds_closed(),
+        sim_time_s: m.sim_time_s(),
+        map_version: m.version(),
+        reports: m.reports_total(),
+        scenario: scenario_name.to_owned(),
+        belief: Some(BeliefStatus::of(m.belief())),
+    }
+}
