@@ -95,6 +95,11 @@ impl Tokens {
             .and_then(|v| v.strip_prefix("Bearer "))
             .map(str::trim)
             .ok_or_else(|| AppError::Unauthorized("malformed Authorization header".into()))?;
+        self.check_token(token)
+    }
+
+    /// The agent a bare token belongs to.
+    pub fn check_token(&self, token: &str) -> Result<u32, AppError> {
         self.by_token
             .get(token)
             .copied()

@@ -25,6 +25,8 @@ use xface_protocol::wire::{
 
 use crate::auth::{RateLimiter, Tokens};
 use crate::error::AppError;
+use crate::events::EventHub;
+use crate::geo::GeoFrame;
 use crate::federation;
 use crate::state::{Shared, now_ms};
 use crate::writer::Command;
@@ -44,6 +46,10 @@ pub struct AppState {
     pub limiter: Arc<RateLimiter>,
     pub dims: Dims,
     pub scenario_name: Arc<str>,
+    /// The live views' events.
+    pub events: Arc<EventHub>,
+    /// Where the grid lies on Earth (`[geo]`), for the exports.
+    pub geo: Option<Arc<GeoFrame>>,
 }
 
 /// The authenticated agent of a `/v1/` call (`None` when auth is off).
@@ -88,10 +94,15 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .route("/coverage", get(coverage))
         .route("/metrics", get(metrics))
         .route_layer(middleware::from_fn_with_state(state.clone(), guard_reads));
+    let views = Router::new()
+        .route("/", get(page))
+        .route("/v1/events", get(events))
+        .route_layer(middleware::from_fn_with_state(state.clone(), guard_views));
     Router::new()
         .route("/health", get(health))
         .route("/openapi.json", get(openapi))
         .merge(reads)
+        .merge(views)
         .merge(writes)
         .fallback(not_found)
         .layer(middleware::from_fn_with_state(
@@ -102,7 +113,12 @@ pub fn app(state: AppState, limits: Limits) -> Router {
             StatusCode::REQUEST_TIMEOUT,
             limits.timeout,
         ))
-        .layer(TraceLayer::new_for_http())
+        // Spans name the path only: a viewer's `?token=` must never reach the logs.
+        .layer(
+            TraceLayer::new_for_http().make_span_with(|req: &Request| {
+                tracing::debug_span!("request", method = %req.method(), path = %req.uri().path())
+            }),
+        )
         .with_state(state)
 }
 
@@ -135,6 +151,95 @@ async fn guard_reads(State(st): State<AppState>, req: Request, next: Next) -> Re
         }
     }
     next.run(req).await
+}
+
+/// The cookie a browser keeps its viewer token in (an EventSource cannot set headers).
+pub const VIEW_COOKIE: &str = "xface_token";
+
+/// With `--protect-reads`, the page, the events and the exports need a token too: in the
+/// `Authorization` header, the [`VIEW_COOKIE`] cookie, or a `?token=` query. Opening the page
+/// with `?token=` stores it in the cookie and redirects to the bare URL, so the token leaves
+/// the address bar and the history.
+async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    if !st.protect_reads || st.open {
+        return next.run(req).await;
+    }
+    if st.tokens.check(req.headers()).is_ok() {
+        return next.run(req).await;
+    }
+    if let Some(token) = cookie(req.headers(), VIEW_COOKIE) {
+        if st.tokens.check_token(token).is_ok() {
+            return next.run(req).await;
+        }
+    }
+    let from_query = req.uri().query().and_then(|q| {
+        q.split('&')
+            .find_map(|kv| kv.strip_prefix("token="))
+            .map(str::to_owned)
+    });
+    match from_query {
+        Some(token) if st.tokens.check_token(&token).is_ok() => {
+            if req.uri().path() == "/" {
+                let set = format!("{VIEW_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict");
+                let mut resp = (StatusCode::SEE_OTHER, [(header::LOCATION, "/")]).into_response();
+                if let Ok(v) = HeaderValue::from_str(&set) {
+                    resp.headers_mut().insert(header::SET_COOKIE, v);
+                }
+                resp
+            } else {
+                next.run(req).await
+            }
+        }
+        Some(_) => AppError::Unauthorized("unknown token".into()).into_response(),
+        None => AppError::Unauthorized(
+            "this core protects its reads: open the page as /?token=TOKEN".into(),
+        )
+        .into_response(),
+    }
+}
+
+/// A cookie's value from the `Cookie` headers.
+fn cookie<'a>(headers: &'a axum::http::HeaderMap, name: &str) -> Option<&'a str> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .find_map(|kv| {
+            let (k, v) = kv.trim().split_once('=')?;
+            (k == name).then_some(v)
+        })
+}
+
+/// The live map page, embedded in the binary.
+pub const PAGE: &str = include_str!("../assets/live.html");
+
+async fn page() -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-cache"),
+            // The page may talk to this core only: nothing loads from any other host.
+            (
+                header::CONTENT_SECURITY_POLICY,
+                "default-src 'self'; script-src 'self' 'unsafe-inline'; \
+                 style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'",
+            ),
+        ],
+        PAGE,
+    )
+        .into_response()
+}
+
+/// `GET /v1/events`: the live picture as server-sent events.
+async fn events(State(st): State<AppState>, headers: axum::http::HeaderMap) -> Response {
+    let after = headers
+        .get("last-event-id")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    st.events
+        .stream(after, Arc::clone(&st.shared), &st.scenario_name)
+        .into_response()
 }
 
 async fn record_latency(State(st): State<AppState>, req: Request, next: Next) -> Response {

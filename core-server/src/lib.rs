@@ -26,6 +26,7 @@
 
 pub mod auth;
 pub mod error;
+pub mod events;
 pub mod federation;
 pub mod geo;
 pub mod http;
@@ -50,7 +51,9 @@ use xface_protocol::map::Map;
 use xface_protocol::scenario::ScenarioFile;
 
 use crate::auth::{RateLimiter, Tokens};
+use crate::events::{EventHub, Publisher};
 use crate::federation::{FedConfig, Federation};
+use crate::geo::GeoFrame;
 use crate::http::{AppState, Limits};
 use crate::metrics::Metrics;
 use crate::mission::{Mission, MissionConfig};
@@ -90,6 +93,8 @@ pub struct Application {
     tx: mpsc::Sender<Command>,
     writer: std::thread::JoinHandle<()>,
     addr: SocketAddr,
+    events: Arc<EventHub>,
+    scenario_name: Arc<str>,
 }
 
 impl Application {
@@ -135,6 +140,15 @@ impl Application {
         };
         let dims = map.dims;
         let scenario_name: Arc<str> = scenario.name.as_str().into();
+        let geo = scenario
+            .geo
+            .as_ref()
+            .map(|g| Arc::new(GeoFrame::new(g, scenario.cell_m, map.dims)));
+        let events = Arc::new(EventHub::new(
+            geo.as_deref(),
+            scenario.hours,
+            scenario.expected_survivors,
+        ));
         let mut core = Core {
             mission: Mission::new(scenario, map, &prior, mission_config),
             fed,
@@ -166,7 +180,9 @@ impl Application {
         metrics
             .agents_active
             .set(core.mission.active_count() as i64);
+        let durable = core.mission.version();
         let shared = Shared::new(core, metrics);
+        shared.mark_durable(durable);
         let (tx, rx) = mpsc::channel(4096);
         let writer = writer::spawn(
             Arc::clone(&shared),
@@ -184,7 +200,9 @@ impl Application {
             protect_reads: settings.protect_reads,
             limiter: Arc::new(RateLimiter::new(settings.rate_per_s, settings.rate_burst)),
             dims,
-            scenario_name,
+            scenario_name: Arc::clone(&scenario_name),
+            events: Arc::clone(&events),
+            geo,
         };
         let router = http::app(
             state,
@@ -203,6 +221,8 @@ impl Application {
             tx,
             writer,
             addr,
+            events,
+            scenario_name,
         })
     }
 
@@ -233,10 +253,24 @@ impl Application {
                 let _ = ticker_tx.try_send(Command::Tick);
             }
         });
+        let publisher = tokio::spawn(
+            Publisher::new(
+                Arc::clone(&self.events),
+                Arc::clone(&self.shared),
+                self.scenario_name,
+            )
+            .run(),
+        );
+        let hub = Arc::clone(&self.events);
         let served = axum::serve(self.listener, self.router)
-            .with_graceful_shutdown(shutdown)
+            .with_graceful_shutdown(async move {
+                shutdown.await;
+                // Live streams never end by themselves: end them, or the drain waits forever.
+                hub.close();
+            })
             .await;
         ticker.abort();
+        publisher.abort();
         let (done_tx, done_rx) = oneshot::channel();
         if self
             .tx

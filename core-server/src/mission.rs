@@ -591,6 +591,18 @@ impl Mission {
         (out, version)
     }
 
+    /// Row-major indices of the cells whose last change has a map version in `(after, upto]`.
+    pub fn cells_changed(&self, after: u64, upto: u64) -> Vec<usize> {
+        let st = &self.state;
+        let start = self.change_log.partition_point(|&(v, _)| v <= after);
+        self.change_log[start..]
+            .iter()
+            .take_while(|&&(v, _)| v <= upto)
+            .filter(|&&(v, i)| st.changed_at[i as usize] == v)
+            .map(|&(_, i)| i as usize)
+            .collect()
+    }
+
     /// Agent `id`'s sector and target. The target is kept until the agent completes a scan
     /// (or (re)joins) or the target is confirmed; then [`Assigner::next_target`] chooses and
     /// claims the next one.

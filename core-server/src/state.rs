@@ -5,7 +5,7 @@
 //! held across an `.await` by construction. The journal's writer thread takes it per command;
 //! read handlers take it to copy out what they serve and serialise outside it.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -133,6 +133,10 @@ pub struct Shared {
     pub metrics: Metrics,
     /// Set when a journal write failed: memory may be ahead of disk, writes are refused.
     pub poisoned: AtomicBool,
+    /// The map version the journal holds on disk: the live views publish cells up to it.
+    durable: AtomicU64,
+    /// Woken when `durable` (or anything else worth publishing) moved.
+    pub durable_notify: tokio::sync::Notify,
 }
 
 impl Shared {
@@ -141,7 +145,20 @@ impl Shared {
             core: Mutex::new(core),
             metrics,
             poisoned: AtomicBool::new(false),
+            durable: AtomicU64::new(0),
+            durable_notify: tokio::sync::Notify::new(),
         })
+    }
+
+    /// The map version on disk (everything at or below it survives a crash).
+    pub fn durable_version(&self) -> u64 {
+        self.durable.load(Ordering::Acquire)
+    }
+
+    /// Records that the journal now holds map version `version`, and wakes the live views.
+    pub fn mark_durable(&self, version: u64) {
+        self.durable.fetch_max(version, Ordering::AcqRel);
+        self.durable_notify.notify_one();
     }
 
     /// Locks the state. A poisoned lock (a panic elsewhere) still yields the data: every

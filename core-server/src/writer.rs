@@ -122,8 +122,8 @@ pub fn spawn(
 
 /// Work for the sync thread.
 enum Job {
-    /// Make these records durable, then send these answers.
-    Batch(Vec<Record>, Vec<Pending>),
+    /// Make these records durable, then send these answers; the map version after them.
+    Batch(Vec<Record>, Vec<Pending>, u64),
     /// Make these records durable now and say whether that worked (round close).
     Flush(Vec<Record>, std::sync::mpsc::Sender<bool>),
     Snapshot(Vec<u8>),
@@ -138,18 +138,20 @@ impl Syncer {
     fn run(mut self, rx: std::sync::mpsc::Receiver<Job>) {
         let mut records = Vec::new();
         let mut replies = Vec::new();
+        let mut version = 0;
         while let Ok(first) = rx.recv() {
             let mut next = Some(first);
             while let Some(job) = next.take() {
                 match job {
-                    Job::Batch(r, p) => {
+                    Job::Batch(r, p, v) => {
                         records.extend(r);
                         replies.extend(p);
+                        version = version.max(v);
                         // Coalesce every batch already queued into this sync.
                         next = rx.try_recv().ok();
                         if next.as_ref().is_some_and(|j| !matches!(j, Job::Batch(..))) {
                             let other = next.take();
-                            self.commit(&mut records, &mut replies);
+                            self.commit(&mut records, &mut replies, version);
                             next = other;
                         }
                     }
@@ -159,7 +161,7 @@ impl Syncer {
                         let _ = done.send(ok);
                     }
                     Job::Snapshot(bytes) => {
-                        self.commit(&mut records, &mut replies);
+                        self.commit(&mut records, &mut replies, version);
                         if !self.shared.is_poisoned() {
                             if let Err(e) = self.journal.snapshot(&bytes) {
                                 tracing::error!(error = %e, "snapshot failed (the journal still holds everything)");
@@ -168,7 +170,7 @@ impl Syncer {
                     }
                 }
             }
-            self.commit(&mut records, &mut replies);
+            self.commit(&mut records, &mut replies, version);
         }
     }
 
@@ -197,9 +199,13 @@ impl Syncer {
         ok
     }
 
-    /// Appends and syncs `records`, then sends the answers (or 503 if the sync failed).
-    fn commit(&mut self, records: &mut Vec<Record>, replies: &mut Vec<Pending>) {
+    /// Appends and syncs `records`, then sends the answers (or 503 if the sync failed) and
+    /// tells the live views that map `version` is durable.
+    fn commit(&mut self, records: &mut Vec<Record>, replies: &mut Vec<Pending>, version: u64) {
         let ok = self.append(records);
+        if ok {
+            self.shared.mark_durable(version);
+        }
         let fail = (!ok).then_some("journal write failed; restart the core");
         for r in replies.drain(..) {
             r.send(fail);
@@ -237,7 +243,8 @@ impl Writer {
                 self.process(cmd, &mut records, &mut replies);
             }
             self.since_snapshot += records.len() as u64;
-            let _ = self.jobs.send(Job::Batch(records, replies));
+            let version = self.shared.lock().mission.version();
+            let _ = self.jobs.send(Job::Batch(records, replies, version));
             if self.since_snapshot >= self.config.snapshot_every {
                 self.snapshot();
             }

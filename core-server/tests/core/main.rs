@@ -7,4 +7,5 @@
 mod api;
 mod federation;
 mod harness;
+mod live;
 mod persistence;
