@@ -1,22 +1,25 @@
 #!/usr/bin/env bash
-# The main job: a whole local X-FACE mission on scenario A, in about a minute.
+# The main job: a whole local X-FACE mission, about three minutes, to watch on the live map.
 #
-# Builds in release, starts xface-core and four agents of mixed kinds (2 responders, a drone,
-# a robot: deploy/mission-A.toml) as separate processes on loopback with 10 % injected link
-# loss, prints live progress from /status, then a summary table and the URLs. The core stays
-# up until Ctrl-C; every child is stopped on exit.
+# Builds in release, starts xface-core and eight agents of mixed kinds (4 responders, 2 drones,
+# 2 robots) on a 35x35 urban block near Sendai (deploy/mission-field.toml: survivors clustered
+# near collapsed buildings, 2 % false alarms the team was not told about) as separate processes
+# on loopback with 10 % injected link loss. It prints the live map's URL first, then progress
+# from /status, then a summary table and where to look. The core stays up until Ctrl-C; every
+# child is stopped on exit.
 #
-# Environment: PORT (default 8080), LOSS (0.1), TICK_MS (55: 1080 ticks in about a minute),
-# SEED (7), MODEL (default agent-client/models/default.xfm), PRIOR (the core's survivor prior
-# model, default agent-client/models/prior.xfm; `none` for the uniform prior).
+# Environment: PORT (default 8080), LOSS (0.1), TICK_MS (120: 1440 ticks in about three
+# minutes), SEED (7), SCENARIO (deploy/mission-field.toml), MODEL (default
+# agent-client/models/default.xfm), PRIOR (the core's survivor prior model, default
+# agent-client/models/prior.xfm; `none` for the uniform prior).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PORT="${PORT:-8080}"
 LOSS="${LOSS:-0.1}"
-TICK_MS="${TICK_MS:-55}"
+TICK_MS="${TICK_MS:-120}"
 SEED="${SEED:-7}"
-SCENARIO=deploy/mission-A.toml
+SCENARIO="${SCENARIO:-deploy/mission-field.toml}"
 MODEL="${MODEL:-agent-client/models/default.xfm}"
 PRIOR="${PRIOR:-agent-client/models/prior.xfm}"
 URL="http://127.0.0.1:${PORT}"
@@ -32,6 +35,7 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
+echo "live map: $URL/  (open it in a browser on this machine; it fills in once the core is up)"
 echo "building (release)..."
 cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent
 if [[ ! -f "$MODEL" ]]; then
@@ -51,15 +55,18 @@ for _ in $(seq 100); do
 done
 curl -sf "$URL/health" >/dev/null || { echo "the core did not start; see $RUN_DIR/core.log"; exit 1; }
 
+AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[1], 'rb'))['agents'].values()))" "$SCENARIO")"
+SURVIVORS="$(python3 -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['survivors'])" "$SCENARIO")"
 AGENT_PIDS=()
-for id in 1 2 3 4; do
+for id in $(seq "$AGENTS"); do
   "$TARGET/release/xface-agent" --id "$id" --core "$URL" --scenario "$SCENARIO" --seed "$SEED" \
     --loss "$LOSS" --tick-ms "$TICK_MS" --data-dir "$RUN_DIR/agent-$id" --settle-s 6 --json \
     >"$RUN_DIR/agent-$id.json" 2>"$RUN_DIR/agent-$id.log" &
   PIDS+=("$!")
   AGENT_PIDS+=("$!")
 done
-echo "core on $URL, 4 agents (2 responders, drone, robot), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
+echo "core on $URL, $AGENTS agents ($SCENARIO), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
+echo "live map: $URL/"
 
 cat >"$RUN_DIR/progress.py" <<'EOF'
 import json, sys
@@ -68,8 +75,8 @@ if not d:
     print("  (core not answering)")
     sys.exit()
 h = d.get("sim_time_s", 0) / 3600
-print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d/15  rounds %d  model v%s  agents active %d" % (
-    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), d.get("rounds", 0),
+print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d/%s  rounds %d  model v%s  agents active %d" % (
+    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), sys.argv[1], d.get("rounds", 0),
     d.get("model_version"), d.get("agents_active", 0)))
 EOF
 cat >"$RUN_DIR/summary.py" <<'EOF'
@@ -88,8 +95,8 @@ for a in d.get("agents", []):
         a["id"], a["kind"], a["reports"], s.get("acked_scans", 0), a["battery"], 100 * ok,
         s.get("bytes_per_mission_hour", 0) / 1024, s.get("model_version")))
 print()
-print("coverage %.1f%%, confirmed survivors %d/15, federation rounds %d, global model v%s, mission time %.1f h" % (
-    100 * d["coverage_ratio"], d["confirmed_survivors"], d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+print("coverage %.1f%%, confirmed survivors %d/%s, federation rounds %d, global model v%s, mission time %.1f h" % (
+    100 * d["coverage_ratio"], d["confirmed_survivors"], sys.argv[2], d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
 b = d.get("belief")
 if b:
     pd = b["detection_prob"]
@@ -98,7 +105,7 @@ if b:
         b["prior_version"], b["refits"]))
 EOF
 status() { curl -sf "$URL/status" 2>/dev/null || echo '{}'; }
-progress() { python3 "$RUN_DIR/progress.py"; }
+progress() { python3 "$RUN_DIR/progress.py" "$SURVIVORS"; }
 while true; do
   running=0
   for pid in "${AGENT_PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && running=$((running + 1)); done
@@ -112,8 +119,10 @@ for pid in "${AGENT_PIDS[@]}"; do wait "$pid" || failed=$((failed + 1)); done
 
 echo
 echo "mission over ($failed agent(s) failed)"
-status | python3 "$RUN_DIR/summary.py" "$RUN_DIR"
+status | python3 "$RUN_DIR/summary.py" "$RUN_DIR" "$SURVIVORS"
 echo
+echo "live map: $URL/"
+echo "exports:  $URL/v1/export/geojson  $URL/v1/export/gpx  $URL/v1/export/kml"
 echo "status:   $URL/status"
 echo "coverage: $URL/coverage"
 echo "metrics:  $URL/metrics"

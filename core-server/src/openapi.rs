@@ -17,6 +17,11 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/agents/{id}/report"),
     ("post", "/v1/model"),
     ("get", "/v1/model"),
+    ("get", "/"),
+    ("get", "/v1/events"),
+    ("get", "/v1/export/geojson"),
+    ("get", "/v1/export/gpx"),
+    ("get", "/v1/export/kml"),
 ];
 
 fn cell() -> Value {
@@ -96,7 +101,9 @@ pub fn document() -> Value {
             }
         },
         "components": {
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"},
+                "viewer_cookie": {"type": "apiKey", "in": "cookie", "name": "xface_token"},
+                "viewer_query": {"type": "apiKey", "in": "query", "name": "token"}},
             "schemas": {
                 "Cell": cell(),
                 "Error": {"type": "object", "required": ["error", "detail"], "properties": {"error": {"type": "string"}, "detail": {"type": "string"}}},
@@ -154,7 +161,30 @@ pub fn document() -> Value {
         schemas.insert("BeliefStatus".into(), belief_schema());
         schemas.insert("KindValues".into(), kind_values_schema());
     }
+    if let Some(paths) = doc["paths"].as_object_mut() {
+        paths.extend(view_paths());
+    }
     doc
+}
+
+/// The live views and exports: with `--protect-reads` they take a token in the header, the
+/// `xface_token` cookie or a `token` query parameter.
+fn view_paths() -> serde_json::Map<String, Value> {
+    let view_auth = json!([{}, {"bearer": []}, {"viewer_cookie": []}, {"viewer_query": []}]);
+    let export = |summary: &str, media: &str| {
+        json!({"get": {"summary": summary, "security": view_auth,
+            "responses": with_errors(json!({"200": {"description": "the export", "content": {media: {}}}}))}})
+    };
+    let mut paths = serde_json::Map::new();
+    paths.insert("/".into(), json!({"get": {"summary": "The live map page (HTML; everything embedded, nothing fetched from other hosts). With --protect-reads, /?token=T stores the token in a cookie and redirects to /", "security": view_auth,
+        "responses": with_errors(json!({"200": {"description": "the page", "content": {"text/html": {}}}, "303": {"description": "token stored in the xface_token cookie; go to /"}}))}}));
+    paths.insert("/v1/events".into(), json!({"get": {"summary": "Server-sent events of the live picture: `snapshot` (the fields of /status and /coverage together, plus positives, scan_requirement, tracks, sector_summary, hours, expected_survivors, geo), then deltas `cells` ({map_version, cells: [[index, heat, scans, positives, confirmed 0|1]]}), `agents` ({agents, agents_active, sim_time_s, coverage_ratio, reports}), `confirmed` ({confirmations, confirmed_survivors}), `round` ({rounds, model_version}) and `sectors` ({sectors, sector_summary}); each with an increasing id. Send Last-Event-ID to resume", "security": view_auth,
+        "parameters": [{"name": "Last-Event-ID", "in": "header", "required": false, "schema": {"type": "string"}, "description": "the last event id seen: the events since are replayed when still held, else a new snapshot is sent"}],
+        "responses": with_errors(json!({"200": {"description": "an endless event stream", "content": {"text/event-stream": {}}}}))}}));
+    paths.insert("/v1/export/geojson".into(), export("The picture as an RFC 7946 FeatureCollection (sectors with POA/POD/POS, survivors, pending finds, tracks, agents, scanned ground); 409 without [geo]", "application/geo+json"));
+    paths.insert("/v1/export/gpx".into(), export("Agent tracks and confirmed survivors as GPX 1.1; 409 without [geo]", "application/gpx+xml"));
+    paths.insert("/v1/export/kml".into(), export("The picture as KML 2.2; 409 without [geo]", "application/vnd.google-earth.kml+xml"));
+    paths
 }
 
 #[cfg(test)]
