@@ -18,6 +18,7 @@
 //!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
+//! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
 //! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and
@@ -32,6 +33,7 @@ pub mod http;
 pub mod metrics;
 pub mod mission;
 pub mod openapi;
+pub mod outline;
 pub mod settings;
 pub mod state;
 pub mod store;
