@@ -6,5 +6,6 @@
 
 mod api;
 mod federation;
+mod geo_reference;
 mod harness;
 mod persistence;
