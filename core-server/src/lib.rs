@@ -18,6 +18,7 @@
 //!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
+//! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
 //! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
@@ -27,6 +28,7 @@
 
 pub mod auth;
 pub mod error;
+pub mod export;
 pub mod federation;
 pub mod geo;
 pub mod http;
