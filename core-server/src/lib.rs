@@ -18,6 +18,8 @@
 //!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
+//! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
+//! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
 //! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and
@@ -27,12 +29,14 @@
 pub mod auth;
 pub mod error;
 pub mod events;
+pub mod export;
 pub mod federation;
 pub mod geo;
 pub mod http;
 pub mod metrics;
 pub mod mission;
 pub mod openapi;
+pub mod outline;
 pub mod settings;
 pub mod state;
 pub mod store;

@@ -6,6 +6,7 @@
 
 mod api;
 mod federation;
+mod geo_reference;
 mod harness;
 mod live;
 mod persistence;
