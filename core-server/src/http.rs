@@ -27,6 +27,7 @@ use crate::auth::{RateLimiter, Tokens};
 use crate::error::AppError;
 use crate::events::EventHub;
 use crate::geo::GeoFrame;
+use crate::view::MissionView;
 use crate::federation;
 use crate::state::{Shared, now_ms};
 use crate::writer::Command;
@@ -97,6 +98,9 @@ pub fn app(state: AppState, limits: Limits) -> Router {
     let views = Router::new()
         .route("/", get(page))
         .route("/v1/events", get(events))
+        .route("/v1/export/geojson", get(export_geojson))
+        .route("/v1/export/gpx", get(export_gpx))
+        .route("/v1/export/kml", get(export_kml))
         .route_layer(middleware::from_fn_with_state(state.clone(), guard_views));
     Router::new()
         .route("/health", get(health))
@@ -240,6 +244,66 @@ async fn events(State(st): State<AppState>, headers: axum::http::HeaderMap) -> R
     st.events
         .stream(after, Arc::clone(&st.shared), &st.scenario_name)
         .into_response()
+}
+
+/// The picture and the frame for an export; 409 without `[geo]`.
+fn export_view(st: &AppState) -> Result<(MissionView, Arc<GeoFrame>), AppError> {
+    let frame = st.geo.clone().ok_or_else(|| {
+        AppError::Conflict(
+            "this mission has no [geo] table: its grid is not placed on the globe, so there \
+             is nothing to export in WGS84 (add [geo] origin = [lat, lon] to the scenario)"
+                .into(),
+        )
+    })?;
+    // Copy under the lock, build outside it: an export never holds up a report.
+    let view = MissionView::capture(&st.shared.lock(), &st.scenario_name, now_ms());
+    Ok((view, frame))
+}
+
+fn export_response(
+    media: &'static str,
+    name: &str,
+    ext: &str,
+    body: String,
+) -> Response {
+    let disposition = format!("inline; filename=\"{name}.{ext}\"");
+    let mut resp = ([(header::CONTENT_TYPE, media)], body).into_response();
+    if let Ok(v) = HeaderValue::from_str(&disposition) {
+        resp.headers_mut().insert(header::CONTENT_DISPOSITION, v);
+    }
+    resp
+}
+
+/// A file name from the scenario name: letters, digits, `-` and `_` only.
+fn file_stem(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .collect();
+    if s.is_empty() { "xface".into() } else { s }
+}
+
+async fn export_geojson(State(st): State<AppState>) -> Result<Response, AppError> {
+    let (view, frame) = export_view(&st)?;
+    let body = crate::export::geojson(&view, &frame);
+    Ok(export_response("application/geo+json", &file_stem(&st.scenario_name), "geojson", body))
+}
+
+async fn export_gpx(State(st): State<AppState>) -> Result<Response, AppError> {
+    let (view, frame) = export_view(&st)?;
+    let body = crate::export::gpx(&view, &frame).map_err(|e| AppError::Internal(e.to_string()))?;
+    Ok(export_response("application/gpx+xml", &file_stem(&st.scenario_name), "gpx", body))
+}
+
+async fn export_kml(State(st): State<AppState>) -> Result<Response, AppError> {
+    let (view, frame) = export_view(&st)?;
+    let body = crate::export::kml(&view, &frame).map_err(|e| AppError::Internal(e.to_string()))?;
+    Ok(export_response(
+        "application/vnd.google-earth.kml+xml",
+        &file_stem(&st.scenario_name),
+        "kml",
+        body,
+    ))
 }
 
 async fn record_latency(State(st): State<AppState>, req: Request, next: Next) -> Response {

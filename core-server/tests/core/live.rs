@@ -261,3 +261,68 @@ async fn protected_views_take_a_header_a_cookie_or_a_query_token() {
     assert_eq!(get("/v1/events").send().await.unwrap().status(), 401);
     app.stop().await;
 }
+
+#[tokio::test]
+async fn exports_need_geo_and_place_the_picture_on_the_globe() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    for path in ["/v1/export/geojson", "/v1/export/gpx", "/v1/export/kml"] {
+        let r = app.http.get(app.url(path)).send().await.unwrap();
+        assert_eq!(r.status(), 409, "{path}");
+        let body: Value = r.json().await.unwrap();
+        assert!(body["detail"].as_str().unwrap().contains("[geo]"));
+    }
+    app.stop().await;
+
+    let fx = Fixture::new();
+    let scenario = format!(
+        "{}\n[geo]\norigin = [38.24, 140.9]\nrotation_deg = 10.0\n",
+        crate::harness::SCENARIO
+    );
+    std::fs::write(fx.path("scenario.toml"), scenario).unwrap();
+    let app = TestApp::spawn(fx.settings()).await;
+    app.join(1).await;
+    let cov = app.get_json("/coverage").await;
+    let cell = free_cells(&cov)[5];
+    report_at(&app, 1, 1, cell).await;
+    let r = app
+        .http
+        .get(app.url("/v1/export/geojson"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/geo+json");
+    let fc: Value = r.json().await.unwrap();
+    assert_eq!(fc["type"], "FeatureCollection");
+    let features = fc["features"].as_array().unwrap();
+    let layer = |name: &str| {
+        features
+            .iter()
+            .filter(|f| f["properties"]["layer"] == name)
+            .count()
+    };
+    assert_eq!(layer("agent"), 1);
+    assert!(layer("sector") >= 1);
+    // Every coordinate is near the origin (a 10x10 grid of 20 m cells: within 0.01 degrees).
+    let text = fc.to_string();
+    assert!(!text.contains("\"crs\""));
+    for f in features {
+        if let Some(c) = f["geometry"]["coordinates"].as_array() {
+            if f["geometry"]["type"] == "Point" {
+                let (lon, lat) = (c[0].as_f64().unwrap(), c[1].as_f64().unwrap());
+                assert!((lon - 140.9).abs() < 0.01 && (lat - 38.24).abs() < 0.01);
+            }
+        }
+    }
+    for (path, media, root) in [
+        ("/v1/export/gpx", "application/gpx+xml", "<gpx"),
+        ("/v1/export/kml", "application/vnd.google-earth.kml+xml", "<kml"),
+    ] {
+        let r = app.http.get(app.url(path)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{path}");
+        assert_eq!(r.headers()["content-type"], media);
+        assert!(r.text().await.unwrap().contains(root), "{path}");
+    }
+    app.stop().await;
+}
