@@ -10,6 +10,9 @@
 //! 2. Round latency: 8 agents upload a ~100k-parameter model; time from sending the last
 //!    upload to `GET /v1/model` serving the new version (median of 5 rounds).
 //! 3. With `--core-bin`, resident memory of the real daemon on a 40x40 mission with 8 agents.
+//! 4. `--only viewers --viewers 50`: the report throughput without and with that many live
+//!    viewers on `/v1/events`, and the latency from a probe report's durable answer to its
+//!    `cells` delta reaching a viewer (p50, p95), under the same load.
 
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
@@ -69,6 +72,9 @@ struct Args {
     /// measures the round latency.
     #[arg(long, value_enum, default_value_t = Only::Both)]
     only: Only,
+    /// Live viewers for `--only viewers`.
+    #[arg(long, default_value_t = 50)]
+    viewers: u32,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
@@ -76,6 +82,8 @@ enum Only {
     Both,
     Bare,
     Core,
+    /// Throughput without and with live viewers, and the event latency.
+    Viewers,
 }
 
 /// The shape of every client's reports.
@@ -152,6 +160,184 @@ async fn load(
         n: all.len(),
     }
 }
+
+/// One live viewer: reads `/v1/events` until `stop`, counting bytes; the probe viewer also
+/// notes when each `cells` event holding `probe_cell` with a new scan count arrives.
+async fn viewer(
+    client: reqwest::Client,
+    addr: SocketAddr,
+    stop: Arc<tokio::sync::Notify>,
+    probe: Option<(u64, Arc<std::sync::Mutex<Vec<(u64, Instant)>>>)>,
+) -> u64 {
+    let mut resp = client
+        .get(format!("http://{addr}/v1/events"))
+        .send()
+        .await
+        .unwrap();
+    assert!(resp.status().is_success());
+    let mut bytes = 0u64;
+    let mut buf = String::new();
+    loop {
+        let chunk = tokio::select! {
+            c = resp.chunk() => c,
+            () = stop.notified() => break,
+        };
+        let Ok(Some(chunk)) = chunk else { break };
+        let at = Instant::now();
+        bytes += chunk.len() as u64;
+        let Some((index, seen)) = &probe else { continue };
+        buf.push_str(&String::from_utf8_lossy(&chunk));
+        while let Some(end) = buf.find("\n\n") {
+            let block: String = buf.drain(..end + 2).collect();
+            if !block.contains("event: cells") {
+                continue;
+            }
+            let Some(data) = block.lines().find_map(|l| l.strip_prefix("data: ")) else {
+                continue;
+            };
+            let v: serde_json::Value = serde_json::from_str(data).unwrap();
+            for c in v["cells"].as_array().unwrap() {
+                if c[0].as_u64() == Some(*index) {
+                    seen.lock().unwrap().push((c[2].as_u64().unwrap(), at));
+                }
+            }
+        }
+    }
+    bytes
+}
+
+/// `--only viewers`: throughput without and with viewers, and the answer-to-event latency.
+async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape: Shape) {
+    let cov: serde_json::Value = client
+        .get(format!("http://{addr}/coverage"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let width = cov["width"].as_u64().unwrap();
+    // The probe scans the last free cell, which no load client touches.
+    let probe_index = cov["obstacles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .rposition(|o| o == false)
+        .unwrap() as u64;
+    let probe_cell = [probe_index % width, probe_index / width];
+    let probe_id = a.clients.max(8) + 1;
+    client
+        .post(format!("http://{addr}/v1/agents/{probe_id}/join"))
+        .bearer_auth(format!("token-{probe_id:04}"))
+        .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+        .send()
+        .await
+        .unwrap();
+    let _ = load(client, addr, a.clients, 0.5, report_path, shape).await;
+    // Alternate runs without and with viewers, so drift (a growing journal, a warming cache)
+    // falls on both alike.
+    let (mut alone, mut with) = (Vec::new(), Vec::new());
+    let mut lat: Vec<Duration> = Vec::new();
+    let (mut answered_n, mut bytes, mut watched) = (0, Vec::new(), 0.0);
+    for _ in 0..ROUNDS {
+        alone.push(load(client, addr, a.clients, a.secs, report_path, shape).await);
+        let stop = Arc::new(tokio::sync::Notify::new());
+        let seen = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut viewers = Vec::new();
+        for i in 0..a.viewers {
+            let probe = (i == 0).then(|| (probe_index, Arc::clone(&seen)));
+            viewers.push(tokio::spawn(viewer(client.clone(), addr, Arc::clone(&stop), probe)));
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let probe_client = client.clone();
+        let probe_stop = Instant::now() + Duration::from_secs_f64(a.secs);
+        let probe = tokio::spawn(async move {
+            let mut answered = Vec::new();
+            while Instant::now() < probe_stop {
+                let seq = PROBE_SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let body = json!({"seq": seq, "step": seq, "position": probe_cell, "battery": 0.9,
+                    "known_version": u64::MAX / 2, "scans": [{"cell": probe_cell, "detected": false}]});
+                let r = probe_client
+                    .post(format!("http://{addr}/v1/agents/{probe_id}/report"))
+                    .bearer_auth(format!("token-{probe_id:04}"))
+                    .json(&body)
+                    .send()
+                    .await
+                    .unwrap();
+                assert!(r.status().is_success());
+                let _ = r.bytes().await.unwrap();
+                answered.push((seq, Instant::now()));
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            answered
+        });
+        let started = Instant::now();
+        with.push(load(client, addr, a.clients, a.secs, report_path, shape).await);
+        let answered = probe.await.unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        watched += started.elapsed().as_secs_f64();
+        stop.notify_waiters();
+        for (i, v) in viewers.into_iter().enumerate() {
+            let b = v.await.unwrap();
+            if bytes.len() <= i {
+                bytes.push(0);
+            }
+            bytes[i] += b;
+        }
+        // The probe's k-th report makes its cell's scan count k: match answers to arrivals.
+        let seen = seen.lock().unwrap().clone();
+        answered_n += answered.len();
+        lat.extend(answered.iter().filter_map(|&(k, answered_at)| {
+            seen.iter()
+                .find(|&&(scans, _)| scans >= k)
+                .map(|&(_, at)| at.saturating_duration_since(answered_at))
+        }));
+    }
+    lat.sort();
+    let mean = |runs: &[Run]| Run {
+        rps: runs.iter().map(|r| r.rps).sum::<f64>() / runs.len() as f64,
+        p50_ms: runs.iter().map(|r| r.p50_ms).sum::<f64>() / runs.len() as f64,
+        p99_ms: runs.iter().map(|r| r.p99_ms).sum::<f64>() / runs.len() as f64,
+        n: runs.iter().map(|r| r.n).sum(),
+    };
+    let (alone, with) = (mean(&alone), mean(&with));
+    let answered = vec![(); answered_n];
+    let mean_bytes = bytes.iter().sum::<u64>() as f64 / bytes.len().max(1) as f64;
+    println!(
+        "# live viewers: {} clients of load, {} alternating pairs of {} s runs, {} viewers",
+        a.clients, ROUNDS, a.secs, a.viewers
+    );
+    let show = |name: &str, r: &Run| {
+        println!(
+            "{name}: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+            r.rps, r.p50_ms, r.p99_ms, r.n
+        );
+    };
+    show("no viewers ", &alone);
+    show("with viewers", &with);
+    println!(
+        "throughput with viewers: {:.1} % of without",
+        100.0 * with.rps / alone.rps
+    );
+    println!(
+        "answer -> delta at a viewer: p50 {:.1} ms  p95 {:.1} ms  max {:.1} ms  ({} of {} probes seen)",
+        pct(&lat, 0.5),
+        pct(&lat, 0.95),
+        lat.last().map_or(0.0, |d| d.as_secs_f64() * 1e3),
+        lat.len(),
+        answered.len()
+    );
+    println!(
+        "events per viewer under this load: {:.0} KB/s",
+        mean_bytes / watched / 1000.0
+    );
+}
+
+/// Alternating pairs of runs in `--only viewers`.
+const ROUNDS: usize = 3;
+
+/// The probe's next `seq` (and so its cell's scan count), across rounds.
+static PROBE_SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
 fn report_path(id: u32) -> String {
     format!("/v1/agents/{id}/report")
@@ -248,6 +434,12 @@ async fn main() {
         a.secs,
         tmp.path().display()
     );
+    if a.only == Only::Viewers {
+        viewers_run(&client, addr, &a, shape).await;
+        let _ = stop_tx.send(());
+        core.await.unwrap().unwrap();
+        return;
+    }
     let warm = load(&client, bare_addr, a.clients, 0.5, bare_path, shape).await;
     let _ = warm.n;
     let show = |name: &str, r: &Run| {
