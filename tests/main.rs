@@ -2,4 +2,5 @@
 
 mod eval_cli;
 mod mission;
+mod tak;
 mod truth;

@@ -81,7 +81,7 @@ impl GeoFrame {
         (e * c + n * s, -e * s + n * c)
     }
 
-    fn from_east_north(&self, e: f64, n: f64) -> (f64, f64) {
+    fn east_north_to_grid(&self, e: f64, n: f64) -> (f64, f64) {
         let (s, c) = self.rotation_deg.to_radians().sin_cos();
         let (e0, n0) = (e * c - n * s, e * s + n * c);
         (e0 / self.cell_m, -n0 / self.cell_m)
@@ -129,7 +129,7 @@ impl GeoFrame {
             self.geod
                 .inverse(self.origin.lat, self.origin.lon, p.lat, p.lon);
         let az = azimuth.to_radians();
-        self.from_east_north(dist * az.sin(), dist * az.cos())
+        self.east_north_to_grid(dist * az.sin(), dist * az.cos())
     }
 
     /// The grid cell holding a WGS84 point, if it is on the grid.

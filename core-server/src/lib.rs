@@ -8,6 +8,7 @@
 //! # Layout
 //!
 //! - [`settings`]: flags, `XFACE_*` environment variables and the optional TOML file.
+//! - [`cot`]: the picture as a Cursor-on-Target stream to a TAK server (`--cot-url`).
 //! - [`http`]: router, middleware and handlers; [`error`]: the one JSON error type;
 //!   [`auth`]: bearer tokens and the per-agent rate bound; [`openapi`]: `/openapi.json`.
 //! - [`writer`]: the single writer thread, group commit, "an answer means durable".
@@ -25,6 +26,7 @@
 //! ([`mission::Mission::answer`]).
 
 pub mod auth;
+pub mod cot;
 pub mod error;
 pub mod federation;
 pub mod geo;
@@ -32,6 +34,7 @@ pub mod http;
 pub mod metrics;
 pub mod mission;
 pub mod openapi;
+pub mod outline;
 pub mod settings;
 pub mod state;
 pub mod store;
@@ -80,6 +83,8 @@ pub enum CoreError {
     Settings(#[from] settings::SettingsError),
     #[error("{0}")]
     Io(#[from] std::io::Error),
+    #[error("--cot-url needs the scenario's [geo] table: {0} has none")]
+    CotNeedsGeo(String),
 }
 
 /// A built core: state recovered, writer running, listener bound.
@@ -90,6 +95,8 @@ pub struct Application {
     tx: mpsc::Sender<Command>,
     writer: std::thread::JoinHandle<()>,
     addr: SocketAddr,
+    /// The Cursor-on-Target stream, with `--cot-url`.
+    cot: Option<cot::CotStream>,
 }
 
 impl Application {
@@ -98,6 +105,17 @@ impl Application {
         settings.validate()?;
         let scenario = ScenarioFile::load(&settings.scenario)?.resolve_seeded(settings.seed);
         let map = Map::generate(&scenario, settings.seed)?;
+        // Checked before anything is opened: a stream that cannot place the grid is a
+        // startup error, not a silent no-op.
+        let cot_frame = match (&settings.cot_url, &scenario.geo) {
+            (None, _) => None,
+            (Some(_), Some(geo)) => Some(geo::GeoFrame::new(geo, scenario.cell_m, map.dims)),
+            (Some(_), None) => {
+                return Err(CoreError::CotNeedsGeo(
+                    settings.scenario.display().to_string(),
+                ));
+            }
+        };
         let tokens = match &settings.token_file {
             Some(p) => Tokens::load(p)?,
             None => {
@@ -176,6 +194,21 @@ impl Application {
                 snapshot_every: settings.snapshot_every,
             },
         )?;
+        let cot = match (settings.cot_url.clone(), cot_frame) {
+            (Some(target), Some(frame)) => {
+                tracing::info!(target = %target, "streaming Cursor-on-Target");
+                Some(cot::spawn(
+                    target,
+                    Arc::clone(&shared),
+                    frame,
+                    Arc::clone(&scenario_name),
+                    // validate() keeps the period in (0, 3600] s, so this never falls back.
+                    Duration::try_from_secs_f64(settings.cot_period_s)
+                        .unwrap_or(Duration::from_secs(2)),
+                ))
+            }
+            _ => None,
+        };
         let state = AppState {
             shared: Arc::clone(&shared),
             tx: tx.clone(),
@@ -203,6 +236,7 @@ impl Application {
             tx,
             writer,
             addr,
+            cot,
         })
     }
 
@@ -237,6 +271,7 @@ impl Application {
             .with_graceful_shutdown(shutdown)
             .await;
         ticker.abort();
+        drop(self.cot);
         let (done_tx, done_rx) = oneshot::channel();
         if self
             .tx

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use clap::Parser;
 use serde::Deserialize;
 
+use crate::cot::{CotError, CotTarget};
+
 /// Validated settings of one core.
 #[derive(Clone, Debug)]
 pub struct Settings {
@@ -40,6 +42,10 @@ pub struct Settings {
     pub exhausted_ratio: f64,
     /// Most changed cells listed in one report answer (more are paged).
     pub max_changes: usize,
+    /// Where to stream the picture as Cursor-on-Target (`--cot-url`), if anywhere.
+    pub cot_url: Option<CotTarget>,
+    /// Seconds between two looks at the picture for the CoT stream.
+    pub cot_period_s: f64,
 }
 
 impl Settings {
@@ -69,6 +75,8 @@ impl Settings {
             sector_period_s: 5.0,
             exhausted_ratio: 0.05,
             max_changes: crate::mission::DEFAULT_MAX_CHANGES,
+            cot_url: None,
+            cot_period_s: 2.0,
         }
     }
 
@@ -89,6 +97,13 @@ impl Settings {
         pos("request_timeout_s", self.request_timeout_s)?;
         pos("sector_period_s", self.sector_period_s)?;
         pos("rate_burst", self.rate_burst)?;
+        pos("cot_period_s", self.cot_period_s)?;
+        if self.cot_period_s > 3600.0 {
+            return Err(SettingsError::Invalid(
+                "cot_period_s",
+                format!("{} s is more than an hour", self.cot_period_s),
+            ));
+        }
         if !(self.rate_per_s.is_finite() && self.rate_per_s >= 0.0) {
             return Err(SettingsError::Invalid("rate_per_s", "must be >= 0".into()));
         }
@@ -148,6 +163,8 @@ pub enum SettingsError {
     Invalid(&'static str, String),
     #[error("missing required setting `{0}` (flag, XFACE_* variable or config file)")]
     Missing(&'static str),
+    #[error("--cot-url: {0}")]
+    CotUrl(#[from] CotError),
 }
 
 /// The command line (every flag also reads an `XFACE_*` environment variable).
@@ -201,6 +218,13 @@ pub struct Cli {
     pub rate_burst: Option<f64>,
     #[arg(long, env = "XFACE_SNAPSHOT_EVERY")]
     pub snapshot_every: Option<u64>,
+    /// Also stream the picture as Cursor-on-Target to a TAK server or client
+    /// (`tcp://HOST:PORT` or `udp://HOST:PORT`; needs the scenario's `[geo]`).
+    #[arg(long, env = "XFACE_COT_URL", value_name = "URL")]
+    pub cot_url: Option<String>,
+    /// Seconds between CoT updates (default 2).
+    #[arg(long, env = "XFACE_COT_PERIOD_S")]
+    pub cot_period_s: Option<f64>,
 }
 
 /// The TOML file: every key optional, unknown keys refused.
@@ -231,6 +255,8 @@ pub struct FileSettings {
     pub sector_period_s: Option<f64>,
     pub exhausted_ratio: Option<f64>,
     pub max_changes: Option<usize>,
+    pub cot_url: Option<String>,
+    pub cot_period_s: Option<f64>,
 }
 
 impl FileSettings {
@@ -270,7 +296,8 @@ impl Cli {
             keep_models,
             rate_per_s,
             rate_burst,
-            snapshot_every
+            snapshot_every,
+            cot_period_s
         );
         macro_rules! file_only {
             ($($f:ident),*) => { $( if let Some(v) = file.$f { s.$f = v; } )* };
@@ -289,6 +316,9 @@ impl Cli {
             s.prior = p;
         }
         s.quorum = self.quorum.or(file.quorum);
+        if let Some(url) = self.cot_url.or(file.cot_url) {
+            s.cot_url = Some(CotTarget::parse(&url)?);
+        }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);
         s.validate()?;
@@ -321,6 +351,33 @@ mod tests {
         let mut all = vec!["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
         all.extend_from_slice(args);
         Cli::try_parse_from(all).unwrap().settings().unwrap()
+    }
+
+    #[test]
+    fn the_cot_url_is_parsed_and_a_bad_one_names_the_flag() {
+        let s = parse(&["--cot-url", "tcp://127.0.0.1:8087", "--cot-period-s", "0.5"]);
+        let t = s.cot_url.unwrap();
+        assert_eq!((t.host.as_str(), t.port), ("127.0.0.1", 8087));
+        assert_eq!(s.cot_period_s, 0.5);
+        let all = ["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
+        let bad = Cli::try_parse_from(all.iter().chain(&["--cot-url", "http://x:1"]))
+            .unwrap()
+            .settings()
+            .unwrap_err()
+            .to_string();
+        assert!(bad.starts_with("--cot-url: `http://x:1`"), "{bad}");
+        for period in ["0", "-1", "NaN", "1e300"] {
+            let flag = format!("--cot-period-s={period}");
+            let err = Cli::try_parse_from(all.iter().copied().chain([flag.as_str()]))
+                .unwrap()
+                .settings()
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("cot_period_s"), "{period}: {err}");
+        }
+        let file: FileSettings =
+            toml::from_str("cot_url = \"udp://[::1]:6969\"\ncot_period_s = 1.0").unwrap();
+        assert_eq!(file.cot_url.as_deref(), Some("udp://[::1]:6969"));
     }
 
     #[test]
