@@ -3,4 +3,5 @@
 mod browser;
 mod eval_cli;
 mod mission;
+mod tak;
 mod truth;
