@@ -139,9 +139,10 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
     tab.wait_until_navigated().unwrap();
     tab.wait_for_element_with_custom_timeout("body[data-live='1']", Duration::from_secs(20))
         .expect("the page went live");
-    let first_draw_ms: f64 = eval_string(&tab, "document.getElementById('map').dataset.firstDrawMs")
-        .parse()
-        .expect("data-first-draw-ms");
+    let first_draw_ms: f64 =
+        eval_string(&tab, "document.getElementById('map').dataset.firstDrawMs")
+            .parse()
+            .expect("data-first-draw-ms");
     eprintln!("first full draw of the 35x35 mission at {first_draw_ms} ms after navigation start");
 
     // While the mission runs, the page keeps up with /status.
@@ -157,7 +158,10 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
             "confirmed_survivors",
             Duration::from_secs(1),
         );
-        assert_eq!(shown, want, "#confirmed disagrees with /status for over 1 s");
+        assert_eq!(
+            shown, want,
+            "#confirmed disagrees with /status for over 1 s"
+        );
         let (shown_a, want_a) = agrees_within(
             &tab,
             &core,
@@ -165,7 +169,10 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
             "agents_active",
             Duration::from_secs(1),
         );
-        assert_eq!(shown_a, want_a, "#agents-active disagrees with /status for over 1 s");
+        assert_eq!(
+            shown_a, want_a,
+            "#agents-active disagrees with /status for over 1 s"
+        );
         let n: u64 = shown.parse().unwrap();
         moved |= first_confirmed.is_some_and(|f| n > f);
         first_confirmed.get_or_insert(n);
@@ -209,10 +216,51 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
         .iter()
         .filter(|u| !u.starts_with(&origin) && !u.starts_with("data:"))
         .collect();
-    assert!(foreign.is_empty(), "the page asked other hosts: {foreign:?}");
+    assert!(
+        foreign.is_empty(),
+        "the page asked other hosts: {foreign:?}"
+    );
+
+    // The same live mission's GeoJSON, checked by an independent parser and geodesy.
+    check_geojson_independently(&core, &scenario, dir.path());
 
     for a in &mut agents {
         let _ = a.kill();
         let _ = a.wait();
     }
+}
+
+/// Runs `deploy/check_geojson.py` (PyPI `geojson` and `pyproj`) on `/v1/export/geojson`:
+/// RFC 7946 rules, and every point where the scenario's `[geo]` puts its cell.
+fn check_geojson_independently(core: &Core, scenario: &std::path::Path, dir: &std::path::Path) {
+    let has_libs = std::process::Command::new("python3")
+        .args(["-c", "import geojson, pyproj"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_libs {
+        let msg = "python3 with the geojson and pyproj packages is not installed";
+        assert!(
+            std::env::var("XFACE_EXTERNAL").as_deref() != Ok("require"),
+            "{msg}, and XFACE_EXTERNAL=require"
+        );
+        eprintln!("skipped the independent GeoJSON check: {msg}");
+        return;
+    }
+    let out = std::process::Command::new("python3")
+        .arg(workspace_root().join("deploy/check_geojson.py"))
+        .arg(format!("{}/v1/export/geojson", core.url()))
+        .arg("--scenario")
+        .arg(scenario)
+        .args(["--seed", "7"])
+        .current_dir(dir)
+        .output()
+        .expect("run check_geojson.py");
+    let say = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    assert!(
+        out.status.success(),
+        "check_geojson.py failed:\n{}{}",
+        say(&out.stdout),
+        say(&out.stderr)
+    );
+    eprintln!("{}", say(&out.stdout).trim());
 }

@@ -161,13 +161,16 @@ async fn load(
     }
 }
 
+/// When the probe cell's scan counts reached the probe viewer.
+type Arrivals = Arc<std::sync::Mutex<Vec<(u64, Instant)>>>;
+
 /// One live viewer: reads `/v1/events` until `stop`, counting bytes; the probe viewer also
 /// notes when each `cells` event holding `probe_cell` with a new scan count arrives.
 async fn viewer(
     client: reqwest::Client,
     addr: SocketAddr,
     stop: Arc<tokio::sync::Notify>,
-    probe: Option<(u64, Arc<std::sync::Mutex<Vec<(u64, Instant)>>>)>,
+    probe: Option<(u64, Arrivals)>,
 ) -> u64 {
     let mut resp = client
         .get(format!("http://{addr}/v1/events"))
@@ -185,7 +188,9 @@ async fn viewer(
         let Ok(Some(chunk)) = chunk else { break };
         let at = Instant::now();
         bytes += chunk.len() as u64;
-        let Some((index, seen)) = &probe else { continue };
+        let Some((index, seen)) = &probe else {
+            continue;
+        };
         buf.push_str(&String::from_utf8_lossy(&chunk));
         while let Some(end) = buf.find("\n\n") {
             let block: String = buf.drain(..end + 2).collect();
@@ -246,7 +251,12 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
         let mut viewers = Vec::new();
         for i in 0..a.viewers {
             let probe = (i == 0).then(|| (probe_index, Arc::clone(&seen)));
-            viewers.push(tokio::spawn(viewer(client.clone(), addr, Arc::clone(&stop), probe)));
+            viewers.push(tokio::spawn(viewer(
+                client.clone(),
+                addr,
+                Arc::clone(&stop),
+                probe,
+            )));
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
         let probe_client = client.clone();

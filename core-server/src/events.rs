@@ -26,10 +26,10 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use axum::response::sse::{Event, KeepAlive, Sse};
-use serde::Serialize;
-use serde_json::{Value, json};
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::gauge::Gauge;
+use serde::Serialize;
+use serde_json::{Value, json};
 use tokio::sync::broadcast;
 use tokio_stream::wrappers::BroadcastStream;
 use tokio_stream::{Stream, StreamExt};
@@ -522,7 +522,11 @@ mod tests {
         let ring = hub.ring.lock().unwrap();
         assert_eq!(ring.len(), RING);
         assert_eq!(ring.front().unwrap().id, 6);
-        assert!(ring.iter().zip(ring.iter().skip(1)).all(|(a, b)| b.id == a.id + 1));
+        assert!(
+            ring.iter()
+                .zip(ring.iter().skip(1))
+                .all(|(a, b)| b.id == a.id + 1)
+        );
     }
 
     #[test]

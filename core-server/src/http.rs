@@ -26,10 +26,10 @@ use xface_protocol::wire::{
 use crate::auth::{RateLimiter, Tokens};
 use crate::error::AppError;
 use crate::events::EventHub;
-use crate::geo::GeoFrame;
-use crate::view::MissionView;
 use crate::federation;
+use crate::geo::GeoFrame;
 use crate::state::{Shared, now_ms};
+use crate::view::MissionView;
 use crate::writer::Command;
 
 /// Most scans one report may carry.
@@ -260,12 +260,7 @@ fn export_view(st: &AppState) -> Result<(MissionView, Arc<GeoFrame>), AppError> 
     Ok((view, frame))
 }
 
-fn export_response(
-    media: &'static str,
-    name: &str,
-    ext: &str,
-    body: String,
-) -> Response {
+fn export_response(media: &'static str, name: &str, ext: &str, body: String) -> Response {
     let disposition = format!("inline; filename=\"{name}.{ext}\"");
     let mut resp = ([(header::CONTENT_TYPE, media)], body).into_response();
     if let Ok(v) = HeaderValue::from_str(&disposition) {
@@ -278,7 +273,13 @@ fn export_response(
 fn file_stem(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     if s.is_empty() { "xface".into() } else { s }
 }
@@ -286,13 +287,23 @@ fn file_stem(name: &str) -> String {
 async fn export_geojson(State(st): State<AppState>) -> Result<Response, AppError> {
     let (view, frame) = export_view(&st)?;
     let body = crate::export::geojson(&view, &frame);
-    Ok(export_response("application/geo+json", &file_stem(&st.scenario_name), "geojson", body))
+    Ok(export_response(
+        "application/geo+json",
+        &file_stem(&st.scenario_name),
+        "geojson",
+        body,
+    ))
 }
 
 async fn export_gpx(State(st): State<AppState>) -> Result<Response, AppError> {
     let (view, frame) = export_view(&st)?;
     let body = crate::export::gpx(&view, &frame).map_err(|e| AppError::Internal(e.to_string()))?;
-    Ok(export_response("application/gpx+xml", &file_stem(&st.scenario_name), "gpx", body))
+    Ok(export_response(
+        "application/gpx+xml",
+        &file_stem(&st.scenario_name),
+        "gpx",
+        body,
+    ))
 }
 
 async fn export_kml(State(st): State<AppState>) -> Result<Response, AppError> {

@@ -182,8 +182,20 @@ fn view_paths() -> serde_json::Map<String, Value> {
         "parameters": [{"name": "Last-Event-ID", "in": "header", "required": false, "schema": {"type": "string"}, "description": "the last event id seen: the events since are replayed when still held, else a new snapshot is sent"}],
         "responses": with_errors(json!({"200": {"description": "an endless event stream", "content": {"text/event-stream": {}}}}))}}));
     paths.insert("/v1/export/geojson".into(), export("The picture as an RFC 7946 FeatureCollection (sectors with POA/POD/POS, survivors, pending finds, tracks, agents, scanned ground); 409 without [geo]", "application/geo+json"));
-    paths.insert("/v1/export/gpx".into(), export("Agent tracks and confirmed survivors as GPX 1.1; 409 without [geo]", "application/gpx+xml"));
-    paths.insert("/v1/export/kml".into(), export("The picture as KML 2.2; 409 without [geo]", "application/vnd.google-earth.kml+xml"));
+    paths.insert(
+        "/v1/export/gpx".into(),
+        export(
+            "Agent tracks and confirmed survivors as GPX 1.1; 409 without [geo]",
+            "application/gpx+xml",
+        ),
+    );
+    paths.insert(
+        "/v1/export/kml".into(),
+        export(
+            "The picture as KML 2.2; 409 without [geo]",
+            "application/vnd.google-earth.kml+xml",
+        ),
+    );
     paths
 }
 

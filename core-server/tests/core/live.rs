@@ -105,7 +105,12 @@ async fn the_page_is_served_from_the_binary() {
     let csp = r.headers()["content-security-policy"].to_str().unwrap();
     assert!(csp.contains("default-src 'self'"), "{csp}");
     let html = r.text().await.unwrap();
-    for id in ["id=\"map\"", "id=\"confirmed\"", "id=\"agents-active\"", "id=\"sim-time\""] {
+    for id in [
+        "id=\"map\"",
+        "id=\"confirmed\"",
+        "id=\"agents-active\"",
+        "id=\"sim-time\"",
+    ] {
         assert!(html.contains(id), "the page lacks {id}");
     }
     assert!(!html.contains("http://") && !html.contains("https://"));
@@ -232,7 +237,10 @@ async fn protected_views_take_a_header_a_cookie_or_a_query_token() {
     assert_eq!(r.status(), 401);
     let body: Value = r.json().await.unwrap();
     assert!(body["error"].is_string() && body["detail"].is_string());
-    assert_eq!(get("/?token=wrong-token").send().await.unwrap().status(), 401);
+    assert_eq!(
+        get("/?token=wrong-token").send().await.unwrap().status(),
+        401
+    );
 
     let r = get(&format!("/?token={}", token(3))).send().await.unwrap();
     assert_eq!(r.status(), 303);
@@ -255,7 +263,11 @@ async fn protected_views_take_a_header_a_cookie_or_a_query_token() {
         .unwrap();
     assert_eq!(r.status(), 200);
     drop(r);
-    let r = get("/v1/events").bearer_auth(token(5)).send().await.unwrap();
+    let r = get("/v1/events")
+        .bearer_auth(token(5))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
     drop(r);
     assert_eq!(get("/v1/events").send().await.unwrap().status(), 401);
@@ -317,7 +329,11 @@ async fn exports_need_geo_and_place_the_picture_on_the_globe() {
     }
     for (path, media, root) in [
         ("/v1/export/gpx", "application/gpx+xml", "<gpx"),
-        ("/v1/export/kml", "application/vnd.google-earth.kml+xml", "<kml"),
+        (
+            "/v1/export/kml",
+            "application/vnd.google-earth.kml+xml",
+            "<kml",
+        ),
     ] {
         let r = app.http.get(app.url(path)).send().await.unwrap();
         assert_eq!(r.status(), 200, "{path}");
