@@ -2,7 +2,8 @@
 //!
 //! A viewer gets a `snapshot` (everything `/status` and `/coverage` hold, plus tracks,
 //! pending detections, sector figures and the grid's MGRS references), then deltas: `cells`,
-//! `agents`, `confirmed`, `round` and `sectors`, each with an increasing `id`. Deltas carry
+//! `agents`, `confirmed`, `round` and `sectors` (the owner per cell when it changed, and the
+//! sectors' POA/POD/POS), each with an increasing `id`. Deltas carry
 //! absolute values (a cell's heat, an agent's position), so seeing one twice is harmless.
 //!
 //! One [`Publisher`] task makes the deltas for all viewers: woken when the writer's sync
@@ -459,10 +460,13 @@ impl Publisher {
         if let Some(view) = view_for_summary {
             self.summary_at_ms = now;
             self.summary_cells_through = durable;
-            emit(
-                "sectors",
-                json!({ "sectors": view.coverage.sectors, "sector_summary": summaries(&view) }),
-            );
+            // The owners only when they changed: a refresh of the figures is a tenth the size.
+            let data = if sectors_changed {
+                json!({ "sectors": view.coverage.sectors, "sector_summary": summaries(&view) })
+            } else {
+                json!({ "sector_summary": summaries(&view) })
+            };
+            emit("sectors", data);
         }
     }
 }
