@@ -981,6 +981,7 @@ mod tests {
 
     use std::collections::BTreeMap;
 
+    use crate::outline::{ring_contains, signed_area};
     use geojson::GeoJson;
     use serde_json::Value;
     use xface_protocol::belief::PriorModel;
@@ -1126,31 +1127,12 @@ rotation_deg = 12.5
         (a.lon - lon).abs() < TOL && (a.lat - lat).abs() < TOL
     }
 
-    /// Shoelace in (lon, lat): positive is counter-clockwise.
-    fn ccw_area(ring: &[(f64, f64)]) -> f64 {
-        ring.windows(2)
-            .map(|w| w[0].0 * w[1].1 - w[1].0 * w[0].1)
-            .sum::<f64>()
-            / 2.0
-    }
-
-    fn in_ring(ring: &[(f64, f64)], p: (f64, f64)) -> bool {
-        let mut inside = false;
-        for w in ring.windows(2) {
-            let ((x1, y1), (x2, y2)) = (w[0], w[1]);
-            if (y1 > p.1) != (y2 > p.1) && p.0 < x1 + (p.1 - y1) / (y2 - y1) * (x2 - x1) {
-                inside = !inside;
-            }
-        }
-        inside
-    }
-
     type LonLatPolygon = Vec<Vec<(f64, f64)>>;
 
     fn in_polygons(polys: &[LonLatPolygon], p: LatLonDeg) -> bool {
         polys.iter().any(|rings| {
-            in_ring(&rings[0], (p.lon, p.lat))
-                && !rings[1..].iter().any(|h| in_ring(h, (p.lon, p.lat)))
+            ring_contains(&rings[0], (p.lon, p.lat))
+                && !rings[1..].iter().any(|h| ring_contains(h, (p.lon, p.lat)))
         })
     }
 
@@ -1165,7 +1147,7 @@ rotation_deg = 12.5
                     assert!(((lon * 1e7).round() - lon * 1e7).abs() < 1e-3, "{lon}");
                     assert!(((lat * 1e7).round() - lat * 1e7).abs() < 1e-3, "{lat}");
                 }
-                let a = ccw_area(ring);
+                let a = signed_area(ring);
                 if k == 0 {
                     assert!(a > 0.0, "outer ring must be counter-clockwise");
                 } else {

@@ -297,6 +297,32 @@ fn to_grid_ring(lp: &[Vertex]) -> Vec<(f64, f64)> {
     ring
 }
 
+/// A closed ring's signed area by the shoelace formula: positive when it runs
+/// counter-clockwise in its own axes (in (lon, lat): counter-clockwise on the globe; in grid
+/// (x, y-south): clockwise on a north-up map).
+pub fn signed_area(ring: &[(f64, f64)]) -> f64 {
+    ring.windows(2)
+        .map(|w| w[0].0 * w[1].1 - w[1].0 * w[0].1)
+        .sum::<f64>()
+        / 2.0
+}
+
+/// Whether a closed ring holds `p`, by an even-odd ray cast towards +x (a point exactly on
+/// an edge may go either way; cell centres never lie on a cell outline).
+pub fn ring_contains(ring: &[(f64, f64)], p: (f64, f64)) -> bool {
+    let mut inside = false;
+    for w in ring.windows(2) {
+        let ((x1, y1), (x2, y2)) = (w[0], w[1]);
+        if (y1 > p.1) != (y2 > p.1) {
+            let x = x1 + (p.1 - y1) / (y2 - y1) * (x2 - x1);
+            if x > p.0 {
+                inside = !inside;
+            }
+        }
+    }
+    inside
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -309,31 +335,8 @@ mod tests {
         xy.iter().map(|&(x, y)| Cell::new(x, y)).collect()
     }
 
-    /// Signed area in (x, y-south); negative is counter-clockwise on a north-up map.
-    fn area(ring: &[(f64, f64)]) -> f64 {
-        ring.windows(2)
-            .map(|w| w[0].0 * w[1].1 - w[1].0 * w[0].1)
-            .sum::<f64>()
-            / 2.0
-    }
-
-    /// Even-odd ray cast towards +x; `p` at a cell centre never meets a vertex.
-    fn in_ring(ring: &[(f64, f64)], p: (f64, f64)) -> bool {
-        let mut inside = false;
-        for w in ring.windows(2) {
-            let ((x1, y1), (x2, y2)) = (w[0], w[1]);
-            if (y1 > p.1) != (y2 > p.1) {
-                let x = x1 + (p.1 - y1) / (y2 - y1) * (x2 - x1);
-                if x > p.0 {
-                    inside = !inside;
-                }
-            }
-        }
-        inside
-    }
-
     fn in_polygon(poly: &GridPolygon, p: (f64, f64)) -> bool {
-        in_ring(&poly.outer, p) && !poly.holes.iter().any(|h| in_ring(h, p))
+        ring_contains(&poly.outer, p) && !poly.holes.iter().any(|h| ring_contains(h, p))
     }
 
     /// The invariants every outline must hold, for any input.
@@ -361,7 +364,7 @@ mod tests {
                     assert_eq!((c.0 + 0.5).fract(), 0.0);
                     assert_eq!((c.1 + 0.5).fract(), 0.0);
                 }
-                let a = area(ring);
+                let a = signed_area(ring);
                 if k == 0 {
                     assert!(a < 0.0, "outer ring must be counter-clockwise on the map");
                     total -= a;
