@@ -23,7 +23,7 @@ use xface_protocol::wire::{
     ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
-use crate::auth::{RateLimiter, Tokens};
+use crate::auth::{RateLimiter, TokenStore};
 use crate::error::AppError;
 use crate::events::EventHub;
 use crate::federation;
@@ -40,8 +40,10 @@ pub const MAX_SCANS_PER_REPORT: usize = 4096;
 pub struct AppState {
     pub shared: Arc<Shared>,
     pub tx: mpsc::Sender<Command>,
-    pub tokens: Arc<Tokens>,
-    /// No token file: writes are not authenticated.
+    /// Swapped on SIGHUP ([`TokenStore::reload`]).
+    pub tokens: Arc<TokenStore>,
+    /// No token file: writes are not authenticated. (A token file that lists nobody, say
+    /// after every agent was revoked, refuses every write instead.)
     pub open: bool,
     pub protect_reads: bool,
     pub limiter: Arc<RateLimiter>,

@@ -10,7 +10,10 @@
 //! - [`settings`]: flags, `XFACE_*` environment variables and the optional TOML file.
 //! - [`cot`]: the picture as a Cursor-on-Target stream to a TAK server (`--cot-url`).
 //! - [`http`]: router, middleware and handlers; [`error`]: the one JSON error type;
-//!   [`auth`]: bearer tokens and the per-agent rate bound; [`openapi`]: `/openapi.json`.
+//!   [`auth`]: bearer tokens (hashed, reloaded on SIGHUP) and the per-agent rate bound;
+//!   [`openapi`]: `/openapi.json`.
+//! - [`provision`]: `xface-core init`, a mission's CA, core certificate, token file and
+//!   agent kits.
 //! - [`writer`]: the single writer thread, group commit, "an answer means durable".
 //! - [`store`]: the append-only journal, snapshots and torn-tail recovery.
 //! - [`state`]: mission plus federation behind one std `Mutex`, and replay.
@@ -39,6 +42,7 @@ pub mod metrics;
 pub mod mission;
 pub mod openapi;
 pub mod outline;
+pub mod provision;
 pub mod settings;
 pub mod state;
 pub mod store;
@@ -56,7 +60,7 @@ use xface_protocol::belief::{PriorError, PriorModel};
 use xface_protocol::map::Map;
 use xface_protocol::scenario::ScenarioFile;
 
-use crate::auth::{RateLimiter, Tokens};
+use crate::auth::{RateLimiter, TokenStore};
 use crate::events::{EventHub, Publisher};
 use crate::federation::{FedConfig, Federation};
 use crate::geo::GeoFrame;
@@ -105,6 +109,10 @@ pub struct Application {
     scenario_name: Arc<str>,
     /// The Cursor-on-Target stream, with `--cot-url`.
     cot: Option<cot::CotStream>,
+    /// The tokens in force, reloaded on SIGHUP.
+    tokens: Arc<TokenStore>,
+    #[cfg(unix)]
+    hangup: auth::HangupReloader,
 }
 
 impl Application {
@@ -124,13 +132,18 @@ impl Application {
                 ));
             }
         };
-        let tokens = match &settings.token_file {
-            Some(p) => Tokens::load(p)?,
-            None => {
-                tracing::warn!("no --token-file: writes are NOT authenticated");
-                Tokens::default()
-            }
-        };
+        if settings.token_file.is_none() {
+            tracing::warn!("no --token-file: writes are NOT authenticated");
+        }
+        let tokens = Arc::new(TokenStore::open(settings.token_file.as_deref())?);
+        // Installed before anything is served: from here on a SIGHUP reloads, never kills.
+        #[cfg(unix)]
+        let hangup = auth::reload_on_hangup(Arc::clone(&tokens)).map_err(|e| {
+            std::io::Error::new(
+                e.kind(),
+                format!("cannot handle SIGHUP (token reload): {e}"),
+            )
+        })?;
         let initial = match &settings.model {
             Some(p) => Some(std::fs::read(p).map_err(|e| CoreError::Model {
                 path: p.display().to_string(),
@@ -231,8 +244,9 @@ impl Application {
         let state = AppState {
             shared: Arc::clone(&shared),
             tx: tx.clone(),
-            open: tokens.is_empty(),
-            tokens: Arc::new(tokens),
+            // Open only without a token file: one that lists nobody refuses every write.
+            open: settings.token_file.is_none(),
+            tokens: Arc::clone(&tokens),
             protect_reads: settings.protect_reads,
             limiter: Arc::new(RateLimiter::new(settings.rate_per_s, settings.rate_burst)),
             dims,
@@ -260,7 +274,15 @@ impl Application {
             events,
             scenario_name,
             cot,
+            tokens,
+            #[cfg(unix)]
+            hangup,
         })
+    }
+
+    /// The tokens in force; [`TokenStore::reload`] is what SIGHUP calls.
+    pub fn tokens(&self) -> Arc<TokenStore> {
+        Arc::clone(&self.tokens)
     }
 
     /// The bound address (port 0 resolved).
@@ -298,6 +320,8 @@ impl Application {
             )
             .run(),
         );
+        #[cfg(unix)]
+        let reloader = self.hangup.spawn();
         let hub = Arc::clone(&self.events);
         let served = axum::serve(self.listener, self.router)
             .with_graceful_shutdown(async move {
@@ -308,6 +332,8 @@ impl Application {
             .await;
         ticker.abort();
         publisher.abort();
+        #[cfg(unix)]
+        reloader.abort();
         drop(self.cot);
         let (done_tx, done_rx) = oneshot::channel();
         if self

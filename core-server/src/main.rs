@@ -1,4 +1,5 @@
-//! `xface-core`: parses flags and runs the daemon (see the library for everything else).
+//! `xface-core`: parses flags and runs the daemon, or with `init` provisions a mission (see
+//! the library for everything else).
 
 use anyhow::Context;
 use clap::Parser;
@@ -6,7 +7,14 @@ use xface_core::Application;
 use xface_core::settings::Cli;
 
 fn main() -> std::process::ExitCode {
-    match run() {
+    // `init` is a separate command line of its own (`xface_core::provision`); the daemon's
+    // flags take no positional argument, so a first argument `init` cannot mean anything else.
+    let result = if std::env::args_os().nth(1).is_some_and(|a| a == "init") {
+        init()
+    } else {
+        run()
+    };
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!(
@@ -16,6 +24,13 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+fn init() -> anyhow::Result<()> {
+    let cli = xface_core::provision::InitCli::parse_from(std::env::args_os().skip(1));
+    let summary = cli.run().context("init")?;
+    print!("{summary}");
+    Ok(())
 }
 
 #[tokio::main]

@@ -169,7 +169,13 @@ pub enum SettingsError {
 
 /// The command line (every flag also reads an `XFACE_*` environment variable).
 #[derive(Debug, Parser)]
-#[command(name = "xface-core", version, about = "The X-FACE mission core daemon")]
+#[command(
+    name = "xface-core",
+    version,
+    about = "The X-FACE mission core daemon",
+    after_help = "Provision a mission first: xface-core init --out DIR --agents N [--san HOST_OR_IP,...] \
+                  (see xface-core init --help)"
+)]
 pub struct Cli {
     /// Address to listen on.
     #[arg(long, env = "XFACE_BIND")]
@@ -182,7 +188,8 @@ pub struct Cli {
     pub scenario: Option<PathBuf>,
     #[arg(long, env = "XFACE_SEED")]
     pub seed: Option<u64>,
-    /// `AGENT_ID TOKEN` per line; without it writes are not authenticated.
+    /// `AGENT_ID sha256:HASH` (or `AGENT_ID TOKEN`) per line, reloaded on SIGHUP; without it
+    /// writes are not authenticated.
     #[arg(long, env = "XFACE_TOKEN_FILE")]
     pub token_file: Option<PathBuf>,
     /// Initial global model (.xfm).

@@ -10,3 +10,4 @@ mod geo_reference;
 mod harness;
 mod live;
 mod persistence;
+mod provision;
