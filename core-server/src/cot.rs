@@ -185,31 +185,21 @@ impl std::str::FromStr for CotTarget {
 /// tool parses. Times past the year 9999 are written as its last millisecond, since a
 /// four-digit year is all ISO-8601's basic form allows.
 pub fn iso8601_ms(ms: u64) -> String {
-    // 9999-12-31T23:59:59.999Z.
+    // 9999-12-31T23:59:59.999Z: the last instant four year digits can name.
     const MAX_MS: u64 = 253_402_300_799_999;
-    let ms = ms.min(MAX_MS);
-    let (days, rem) = (ms / 86_400_000, ms % 86_400_000);
-    let (y, m, d) = civil_from_days(days as i64);
-    let (h, rem) = (rem / 3_600_000, rem % 3_600_000);
-    let (min, rem) = (rem / 60_000, rem % 60_000);
-    let (s, milli) = (rem / 1000, rem % 1000);
-    format!("{y:04}-{m:02}-{d:02}T{h:02}:{min:02}:{s:02}.{milli:03}Z")
-}
-
-/// Days since 1970-01-01 to (year, month, day) in the proleptic Gregorian calendar (Howard
-/// Hinnant's `civil_from_days`: eras of 400 years, March-based years so the leap day is the
-/// last day of a year).
-fn civil_from_days(z: i64) -> (i64, u32, u32) {
-    let z = z + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097); // [0, 146096]
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365; // [0, 399]
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100); // [0, 365]
-    let mp = (5 * doy + 2) / 153; // [0, 11], March = 0
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    (y, m, d)
+    let nanos = i128::from(ms.min(MAX_MS)) * 1_000_000;
+    let t = time::OffsetDateTime::from_unix_timestamp_nanos(nanos)
+        .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
+    format!(
+        "{:04}-{:02}-{:02}T{:02}:{:02}:{:02}.{:03}Z",
+        t.year(),
+        u8::from(t.month()),
+        t.day(),
+        t.hour(),
+        t.minute(),
+        t.second(),
+        t.millisecond()
+    )
 }
 
 /// A mission time in seconds as `HH:MM:SS` (hours may pass 24).
