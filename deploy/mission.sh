@@ -4,14 +4,18 @@
 # Builds in release, starts xface-core and eight agents of mixed kinds (4 responders, 2 drones,
 # 2 robots) on a 35x35 urban block near Sendai (deploy/mission-field.toml: survivors clustered
 # near collapsed buildings, 2 % false alarms the team was not told about) as separate processes
-# on loopback with 10 % injected link loss. It prints the live map's URL first, then progress
-# from /status, then a summary table and where to look. The core stays up until Ctrl-C; every
-# child is stopped on exit.
+# on loopback with 10 % injected link loss. As on a real mission it runs HTTPS with tokens: a
+# throwaway mission is provisioned first (`xface-core init`: a mission CA, the core's
+# certificate, one token per agent), the core serves HTTPS with protected reads, and each agent
+# trusts only the mission CA (--ca) and writes with its own --token. It prints the live map's
+# URL (with a viewer token), then progress from /status, then a summary table and where to
+# look. The core stays up until Ctrl-C; every child is stopped on exit.
 #
 # Environment: PORT (default 8080), LOSS (0.1), TICK_MS (120: 1440 ticks in about three
 # minutes), SEED (7), SCENARIO (deploy/mission-field.toml), MODEL (default
 # agent-client/models/default.xfm), PRIOR (the core's survivor prior model, default
-# agent-client/models/prior.xfm; `none` for the uniform prior).
+# agent-client/models/prior.xfm; `none` for the uniform prior), KIT (an existing startup-kit
+# directory as `xface-core init --out DIR` writes it; default: a new one in the run dir).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,9 +26,10 @@ SEED="${SEED:-7}"
 SCENARIO="${SCENARIO:-deploy/mission-field.toml}"
 MODEL="${MODEL:-agent-client/models/default.xfm}"
 PRIOR="${PRIOR:-agent-client/models/prior.xfm}"
-URL="http://127.0.0.1:${PORT}"
+URL="https://127.0.0.1:${PORT}"
 RUN_DIR="$(mktemp -d "${TMPDIR:-/tmp}/xface-mission.XXXXXX")"
 TARGET="${CARGO_TARGET_DIR:-target}"
+KIT="${KIT:-}"
 
 PIDS=()
 cleanup() {
@@ -35,7 +40,6 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-echo "live map: $URL/  (open it in a browser on this machine; it fills in once the core is up)"
 echo "building (release)..."
 cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent
 if [[ ! -f "$MODEL" ]]; then
@@ -45,28 +49,56 @@ if [[ ! -f "$MODEL" ]]; then
   MODEL="$RUN_DIR/quick/model.xfm"
 fi
 
+AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[1], 'rb'))['agents'].values()))" "$SCENARIO")"
+SURVIVORS="$(python3 -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['survivors'])" "$SCENARIO")"
+
+# The mission's startup kits: KIT/ca.pem (the mission CA), KIT/core/{core.pem,core.key,tokens},
+# KIT/agent-N/{token,ca.pem}.
+if [[ -z "$KIT" ]]; then
+  KIT="$RUN_DIR/kit"
+  "$TARGET/release/xface-core" init --out "$KIT" --agents "$AGENTS" >"$RUN_DIR/init.log" 2>&1 || {
+    cat "$RUN_DIR/init.log"
+    echo "cannot provision the mission (xface-core init); with a build that lacks it, make a kit with"
+    echo "  cargo run -p xface-core --example devcert -- --out DIR --agents $AGENTS"
+    echo "and run KIT=DIR $0"
+    exit 1
+  }
+fi
+for f in ca.pem core/core.pem core/core.key core/tokens; do
+  [[ -f "$KIT/$f" ]] || { echo "$KIT/$f is missing: not a startup kit of xface-core init"; exit 1; }
+done
+CA="$KIT/ca.pem"
+# Any token of the token file opens the protected views; agent 1's serves the viewer here.
+VIEW_TOKEN="$(tr -d '[:space:]' <"$KIT/agent-1/token")"
+# The script's own reads: trust only the mission CA, and send the viewer token.
+get() { curl -sf --cacert "$CA" -H "Authorization: Bearer $VIEW_TOKEN" "$URL$1"; }
+
 "$TARGET/release/xface-core" --bind "127.0.0.1:${PORT}" --data-dir "$RUN_DIR/core" \
   --scenario "$SCENARIO" --seed "$SEED" --model "$MODEL" --prior "$PRIOR" \
+  --tls-cert "$KIT/core/core.pem" --tls-key "$KIT/core/core.key" \
+  --token-file "$KIT/core/tokens" --protect-reads \
   --round-deadline-s 5 --agent-timeout-s 10 >"$RUN_DIR/core.log" 2>&1 &
 PIDS+=("$!")
 for _ in $(seq 100); do
-  curl -sf "$URL/health" >/dev/null 2>&1 && break
+  get /health >/dev/null 2>&1 && break
   sleep 0.1
 done
-curl -sf "$URL/health" >/dev/null || { echo "the core did not start; see $RUN_DIR/core.log"; exit 1; }
+get /health >/dev/null || { echo "the core did not start; see $RUN_DIR/core.log"; exit 1; }
 
-AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[1], 'rb'))['agents'].values()))" "$SCENARIO")"
-SURVIVORS="$(python3 -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['survivors'])" "$SCENARIO")"
 AGENT_PIDS=()
 for id in $(seq "$AGENTS"); do
   "$TARGET/release/xface-agent" --id "$id" --core "$URL" --scenario "$SCENARIO" --seed "$SEED" \
+    --ca "$KIT/agent-$id/ca.pem" --token "$(tr -d '[:space:]' <"$KIT/agent-$id/token")" \
     --loss "$LOSS" --tick-ms "$TICK_MS" --data-dir "$RUN_DIR/agent-$id" --settle-s 6 --json \
     >"$RUN_DIR/agent-$id.json" 2>"$RUN_DIR/agent-$id.log" &
   PIDS+=("$!")
   AGENT_PIDS+=("$!")
 done
-echo "core on $URL, $AGENTS agents ($SCENARIO), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
-echo "live map: $URL/"
+echo "core on $URL (HTTPS, tokens), $AGENTS agents ($SCENARIO), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
+echo "live map: $URL/?token=$VIEW_TOKEN"
+echo "  its certificate is signed by this mission's own CA, $CA, which no browser knows:"
+echo "  accept the browser's warning once, or import that file as a trusted authority."
+echo "  This script talks to the core with curl --cacert $CA."
 
 cat >"$RUN_DIR/progress.py" <<'EOF'
 import json, sys
@@ -104,7 +136,7 @@ if b:
         b["false_alarm_prob"], b["nominal_false_alarm_prob"], pd["responder"], pd["drone"], pd["robot"],
         b["prior_version"], b["refits"]))
 EOF
-status() { curl -sf "$URL/status" 2>/dev/null || echo '{}'; }
+status() { get /status 2>/dev/null || echo '{}'; }
 progress() { python3 "$RUN_DIR/progress.py" "$SURVIVORS"; }
 while true; do
   running=0
@@ -121,10 +153,11 @@ echo
 echo "mission over ($failed agent(s) failed)"
 status | python3 "$RUN_DIR/summary.py" "$RUN_DIR" "$SURVIVORS"
 echo
-echo "live map: $URL/"
+echo "live map: $URL/?token=$VIEW_TOKEN  (certificate: the mission CA in $CA)"
 echo "exports:  $URL/v1/export/geojson  $URL/v1/export/gpx  $URL/v1/export/kml"
 echo "status:   $URL/status"
 echo "coverage: $URL/coverage"
 echo "metrics:  $URL/metrics"
+echo "  e.g. curl --cacert $CA -H 'Authorization: Bearer $VIEW_TOKEN' $URL/v1/export/geojson"
 echo "the core stays up; Ctrl-C to stop"
 wait "${PIDS[0]}"

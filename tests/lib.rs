@@ -4,6 +4,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// Throwaway mission kits in the layout of `xface-core init` (CA, core certificate, tokens).
+#[path = "../core-server/tests/kit.rs"]
+pub mod kit;
+
+pub use kit::Kit;
+
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -63,10 +69,14 @@ pub fn trained_model() -> Option<PathBuf> {
 pub struct Core {
     pub child: std::process::Child,
     pub port: u16,
+    /// Serves HTTPS with a kit's certificate.
+    pub tls: bool,
+    /// Trusts only the kit's CA when `tls`.
+    http: reqwest::blocking::Client,
 }
 
 impl Core {
-    /// Starts the core binary; waits until `/health` answers.
+    /// Starts the core binary on plain HTTP without tokens; waits until `/health` answers.
     pub fn start(port: u16, data: &Path, scenario: &Path, seed: u64, model: &Path) -> Core {
         Self::start_with(port, data, scenario, seed, model, &[])
     }
@@ -80,7 +90,42 @@ impl Core {
         model: &Path,
         extra: &[&str],
     ) -> Core {
-        let child = Command::new(binary("xface-core", "xface-core"))
+        Self::spawn(port, data, scenario, seed, model, None, extra)
+    }
+
+    /// As a mission runs: HTTPS with the kit's core certificate and its token file, so
+    /// agents need the kit's `--ca` and `--token` ([`Kit::agent_args`]).
+    pub fn start_kit(
+        port: u16,
+        data: &Path,
+        scenario: &Path,
+        seed: u64,
+        model: &Path,
+        kit: &Kit,
+        extra: &[&str],
+    ) -> Core {
+        Self::spawn(port, data, scenario, seed, model, Some(kit), extra)
+    }
+
+    fn spawn(
+        port: u16,
+        data: &Path,
+        scenario: &Path,
+        seed: u64,
+        model: &Path,
+        kit: Option<&Kit>,
+        extra: &[&str],
+    ) -> Core {
+        let mut cmd = Command::new(binary("xface-core", "xface-core"));
+        if let Some(kit) = kit {
+            cmd.arg("--tls-cert")
+                .arg(kit.core_cert())
+                .arg("--tls-key")
+                .arg(kit.core_key())
+                .arg("--token-file")
+                .arg(kit.token_file());
+        }
+        let child = cmd
             .args(["--bind", &format!("127.0.0.1:{port}")])
             .arg("--data-dir")
             .arg(data)
@@ -96,7 +141,26 @@ impl Core {
             .stderr(std::process::Stdio::null())
             .spawn()
             .expect("start xface-core");
-        let core = Core { child, port };
+        let http = reqwest::blocking::Client::builder()
+            .timeout(std::time::Duration::from_secs(5))
+            .tls_built_in_root_certs(false);
+        let http = match kit {
+            Some(kit) => {
+                let pem = std::fs::read(kit.ca_pem()).expect("the kit's ca.pem");
+                http.use_rustls_tls().add_root_certificate(
+                    reqwest::Certificate::from_pem(&pem).expect("a PEM certificate"),
+                )
+            }
+            None => http,
+        }
+        .build()
+        .expect("an HTTP client");
+        let core = Core {
+            child,
+            port,
+            tls: kit.is_some(),
+            http,
+        };
         for _ in 0..200 {
             if core.get("/health").is_some() {
                 return core;
@@ -107,27 +171,17 @@ impl Core {
     }
 
     pub fn url(&self) -> String {
-        format!("http://127.0.0.1:{}", self.port)
+        let scheme = if self.tls { "https" } else { "http" };
+        format!("{scheme}://127.0.0.1:{}", self.port)
     }
 
-    /// `GET path` as JSON, by a minimal HTTP/1.1 client (no extra dependency).
+    /// `GET path` as JSON; `None` unless it answers 200 with JSON.
     pub fn get(&self, path: &str) -> Option<serde_json::Value> {
-        use std::io::{Read, Write};
-        let mut s = std::net::TcpStream::connect(("127.0.0.1", self.port)).ok()?;
-        s.set_read_timeout(Some(std::time::Duration::from_secs(5)))
-            .ok()?;
-        write!(
-            s,
-            "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
-        )
-        .ok()?;
-        let mut buf = String::new();
-        s.read_to_string(&mut buf).ok()?;
-        let (head, body) = buf.split_once("\r\n\r\n")?;
-        if !head.starts_with("HTTP/1.1 200") {
+        let resp = self.http.get(format!("{}{path}", self.url())).send().ok()?;
+        if resp.status() != reqwest::StatusCode::OK {
             return None;
         }
-        serde_json::from_str(body).ok()
+        resp.json().ok()
     }
 
     pub fn kill(&mut self) {
@@ -164,6 +218,18 @@ pub fn start_agent(
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("start xface-agent")
+}
+
+impl Kit {
+    /// The flags agent `id` needs for a core started with [`Core::start_kit`].
+    pub fn agent_args(&self, id: u32) -> Vec<String> {
+        vec![
+            "--ca".into(),
+            self.agent_ca(id).display().to_string(),
+            "--token".into(),
+            self.token(id).expect("the agent's token file"),
+        ]
+    }
 }
 
 /// An agent's `summary.json`.

@@ -1,5 +1,6 @@
 //! Whole missions from outside: a real `xface-core` and real `xface-agent` processes on
-//! loopback sockets with injected link loss.
+//! loopback sockets with injected link loss, as missions run: HTTPS with a mission kit's
+//! certificate, agents trusting its CA, writes authenticated by the kit's tokens.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -9,7 +10,7 @@ use xface_agent::learner::{Dqn, DqnConfig};
 use xface_agent::search::observation::ObsConfig;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::DuelingSpec;
-use xface_tests::{Core, free_port, start_agent, summary, trained_model, workspace_root};
+use xface_tests::{Core, Kit, free_port, start_agent, summary, trained_model, workspace_root};
 
 fn scenario_a() -> PathBuf {
     workspace_root().join("scenarios/eval/A.toml")
@@ -99,27 +100,27 @@ fn four_agents_with_20pc_loss_complete_scenario_a() {
         );
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let core = Core::start(
+    let kit = Kit::generate(&dir.path().join("kit"), 4, &[]).expect("kit");
+    let core = Core::start_kit(
         free_port(),
         &dir.path().join("core"),
         &scenario_a(),
         7,
         &model,
+        &kit,
+        &[],
     );
+    assert!(core.url().starts_with("https://"));
     let dirs: Vec<(u32, PathBuf)> = (1..=4)
         .map(|id| (id, dir.path().join(format!("agent-{id}"))))
         .collect();
     let mut agents: Vec<_> = dirs
         .iter()
         .map(|(id, d)| {
-            start_agent(
-                &core.url(),
-                *id,
-                &scenario_a(),
-                7,
-                d,
-                &["--loss", "0.2", "--tick-ms", "5"],
-            )
+            let mut args = kit.agent_args(*id);
+            args.extend(["--loss", "0.2", "--tick-ms", "5"].map(String::from));
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            start_agent(&core.url(), *id, &scenario_a(), 7, d, &args)
         })
         .collect();
     let codes = wait_all(&mut agents, Duration::from_secs(100));
@@ -152,15 +153,22 @@ fn core_and_agent_restarts_lose_nothing_acknowledged() {
     let model = random_model(dir.path());
     let port = free_port();
     let core_dir = dir.path().join("core");
-    let mut core = Core::start(port, &core_dir, &scenario_a(), 3, &model);
+    let kit = Kit::generate(&dir.path().join("kit"), 2, &[]).expect("kit");
+    let mut core = Core::start_kit(port, &core_dir, &scenario_a(), 3, &model, &kit, &[]);
     let dirs: Vec<(u32, PathBuf)> = (1..=2)
         .map(|id| (id, dir.path().join(format!("agent-{id}"))))
         .collect();
-    let args = ["--loss", "0.1", "--tick-ms", "8", "--sync-every", "100"];
-    let mut agents: Vec<_> = dirs
-        .iter()
-        .map(|(id, d)| start_agent(&core.url(), *id, &scenario_a(), 3, d, &args))
-        .collect();
+    let args = |id: u32| {
+        let mut a = kit.agent_args(id);
+        a.extend(["--loss", "0.1", "--tick-ms", "8", "--sync-every", "100"].map(String::from));
+        a
+    };
+    let start = |core: &Core, id: u32, d: &Path| {
+        let a = args(id);
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        start_agent(&core.url(), id, &scenario_a(), 3, d, &a)
+    };
+    let mut agents: Vec<_> = dirs.iter().map(|(id, d)| start(&core, *id, d)).collect();
     std::thread::sleep(Duration::from_millis(2500));
     // The core dies mid-mission; the agents keep searching and queue their reports.
     core.kill();
@@ -168,8 +176,8 @@ fn core_and_agent_restarts_lose_nothing_acknowledged() {
     // Agent 2 dies too and is restarted on its queue.
     let _ = agents[1].kill();
     let _ = agents[1].wait();
-    core = Core::start(port, &core_dir, &scenario_a(), 3, &model);
-    agents[1] = start_agent(&core.url(), 2, &scenario_a(), 3, &dirs[1].1, &args);
+    core = Core::start_kit(port, &core_dir, &scenario_a(), 3, &model, &kit, &[]);
+    agents[1] = start(&core, 2, &dirs[1].1);
     let codes = wait_all(&mut agents, Duration::from_secs(100));
     assert_eq!(codes, vec![0, 0]);
     let status = core.get("/status").expect("status");

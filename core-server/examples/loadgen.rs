@@ -13,8 +13,16 @@
 //! 4. `--only viewers --viewers 50`: the report throughput without and with that many live
 //!    viewers on `/v1/events`, and the latency from a probe report's durable answer to its
 //!    `cells` delta reaching a viewer (p50, p95), under the same load.
+//! 5. `--only tls`: the same report load against a core on plain HTTP and one on HTTPS (a
+//!    throwaway kit's certificate, the client trusting only its CA), alternating runs; p50,
+//!    p99 and throughput of both, their differences, and one request on a fresh connection
+//!    each (TCP plus, for HTTPS, the handshake). With `--core-bin`, the two cores are that
+//!    daemon as child processes, and their own CPU time per request is printed too.
 
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+#[path = "../tests/kit.rs"]
+mod kit;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -75,6 +83,9 @@ struct Args {
     /// Live viewers for `--only viewers`.
     #[arg(long, default_value_t = 50)]
     viewers: u32,
+    /// Alternating pairs of runs for `--only viewers` and `--only tls`.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+    rounds: u64,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
@@ -84,6 +95,8 @@ enum Only {
     Core,
     /// Throughput without and with live viewers, and the event latency.
     Viewers,
+    /// The same load over plain HTTP and over HTTPS, alternating runs.
+    Tls,
 }
 
 /// The shape of every client's reports.
@@ -106,12 +119,15 @@ struct Run {
     p50_ms: f64,
     p99_ms: f64,
     n: usize,
+    /// Answer body bytes, all requests.
+    bytes: u64,
 }
 
-/// The load loop: `clients` tasks, each posting `body(id, seq)` to `url(id)` for `secs`.
+/// The load loop: `clients` tasks, each posting `body(id, seq)` to `base + path(id)` for
+/// `secs` (`base` is `http://ADDR` or `https://ADDR`).
 async fn load(
     client: &reqwest::Client,
-    base: SocketAddr,
+    base: &str,
     clients: u32,
     secs: f64,
     path: fn(u32) -> String,
@@ -121,9 +137,10 @@ async fn load(
     let mut tasks = Vec::new();
     for id in 1..=clients {
         let client = client.clone();
-        let url = format!("http://{base}{}", path(id));
+        let url = format!("{base}{}", path(id));
         tasks.push(tokio::spawn(async move {
             let mut lat = Vec::with_capacity(20_000);
+            let mut bytes = 0u64;
             let mut seq = 1u64;
             let cell = [(id % 40) as u16, (id / 40) as u16];
             let known = shape.known.then_some(u64::MAX / 2);
@@ -139,17 +156,19 @@ async fn load(
                 let t = Instant::now();
                 let r = client.post(&url).bearer_auth(format!("token-{id:04}")).json(&body).send().await.unwrap();
                 assert!(r.status().is_success(), "{}", r.status());
-                let _ = r.bytes().await.unwrap();
+                bytes += r.bytes().await.unwrap().len() as u64;
                 lat.push(t.elapsed());
                 seq += 1;
             }
-            lat
+            (lat, bytes)
         }));
     }
     let start = Instant::now();
-    let mut all = Vec::new();
+    let (mut all, mut bytes) = (Vec::new(), 0);
     for t in tasks {
-        all.extend(t.await.unwrap());
+        let (lat, b) = t.await.unwrap();
+        all.extend(lat);
+        bytes += b;
     }
     let wall = start.elapsed().as_secs_f64().max(secs);
     all.sort();
@@ -158,6 +177,7 @@ async fn load(
         p50_ms: pct(&all, 0.5),
         p99_ms: pct(&all, 0.99),
         n: all.len(),
+        bytes,
     }
 }
 
@@ -238,14 +258,32 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
         .send()
         .await
         .unwrap();
-    let _ = load(client, addr, a.clients, 0.5, report_path, shape).await;
+    let _ = load(
+        client,
+        &format!("http://{addr}"),
+        a.clients,
+        0.5,
+        report_path,
+        shape,
+    )
+    .await;
     // Alternate runs without and with viewers, so drift (a growing journal, a warming cache)
     // falls on both alike.
     let (mut alone, mut with) = (Vec::new(), Vec::new());
     let mut lat: Vec<Duration> = Vec::new();
     let (mut answered_n, mut bytes, mut watched) = (0, Vec::new(), 0.0);
-    for _ in 0..ROUNDS {
-        alone.push(load(client, addr, a.clients, a.secs, report_path, shape).await);
+    for _ in 0..a.rounds {
+        alone.push(
+            load(
+                client,
+                &format!("http://{addr}"),
+                a.clients,
+                a.secs,
+                report_path,
+                shape,
+            )
+            .await,
+        );
         let stop = Arc::new(tokio::sync::Notify::new());
         let seen = Arc::new(std::sync::Mutex::new(Vec::new()));
         let mut viewers = Vec::new();
@@ -282,7 +320,17 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
             answered
         });
         let started = Instant::now();
-        with.push(load(client, addr, a.clients, a.secs, report_path, shape).await);
+        with.push(
+            load(
+                client,
+                &format!("http://{addr}"),
+                a.clients,
+                a.secs,
+                report_path,
+                shape,
+            )
+            .await,
+        );
         let answered = probe.await.unwrap();
         tokio::time::sleep(Duration::from_millis(500)).await;
         watched += started.elapsed().as_secs_f64();
@@ -304,18 +352,12 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
         }));
     }
     lat.sort();
-    let mean = |runs: &[Run]| Run {
-        rps: runs.iter().map(|r| r.rps).sum::<f64>() / runs.len() as f64,
-        p50_ms: runs.iter().map(|r| r.p50_ms).sum::<f64>() / runs.len() as f64,
-        p99_ms: runs.iter().map(|r| r.p99_ms).sum::<f64>() / runs.len() as f64,
-        n: runs.iter().map(|r| r.n).sum(),
-    };
     let (alone, with) = (mean(&alone), mean(&with));
     let answered = vec![(); answered_n];
     let mean_bytes = bytes.iter().sum::<u64>() as f64 / bytes.len().max(1) as f64;
     println!(
         "# live viewers: {} clients of load, {} alternating pairs of {} s runs, {} viewers",
-        a.clients, ROUNDS, a.secs, a.viewers
+        a.clients, a.rounds, a.secs, a.viewers
     );
     let show = |name: &str, r: &Run| {
         println!(
@@ -343,8 +385,258 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
     );
 }
 
-/// Alternating pairs of runs in `--only viewers`.
-const ROUNDS: usize = 3;
+/// Mean of runs (the request count summed).
+fn mean(runs: &[Run]) -> Run {
+    let n = runs.len().max(1) as f64;
+    Run {
+        rps: runs.iter().map(|r| r.rps).sum::<f64>() / n,
+        p50_ms: runs.iter().map(|r| r.p50_ms).sum::<f64>() / n,
+        p99_ms: runs.iter().map(|r| r.p99_ms).sum::<f64>() / n,
+        n: runs.iter().map(|r| r.n).sum(),
+        bytes: runs.iter().map(|r| r.bytes).sum(),
+    }
+}
+
+/// A core of `setup` on its own temp dir: in this process, or with `--core-bin` the real
+/// daemon as a child process (then its CPU time is its own).
+struct BenchCore {
+    _tmp: tempfile::TempDir,
+    base: String,
+    served: Served,
+}
+
+enum Served {
+    InProcess {
+        stop: tokio::sync::oneshot::Sender<()>,
+        task: tokio::task::JoinHandle<Result<(), xface_core::CoreError>>,
+    },
+    Child(std::process::Child),
+}
+
+impl BenchCore {
+    /// Starts it; with a kit, serving HTTPS. `client` must be able to reach it.
+    async fn start(
+        parent: &std::path::Path,
+        kit: Option<&kit::Kit>,
+        bin: Option<&std::path::Path>,
+        client: &reqwest::Client,
+    ) -> Self {
+        let tmp = tempfile::tempdir_in(parent).unwrap();
+        let mut s = setup(tmp.path());
+        if let Some(k) = kit {
+            s.tls_cert = Some(k.core_cert());
+            s.tls_key = Some(k.core_key());
+        }
+        let scheme = if kit.is_some() { "https" } else { "http" };
+        let Some(bin) = bin else {
+            let app = Application::build(s).await.unwrap();
+            let base = format!("{scheme}://{}", app.addr());
+            let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+            let task = tokio::spawn(app.run_until(async {
+                let _ = stop_rx.await;
+            }));
+            return Self {
+                _tmp: tmp,
+                base,
+                served: Served::InProcess { stop, task },
+            };
+        };
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let mut cmd = std::process::Command::new(bin);
+        cmd.args(["--bind", &format!("127.0.0.1:{port}")])
+            .arg("--data-dir")
+            .arg(&s.data_dir)
+            .arg("--scenario")
+            .arg(&s.scenario)
+            .arg("--token-file")
+            .arg(s.token_file.as_ref().unwrap())
+            .arg("--model")
+            .arg(s.model.as_ref().unwrap())
+            .args(["--rate-per-s", "0", "--agent-timeout-s", "600"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        if let (Some(c), Some(k)) = (&s.tls_cert, &s.tls_key) {
+            cmd.arg("--tls-cert").arg(c).arg("--tls-key").arg(k);
+        }
+        let child = cmd.spawn().unwrap();
+        let base = format!("{scheme}://127.0.0.1:{port}");
+        for _ in 0..200 {
+            if client.get(format!("{base}/health")).send().await.is_ok() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        Self {
+            _tmp: tmp,
+            base,
+            served: Served::Child(child),
+        }
+    }
+
+    /// CPU seconds of the daemon process, when it is one.
+    fn cpu_s(&self) -> Option<f64> {
+        match &self.served {
+            Served::Child(c) => Some(cpu_s(&format!("/proc/{}/stat", c.id()))),
+            Served::InProcess { .. } => None,
+        }
+    }
+
+    async fn stop(self) {
+        match self.served {
+            Served::InProcess { stop, task } => {
+                let _ = stop.send(());
+                task.await.unwrap().unwrap();
+            }
+            Served::Child(mut c) => {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+/// `n` sequential `GET /health`, each on a new connection: p50 in ms.
+async fn fresh_connections(client: &reqwest::Client, base: &str, n: usize) -> f64 {
+    let mut lat = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = Instant::now();
+        let r = client.get(format!("{base}/health")).send().await.unwrap();
+        assert!(r.status().is_success());
+        let _ = r.bytes().await.unwrap();
+        lat.push(t.elapsed());
+    }
+    lat.sort();
+    pct(&lat, 0.5)
+}
+
+/// User plus system CPU seconds of a process so far (`/proc/PID/stat`, in USER_HZ = 100).
+fn cpu_s(stat: &str) -> f64 {
+    let stat = std::fs::read_to_string(stat).unwrap_or_default();
+    // Fields after the `(comm)`, which may hold spaces: utime and stime are the 12th and 13th.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    f.iter().sum::<f64>() / 100.0
+}
+
+/// `--only tls`: plain HTTP against HTTPS under the same load.
+async fn tls_run(a: &Args, shape: Shape) {
+    let parent = a.data_dir.clone().unwrap_or_else(std::env::temp_dir);
+    let kit_dir = tempfile::tempdir_in(&parent).unwrap();
+    let kit = kit::Kit::generate(kit_dir.path(), 1, &[]).unwrap();
+    let ca = reqwest::Certificate::from_pem(&std::fs::read(kit.ca_pem()).unwrap()).unwrap();
+    // As an agent's client: rustls (ring), only the mission CA, HTTP/1.1 keep-alive.
+    let tls_builder = || {
+        reqwest::Client::builder()
+            .use_rustls_tls()
+            .tls_built_in_root_certs(false)
+            .add_root_certificate(ca.clone())
+    };
+    let plain = reqwest::Client::builder()
+        .pool_max_idle_per_host(256)
+        .build()
+        .unwrap();
+    let tls = tls_builder().pool_max_idle_per_host(256).build().unwrap();
+    let bin = a.core_bin.as_deref();
+    let plain_core = BenchCore::start(&parent, None, bin, &plain).await;
+    let tls_core = BenchCore::start(&parent, Some(&kit), bin, &tls).await;
+    let (plain_base, tls_base) = (plain_core.base.clone(), tls_core.base.clone());
+    for (client, base) in [(&plain, &plain_base), (&tls, &tls_base)] {
+        for id in 1..=a.clients.max(8) {
+            let r = client
+                .post(format!("{base}/v1/agents/{id}/join"))
+                .bearer_auth(format!("token-{id:04}"))
+                .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+                .send()
+                .await
+                .unwrap();
+            assert!(r.status().is_success());
+        }
+        let _ = load(client, base, a.clients, 0.5, report_path, shape).await;
+    }
+    // Alternate, so drift (growing journals, a warming cache, other work on the machine)
+    // falls on both alike. CPU time per request says what TLS costs even when other work
+    // shares the machine: of this process (load generator, and the cores when in-process),
+    // and with --core-bin of each daemon alone.
+    let self_stat = "/proc/self/stat";
+    let (mut p, mut t) = (Vec::new(), Vec::new());
+    let (mut p_cpu, mut t_cpu, mut p_core, mut t_core) = (0.0, 0.0, 0.0, 0.0);
+    for _ in 0..a.rounds {
+        let (c0, k0) = (cpu_s(self_stat), plain_core.cpu_s().unwrap_or(0.0));
+        p.push(load(&plain, &plain_base, a.clients, a.secs, report_path, shape).await);
+        let (c1, k1) = (cpu_s(self_stat), plain_core.cpu_s().unwrap_or(0.0));
+        let k2 = tls_core.cpu_s().unwrap_or(0.0);
+        t.push(load(&tls, &tls_base, a.clients, a.secs, report_path, shape).await);
+        let (c3, k3) = (cpu_s(self_stat), tls_core.cpu_s().unwrap_or(0.0));
+        p_cpu += c1 - c0;
+        t_cpu += c3 - c1;
+        p_core += k1 - k0;
+        t_core += k3 - k2;
+    }
+    let (p, t) = (mean(&p), mean(&t));
+    let per = |cpu: f64, r: &Run| 1e6 * cpu / r.n.max(1) as f64;
+    let fresh_plain = reqwest::Client::builder()
+        .pool_max_idle_per_host(0)
+        .build()
+        .unwrap();
+    let fresh_tls = tls_builder().pool_max_idle_per_host(0).build().unwrap();
+    let fresh_p = fresh_connections(&fresh_plain, &plain_base, 300).await;
+    let fresh_t = fresh_connections(&fresh_tls, &tls_base, 300).await;
+    println!(
+        "# plain HTTP against HTTPS (TLS 1.3, ring, keep-alive): {} clients, {} alternating pairs of {} s runs, core {}",
+        a.clients,
+        a.rounds,
+        a.secs,
+        if bin.is_some() {
+            "as its own process"
+        } else {
+            "in process"
+        }
+    );
+    for (name, r) in [("plain HTTP", &p), ("HTTPS     ", &t)] {
+        println!(
+            "{name}: {:>8.0} req/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+            r.rps, r.p50_ms, r.p99_ms, r.n
+        );
+    }
+    println!(
+        "HTTPS: p50 {:+.2} ms, p99 {:+.2} ms, throughput {:.1} % of plain",
+        t.p50_ms - p.p50_ms,
+        t.p99_ms - p.p99_ms,
+        100.0 * t.rps / p.rps
+    );
+    println!(
+        "answers: {:.0} bytes on average",
+        (p.bytes + t.bytes) as f64 / (p.n + t.n).max(1) as f64
+    );
+    let show_cpu = |what: &str, pc: f64, tc: f64| {
+        let (pu, tu) = (per(pc, &p), per(tc, &t));
+        println!(
+            "CPU per request, {what}: plain {pu:.0} us, HTTPS {tu:.0} us ({:+.1} %)",
+            100.0 * (tu / pu - 1.0)
+        );
+    };
+    if bin.is_some() {
+        show_cpu("the daemon alone", p_core, t_core);
+        show_cpu("the load generator", p_cpu, t_cpu);
+    } else {
+        show_cpu("load generator and core together", p_cpu, t_cpu);
+    }
+    println!(
+        "one GET /health on a new connection (300 sequential): p50 plain {fresh_p:.2} ms, \
+         HTTPS {fresh_t:.2} ms (handshake included)"
+    );
+    plain_core.stop().await;
+    tls_core.stop().await;
+}
 
 /// The probe's next `seq` (and so its cell's scan count), across rounds.
 static PROBE_SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
@@ -404,6 +696,10 @@ async fn main() {
         scan_every: a.scan_every,
         known: a.known,
     };
+    if a.only == Only::Tls {
+        tls_run(&a, shape).await;
+        return;
+    }
     let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
     let settings = setup(tmp.path());
     let client = reqwest::Client::builder()
@@ -450,7 +746,15 @@ async fn main() {
         core.await.unwrap().unwrap();
         return;
     }
-    let warm = load(&client, bare_addr, a.clients, 0.5, bare_path, shape).await;
+    let warm = load(
+        &client,
+        &format!("http://{bare_addr}"),
+        a.clients,
+        0.5,
+        bare_path,
+        shape,
+    )
+    .await;
     let _ = warm.n;
     let show = |name: &str, r: &Run| {
         println!(
@@ -458,10 +762,28 @@ async fn main() {
             r.rps, r.p50_ms, r.p99_ms, r.n
         );
     };
-    let b = (a.only != Only::Core)
-        .then_some(load(&client, bare_addr, a.clients, a.secs, bare_path, shape).await);
-    let c = (a.only != Only::Bare)
-        .then_some(load(&client, addr, a.clients, a.secs, report_path, shape).await);
+    let b = (a.only != Only::Core).then_some(
+        load(
+            &client,
+            &format!("http://{bare_addr}"),
+            a.clients,
+            a.secs,
+            bare_path,
+            shape,
+        )
+        .await,
+    );
+    let c = (a.only != Only::Bare).then_some(
+        load(
+            &client,
+            &format!("http://{addr}"),
+            a.clients,
+            a.secs,
+            report_path,
+            shape,
+        )
+        .await,
+    );
     if let Some(b) = &b {
         show("bare axum  ", b);
     }

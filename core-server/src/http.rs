@@ -44,6 +44,8 @@ pub struct AppState {
     /// No token file: writes are not authenticated.
     pub open: bool,
     pub protect_reads: bool,
+    /// Serving HTTPS: the viewer cookie is `Secure` (never sent over plain HTTP).
+    pub tls: bool,
     pub limiter: Arc<RateLimiter>,
     pub dims: Dims,
     pub scenario_name: Arc<str>,
@@ -184,7 +186,9 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
     match from_query {
         Some(token) if st.tokens.check_token(&token).is_ok() => {
             if req.uri().path() == "/" {
-                let set = format!("{VIEW_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict");
+                let secure = if st.tls { "; Secure" } else { "" };
+                let set =
+                    format!("{VIEW_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict{secure}");
                 let mut resp = (StatusCode::SEE_OTHER, [(header::LOCATION, "/")]).into_response();
                 if let Ok(v) = HeaderValue::from_str(&set) {
                     resp.headers_mut().insert(header::SET_COOKIE, v);

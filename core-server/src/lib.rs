@@ -8,6 +8,7 @@
 //! # Layout
 //!
 //! - [`settings`]: flags, `XFACE_*` environment variables and the optional TOML file.
+//! - [`tls`]: HTTPS (`--tls-cert`, `--tls-key`) with rustls and the ring provider.
 //! - [`cot`]: the picture as a Cursor-on-Target stream to a TAK server (`--cot-url`).
 //! - [`http`]: router, middleware and handlers; [`error`]: the one JSON error type;
 //!   [`auth`]: bearer tokens and the per-agent rate bound; [`openapi`]: `/openapi.json`.
@@ -42,6 +43,7 @@ pub mod outline;
 pub mod settings;
 pub mod state;
 pub mod store;
+pub mod tls;
 pub mod view;
 pub mod writer;
 
@@ -91,11 +93,15 @@ pub enum CoreError {
     Io(#[from] std::io::Error),
     #[error("--cot-url needs the scenario's [geo] table: {0} has none")]
     CotNeedsGeo(String),
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
 }
 
 /// A built core: state recovered, writer running, listener bound.
 pub struct Application {
     listener: TcpListener,
+    /// With `--tls-cert`: connections are TLS streams.
+    tls: Option<Arc<rustls::ServerConfig>>,
     router: axum::Router,
     shared: Arc<Shared>,
     tx: mpsc::Sender<Command>,
@@ -111,6 +117,20 @@ impl Application {
     /// Loads the scenario and map, recovers the data dir, starts the writer, binds.
     pub async fn build(settings: Settings) -> Result<Self, CoreError> {
         settings.validate()?;
+        // Before anything is opened: a bad certificate is a startup error naming the file.
+        let tls = match (&settings.tls_cert, &settings.tls_key) {
+            (Some(cert), Some(key)) => Some(tls::server_config(cert, key)?),
+            _ => {
+                if settings.insecure_http && !settings.bind.ip().to_canonical().is_loopback() {
+                    tracing::warn!(
+                        bind = %settings.bind,
+                        "--insecure-http: serving PLAIN HTTP off loopback; agents' tokens and \
+                         scans cross the network in clear"
+                    );
+                }
+                None
+            }
+        };
         let scenario = ScenarioFile::load(&settings.scenario)?.resolve_seeded(settings.seed);
         let map = Map::generate(&scenario, settings.seed)?;
         // Checked before anything is opened: a stream that cannot place the grid is a
@@ -234,6 +254,7 @@ impl Application {
             open: tokens.is_empty(),
             tokens: Arc::new(tokens),
             protect_reads: settings.protect_reads,
+            tls: tls.is_some(),
             limiter: Arc::new(RateLimiter::new(settings.rate_per_s, settings.rate_burst)),
             dims,
             scenario_name: Arc::clone(&scenario_name),
@@ -252,6 +273,7 @@ impl Application {
         let addr = listener.local_addr()?;
         Ok(Self {
             listener,
+            tls,
             router,
             shared,
             tx,
@@ -261,6 +283,11 @@ impl Application {
             scenario_name,
             cot,
         })
+    }
+
+    /// Serves HTTPS.
+    pub fn tls(&self) -> bool {
+        self.tls.is_some()
     }
 
     /// The bound address (port 0 resolved).
@@ -299,13 +326,26 @@ impl Application {
             .run(),
         );
         let hub = Arc::clone(&self.events);
-        let served = axum::serve(self.listener, self.router)
-            .with_graceful_shutdown(async move {
-                shutdown.await;
-                // Live streams never end by themselves: end them, or the drain waits forever.
-                hub.close();
-            })
-            .await;
+        let shutdown = async move {
+            shutdown.await;
+            // Live streams never end by themselves: end them, or the drain waits forever.
+            hub.close();
+        };
+        let served = match self.tls {
+            None => {
+                axum::serve(self.listener, self.router)
+                    .with_graceful_shutdown(shutdown)
+                    .await
+            }
+            Some(config) => match tls::TlsListener::new(self.listener, config) {
+                Ok(listener) => {
+                    axum::serve(listener, self.router)
+                        .with_graceful_shutdown(shutdown)
+                        .await
+                }
+                Err(e) => Err(e),
+            },
+        };
         ticker.abort();
         publisher.abort();
         drop(self.cot);

@@ -25,7 +25,7 @@ async fn run() -> anyhow::Result<()> {
     let app = Application::build(settings)
         .await
         .context("cannot start the core")?;
-    tracing::info!(addr = %app.addr(), "xface-core listening");
+    tracing::info!(addr = %app.addr(), https = app.tls(), "xface-core listening");
     app.run_until(xface_core::shutdown_signal())
         .await
         .context("core failed")?;

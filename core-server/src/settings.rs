@@ -46,6 +46,11 @@ pub struct Settings {
     pub cot_url: Option<CotTarget>,
     /// Seconds between two looks at the picture for the CoT stream.
     pub cot_period_s: f64,
+    /// PEM certificate chain and key: serve HTTPS (`--tls-cert`, `--tls-key`).
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
+    /// Allow plain HTTP on a non-loopback address (`--insecure-http`).
+    pub insecure_http: bool,
 }
 
 impl Settings {
@@ -77,6 +82,9 @@ impl Settings {
             max_changes: crate::mission::DEFAULT_MAX_CHANGES,
             cot_url: None,
             cot_period_s: 2.0,
+            tls_cert: None,
+            tls_key: None,
+            insecure_http: false,
         }
     }
 
@@ -123,7 +131,26 @@ impl Settings {
                 "must be at least 1".into(),
             ));
         }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(SettingsError::Invalid(
+                "tls_cert/tls_key",
+                "give both the certificate and its key (--tls-cert F --tls-key F)".into(),
+            ));
+        }
+        // Tokens and scans must not cross the team's radio link in clear; loopback stays open
+        // for tests and the local demonstration.
+        if self.tls_cert.is_none()
+            && !self.insecure_http
+            && !self.bind.ip().to_canonical().is_loopback()
+        {
+            return Err(SettingsError::PlainHttpOffLoopback(self.bind));
+        }
         Ok(())
+    }
+
+    /// Serves HTTPS.
+    pub fn tls(&self) -> bool {
+        self.tls_cert.is_some()
     }
 }
 
@@ -165,6 +192,13 @@ pub enum SettingsError {
     Missing(&'static str),
     #[error("--cot-url: {0}")]
     CotUrl(#[from] CotError),
+    #[error(
+        "refusing plain HTTP on {0}: it is not a loopback address, so the agents' tokens and \
+         scans would cross the radio link in clear; serve HTTPS with --tls-cert core/core.pem \
+         --tls-key core/core.key from `xface-core init --out DIR --agents N`, or pass \
+         --insecure-http to accept that"
+    )]
+    PlainHttpOffLoopback(SocketAddr),
 }
 
 /// The command line (every flag also reads an `XFACE_*` environment variable).
@@ -225,6 +259,15 @@ pub struct Cli {
     /// Seconds between CoT updates (default 2).
     #[arg(long, env = "XFACE_COT_PERIOD_S")]
     pub cot_period_s: Option<f64>,
+    /// Serve HTTPS with this PEM certificate (chain), e.g. core/core.pem of `xface-core init`.
+    #[arg(long, env = "XFACE_TLS_CERT", value_name = "FILE")]
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, env = "XFACE_TLS_KEY", value_name = "FILE")]
+    pub tls_key: Option<PathBuf>,
+    /// Allow plain HTTP on a non-loopback --bind (tokens and scans then travel in clear).
+    #[arg(long, env = "XFACE_INSECURE_HTTP")]
+    pub insecure_http: bool,
 }
 
 /// The TOML file: every key optional, unknown keys refused.
@@ -257,6 +300,9 @@ pub struct FileSettings {
     pub max_changes: Option<usize>,
     pub cot_url: Option<String>,
     pub cot_period_s: Option<f64>,
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
+    pub insecure_http: Option<bool>,
 }
 
 impl FileSettings {
@@ -321,6 +367,9 @@ impl Cli {
         }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);
+        s.tls_cert = self.tls_cert.or(file.tls_cert);
+        s.tls_key = self.tls_key.or(file.tls_key);
+        s.insecure_http = self.insecure_http || file.insecure_http.unwrap_or(false);
         s.validate()?;
         Ok(s)
     }
@@ -339,6 +388,12 @@ mod tests {
         let mut s = Settings::new(file.data_dir.unwrap(), file.scenario.unwrap());
         s.max_changes = file.max_changes.unwrap();
         s.exhausted_ratio = file.exhausted_ratio.unwrap();
+        // The shipped config listens on the LAN, so it must serve HTTPS.
+        s.bind = file.bind.unwrap();
+        assert!(!s.bind.ip().is_loopback());
+        s.tls_cert = file.tls_cert;
+        s.tls_key = file.tls_key;
+        assert_eq!(file.insecure_http, None);
         s.validate().unwrap();
         assert_eq!(s.max_changes, crate::mission::DEFAULT_MAX_CHANGES);
         assert!(matches!(
@@ -378,6 +433,70 @@ mod tests {
         let file: FileSettings =
             toml::from_str("cot_url = \"udp://[::1]:6969\"\ncot_period_s = 1.0").unwrap();
         assert_eq!(file.cot_url.as_deref(), Some("udp://[::1]:6969"));
+    }
+
+    fn parse_err(args: &[&str]) -> String {
+        let mut all = vec!["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
+        all.extend_from_slice(args);
+        Cli::try_parse_from(all)
+            .unwrap()
+            .settings()
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn tls_takes_a_certificate_and_its_key_from_flags_or_the_file() {
+        let s = parse(&[
+            "--tls-cert",
+            "c.pem",
+            "--tls-key",
+            "k.pem",
+            "--bind",
+            "0.0.0.0:8443",
+        ]);
+        assert_eq!(s.tls_cert, Some(PathBuf::from("c.pem")));
+        assert_eq!(s.tls_key, Some(PathBuf::from("k.pem")));
+        assert!(s.tls());
+        for half in [["--tls-cert", "c.pem"], ["--tls-key", "k.pem"]] {
+            let err = parse_err(&half);
+            assert!(err.contains("tls_cert/tls_key"), "{err}");
+        }
+        let file: FileSettings = toml::from_str(
+            "tls_cert = \"/etc/xface/core.pem\"\ntls_key = \"/etc/xface/core.key\"\ninsecure_http = false",
+        )
+        .unwrap();
+        assert_eq!(file.tls_cert, Some(PathBuf::from("/etc/xface/core.pem")));
+        assert_eq!(file.insecure_http, Some(false));
+    }
+
+    #[test]
+    fn plain_http_is_for_loopback_unless_insecure_http() {
+        for bind in [
+            "127.0.0.1:1",
+            "127.1.2.3:1",
+            "[::1]:1",
+            "[::ffff:127.0.0.1]:1",
+        ] {
+            let mut s = Settings::new("d", "s.toml");
+            s.bind = bind.parse().unwrap();
+            s.validate().unwrap();
+        }
+        for bind in [
+            "0.0.0.0:8080",
+            "[::]:8080",
+            "192.168.1.10:8080",
+            "[::ffff:10.0.0.1]:1",
+        ] {
+            let err = parse_err(&["--bind", bind]);
+            assert!(err.starts_with("refusing plain HTTP on "), "{bind}: {err}");
+            assert!(
+                err.contains("in clear") && err.contains("--insecure-http"),
+                "{err}"
+            );
+            let s = parse(&["--bind", bind, "--insecure-http"]);
+            assert!(s.insecure_http && !s.tls());
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ struct Cli {
     /// This agent's id (the core's token file pairs ids with tokens).
     #[arg(long)]
     id: u32,
-    /// Base URL of the core, e.g. http://127.0.0.1:8080.
+    /// Base URL of the core, e.g. https://10.0.0.1:8080 (with --ca) or http://127.0.0.1:8080.
     #[arg(long)]
     core: String,
     /// Scenario file (the same as the core's).
@@ -28,6 +28,10 @@ struct Cli {
     /// Bearer token for the write API.
     #[arg(long)]
     token: Option<String>,
+    /// The mission CA of the startup kit (its ca.pem): the only certificate authority an
+    /// https:// core is trusted by; required for https://.
+    #[arg(long, value_name = "FILE")]
+    ca: Option<PathBuf>,
     /// responder, drone or robot (default: the scenario's kind for index id-1).
     #[arg(long, value_parser = parse_kind)]
     kind: Option<AgentKind>,
@@ -112,6 +116,7 @@ fn run_cli() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let mut cfg = AgentConfig::new(cli.id, cli.core, cli.scenario);
     cfg.token = cli.token;
+    cfg.ca = cli.ca;
     cfg.kind = cli.kind;
     cfg.model = cli.model;
     cfg.prior = cli.prior;

@@ -28,7 +28,7 @@ use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::AgentState;
 
 use super::body::Body;
-use super::link::{Backoff, Link, LinkConfig, LinkError, LinkStats};
+use super::link::{Backoff, Link, LinkConfig, LinkError, LinkSetupError, LinkStats};
 use super::queue::{QueueError, ReportQueue};
 use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
 use crate::prior::{self, PriorLoadError};
@@ -51,6 +51,8 @@ pub struct AgentConfig {
     pub core: String,
     pub scenario: PathBuf,
     pub token: Option<String>,
+    /// The mission CA of the startup kit (PEM): the only root an `https://` core may use.
+    pub ca: Option<PathBuf>,
     /// Default: the scenario's kind for this agent's index (`id - 1`).
     pub kind: Option<AgentKind>,
     /// Start from this model instead of the core's global one.
@@ -91,6 +93,7 @@ impl AgentConfig {
             core: core.into(),
             scenario: scenario.into(),
             token: None,
+            ca: None,
             kind: None,
             model: None,
             prior: None,
@@ -126,6 +129,8 @@ pub enum RuntimeError {
     Queue(#[from] QueueError),
     #[error("link: {0}")]
     Link(#[from] LinkError),
+    #[error(transparent)]
+    LinkSetup(#[from] LinkSetupError),
     #[error("learner: {0}")]
     Learner(String),
     #[error("{file}: {source}")]
@@ -299,6 +304,17 @@ impl Agent {
                 cfg.loss
             )));
         }
+        // First: a core URL without its CA, or a bad CA file, fails before any work.
+        let mut link = Link::new(LinkConfig {
+            core: cfg.core.clone(),
+            token: cfg.token.clone(),
+            ca: cfg.ca.clone(),
+            loss: cfg.loss,
+            delay: cfg.delay,
+            jitter: cfg.jitter,
+            timeout: cfg.timeout,
+            seed: seed::derive(cfg.seed, 7000 + u64::from(cfg.id)),
+        })?;
         let world = WorldFile::load(&cfg.scenario)?;
         let scenario = world.scenario.resolve_seeded(cfg.seed);
         let prior = prior::from_flag(cfg.prior.as_deref())?;
@@ -334,15 +350,6 @@ impl Agent {
         }
         let sensor_index = u64::from(cfg.id) | (u64::from(start_tick) << 32);
         let sensor = sim_sensor(&world, cfg.seed, kind, sensor_index)?;
-        let mut link = Link::new(LinkConfig {
-            core: cfg.core.clone(),
-            token: cfg.token.clone(),
-            loss: cfg.loss,
-            delay: cfg.delay,
-            jitter: cfg.jitter,
-            timeout: cfg.timeout,
-            seed: seed::derive(cfg.seed, 7000 + u64::from(cfg.id)),
-        })?;
         // The starting model: the file, or the core's global model (waited for).
         let (params, version) = match &cfg.model {
             Some(path) => {

@@ -7,8 +7,13 @@
 //! answer is dropped). The second kind is what makes idempotency necessary: a retried report
 //! carries its `seq`, a retried upload its idempotency key, so the core applies each once. A
 //! lost exchange fails immediately (no timeout is waited out) after the injected delay.
+//!
+//! TLS: for an `https://` core the client trusts exactly one root, the mission CA of the
+//! agent's startup kit (`--ca`), never the system's or webpki's roots, so a server with any
+//! other certificate is refused; rustls with the ring provider, as on the core.
 
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -33,6 +38,23 @@ pub enum LinkError {
     Status { status: u16, body: String },
     #[error("unreadable answer: {0}")]
     Decode(String),
+    /// The TLS handshake failed: retried like any transport error (the core may be swapped
+    /// back), and logged loudly, as it will not heal by itself.
+    #[error("TLS: {0}")]
+    Tls(String),
+}
+
+/// Why the link cannot be set up: bad flags or files, never retried.
+#[derive(Debug, Error)]
+pub enum LinkSetupError {
+    #[error("--ca is required for an https core: use the ca.pem of your startup kit")]
+    CaRequired,
+    #[error("--core `{0}`: expected an http:// or https:// URL")]
+    BadUrl(String),
+    #[error("--ca {path}: {reason}")]
+    Ca { path: String, reason: String },
+    #[error("HTTP client: {0}")]
+    Client(String),
 }
 
 impl LinkError {
@@ -57,9 +79,11 @@ impl LinkError {
 /// Link settings.
 #[derive(Clone, Debug)]
 pub struct LinkConfig {
-    /// Base URL of the core, e.g. `http://127.0.0.1:8080`.
+    /// Base URL of the core, e.g. `https://10.0.0.1:8443`.
     pub core: String,
     pub token: Option<String>,
+    /// The mission CA (PEM), the only root trusted for an `https://` core.
+    pub ca: Option<PathBuf>,
     /// Probability that an exchange is lost, in `[0, 1]`.
     pub loss: f64,
     /// Added one-way delay per exchange.
@@ -143,21 +167,22 @@ struct Answer {
     body: Vec<u8>,
 }
 
+/// How often at most a refused TLS handshake is logged.
+const TLS_LOG_EVERY: Duration = Duration::from_secs(30);
+
 /// The agent's lossy HTTP link.
 pub struct Link {
     cfg: LinkConfig,
     http: reqwest::Client,
     rng: ChaCha8Rng,
     pub stats: LinkStats,
+    /// When a TLS failure was last logged.
+    tls_logged: Option<Instant>,
 }
 
 impl Link {
-    pub fn new(cfg: LinkConfig) -> Result<Self, LinkError> {
-        let http = reqwest::Client::builder()
-            .timeout(cfg.timeout)
-            .connect_timeout(cfg.timeout)
-            .build()
-            .map_err(|e| LinkError::Transport(e.to_string()))?;
+    pub fn new(cfg: LinkConfig) -> Result<Self, LinkSetupError> {
+        let http = client(&cfg.core, cfg.ca.as_deref(), cfg.timeout)?;
         Ok(Self {
             rng: seed::rng(cfg.seed, Stream::Link),
             cfg: LinkConfig {
@@ -166,6 +191,7 @@ impl Link {
             },
             http,
             stats: LinkStats::default(),
+            tls_logged: None,
         })
     }
 
@@ -217,17 +243,10 @@ impl Link {
         let framing = if post.is_some() { 50 } else { 0 };
         self.stats.bytes_sent += (header_len + framing + body_len) as u64;
         let result = async {
-            let resp = req
-                .send()
-                .await
-                .map_err(|e| LinkError::Transport(e.to_string()))?;
+            let resp = req.send().await.map_err(transport)?;
             let status = resp.status();
             let headers = resp.headers().clone();
-            let body = resp
-                .bytes()
-                .await
-                .map_err(|e| LinkError::Transport(e.to_string()))?
-                .to_vec();
+            let body = resp.bytes().await.map_err(transport)?.to_vec();
             Ok::<_, LinkError>((status, headers, body))
         }
         .await;
@@ -235,6 +254,12 @@ impl Link {
             Ok(r) => r,
             Err(e) => {
                 self.stats.failed += 1;
+                if matches!(e, LinkError::Tls(_))
+                    && self.tls_logged.is_none_or(|t| t.elapsed() >= TLS_LOG_EVERY)
+                {
+                    self.tls_logged = Some(Instant::now());
+                    tracing::error!(core = %self.cfg.core, error = %e, "cannot talk to the core; retrying");
+                }
                 return Err(e);
             }
         };
@@ -385,6 +410,114 @@ impl Link {
     }
 }
 
+/// The HTTP client for `core`: for `https://`, rustls trusting only the CA in `ca`.
+pub fn client(
+    core: &str,
+    ca: Option<&Path>,
+    timeout: Duration,
+) -> Result<reqwest::Client, LinkSetupError> {
+    let url = reqwest::Url::parse(core).map_err(|_| LinkSetupError::BadUrl(core.into()))?;
+    let builder = reqwest::Client::builder()
+        .timeout(timeout)
+        .connect_timeout(timeout)
+        // No root but the one added below, whatever reqwest's features bring in.
+        .tls_built_in_root_certs(false);
+    let builder = match url.scheme() {
+        "https" => {
+            let path = ca.ok_or(LinkSetupError::CaRequired)?;
+            mission_ca(path)?
+                .into_iter()
+                .fold(builder.use_rustls_tls().https_only(true), |b, c| {
+                    b.add_root_certificate(c)
+                })
+        }
+        "http" => {
+            if ca.is_some() {
+                tracing::warn!(core, "--ca is ignored: the core URL is plain http://");
+            }
+            if !is_loopback(&url) {
+                tracing::warn!(
+                    core,
+                    "PLAIN HTTP to a core off this machine: the token and every scan cross the \
+                     network in clear; use the https:// URL and --ca of the startup kit"
+                );
+            }
+            builder
+        }
+        _ => return Err(LinkSetupError::BadUrl(core.into())),
+    };
+    builder
+        .build()
+        .map_err(|e| LinkSetupError::Client(xface_protocol::errors::one_line(&e)))
+}
+
+/// The startup kit's CA certificate(s), checked here so a wrong file is named at start.
+fn mission_ca(path: &Path) -> Result<Vec<reqwest::Certificate>, LinkSetupError> {
+    use rustls::pki_types::CertificateDer;
+    use rustls::pki_types::pem::PemObject;
+    let err = |reason: String| LinkSetupError::Ca {
+        path: path.display().to_string(),
+        reason,
+    };
+    let pem = std::fs::read(path).map_err(|e| err(format!("cannot read it: {e}")))?;
+    let ders = CertificateDer::pem_slice_iter(&pem)
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|_| err("not valid PEM".into()))?;
+    if ders.is_empty() {
+        return Err(err(
+            "not a PEM certificate (no `BEGIN CERTIFICATE` block)".into()
+        ));
+    }
+    ders.into_iter()
+        .map(|der| {
+            // The store parses the certificate as a trust anchor, as the handshake will.
+            rustls::RootCertStore::empty()
+                .add(der.clone())
+                .map_err(|e| err(format!("not a usable CA certificate: {e}")))?;
+            reqwest::Certificate::from_der(&der).map_err(|e| err(e.to_string()))
+        })
+        .collect()
+}
+
+fn is_loopback(url: &reqwest::Url) -> bool {
+    // An IPv6 host comes bracketed.
+    let host = url.host_str().unwrap_or_default();
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.to_canonical().is_loopback())
+}
+
+/// The rustls error in `e`, also when wrapped in (nested) `io::Error`s, whose `source()`
+/// skips the error they wrap.
+fn rustls_error<'a>(e: &'a (dyn std::error::Error + 'static)) -> Option<&'a rustls::Error> {
+    if let Some(r) = e.downcast_ref::<rustls::Error>() {
+        return Some(r);
+    }
+    let inner = e.downcast_ref::<std::io::Error>()?.get_ref()?;
+    rustls_error(inner)
+}
+
+/// A failed send: TLS handshake failures apart (they need a person), the rest transport.
+fn transport(e: reqwest::Error) -> LinkError {
+    let text = xface_protocol::errors::one_line(&e);
+    let mut next: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+    while let Some(cause) = next {
+        match rustls_error(cause) {
+            Some(rustls::Error::InvalidCertificate(why)) => {
+                return LinkError::Tls(format!(
+                    "the core's certificate is refused ({why:?}): it is not from the mission CA \
+                     in --ca, or not for this address (wrong startup kit, or another server)"
+                ));
+            }
+            Some(other) => return LinkError::Tls(other.to_string()),
+            None => next = cause.source(),
+        }
+    }
+    LinkError::Transport(text)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,6 +533,52 @@ mod tests {
         assert!(waits.iter().all(|w| *w <= Duration::from_millis(100)));
         b.reset();
         assert_eq!(b.attempts(), 0);
+    }
+
+    #[test]
+    fn an_https_core_needs_a_readable_pem_ca() {
+        let t = Duration::from_secs(1);
+        let err = |core: &str, ca: Option<&Path>| client(core, ca, t).unwrap_err().to_string();
+        assert_eq!(
+            err("https://10.0.0.1:8080", None),
+            "--ca is required for an https core: use the ca.pem of your startup kit"
+        );
+        assert!(err("ftp://10.0.0.1", None).contains("expected an http:// or https:// URL"));
+        assert!(err("10.0.0.1:8080", None).contains("--core `10.0.0.1:8080`"));
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("ca.pem");
+        let e = err("https://127.0.0.1:1", Some(&missing));
+        assert!(
+            e.starts_with("--ca ") && e.contains("ca.pem: cannot read it"),
+            "{e}"
+        );
+        let key = dir.path().join("core.key");
+        std::fs::write(
+            &key,
+            "-----BEGIN PRIVATE KEY-----\nMC4CAQAwBQYDK2VwBCIEIA==\n-----END PRIVATE KEY-----\n",
+        )
+        .unwrap();
+        let e = err("https://127.0.0.1:1", Some(&key));
+        assert!(e.contains("core.key: not a PEM certificate"), "{e}");
+        let junk = dir.path().join("junk.pem");
+        std::fs::write(
+            &junk,
+            "-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n",
+        )
+        .unwrap();
+        let e = err("https://127.0.0.1:1", Some(&junk));
+        assert!(e.contains("junk.pem: not a usable CA certificate"), "{e}");
+        // Plain HTTP needs no CA (off loopback it is allowed with a warning).
+        assert!(client("http://127.0.0.1:8080", None, t).is_ok());
+        assert!(client("http://10.0.0.1:8080", None, t).is_ok());
+    }
+
+    #[test]
+    fn loopback_hosts_are_recognised() {
+        let lo = |u: &str| is_loopback(&reqwest::Url::parse(u).unwrap());
+        assert!(lo("http://127.0.0.1:8080") && lo("http://LOCALHOST/") && lo("http://[::1]:1"));
+        assert!(lo("http://127.2.0.1"));
+        assert!(!lo("http://10.0.0.1:8080") && !lo("http://[::]:1") && !lo("http://core.lan"));
     }
 
     #[test]

@@ -50,6 +50,17 @@ impl Fixture {
     }
 }
 
+/// An HTTPS client whose only root is the CA certificate in `ca_pem`.
+pub fn client_trusting(ca_pem: &std::path::Path) -> reqwest::Client {
+    let pem = std::fs::read(ca_pem).unwrap();
+    reqwest::Client::builder()
+        .use_rustls_tls()
+        .tls_built_in_root_certs(false)
+        .add_root_certificate(reqwest::Certificate::from_pem(&pem).unwrap())
+        .build()
+        .unwrap()
+}
+
 pub fn token(id: u32) -> String {
     format!("token-{id:04}")
 }
@@ -58,12 +69,25 @@ pub fn token(id: u32) -> String {
 pub struct TestApp {
     pub addr: SocketAddr,
     pub http: reqwest::Client,
+    /// `http` or `https`.
+    pub scheme: &'static str,
     stop: Option<oneshot::Sender<()>>,
     handle: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl TestApp {
     pub async fn spawn(settings: Settings) -> Self {
+        Self::spawn_with(settings, reqwest::Client::new(), "http").await
+    }
+
+    /// A core serving HTTPS (the settings name the certificate), and a client trusting only
+    /// the CA in `ca_pem`.
+    pub async fn spawn_tls(settings: Settings, ca_pem: &std::path::Path) -> Self {
+        assert!(settings.tls());
+        Self::spawn_with(settings, client_trusting(ca_pem), "https").await
+    }
+
+    async fn spawn_with(settings: Settings, http: reqwest::Client, scheme: &'static str) -> Self {
         let app = Application::build(settings).await.unwrap();
         let addr = app.addr();
         let (tx, rx) = oneshot::channel::<()>();
@@ -76,7 +100,8 @@ impl TestApp {
         });
         Self {
             addr,
-            http: reqwest::Client::new(),
+            http,
+            scheme,
             stop: Some(tx),
             handle: Some(handle),
         }
@@ -87,13 +112,14 @@ impl TestApp {
         Self {
             addr,
             http: reqwest::Client::new(),
+            scheme: "http",
             stop: None,
             handle: None,
         }
     }
 
     pub fn url(&self, path: &str) -> String {
-        format!("http://{}{}", self.addr, path)
+        format!("{}://{}{}", self.scheme, self.addr, path)
     }
 
     /// Graceful stop (final snapshot).

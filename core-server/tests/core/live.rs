@@ -247,6 +247,7 @@ async fn protected_views_take_a_header_a_cookie_or_a_query_token() {
     assert_eq!(r.headers()["location"], "/");
     let cookie = r.headers()["set-cookie"].to_str().unwrap().to_owned();
     assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"));
+    assert!(!cookie.contains("Secure"), "plain HTTP: {cookie}");
     let pair = cookie.split(';').next().unwrap().to_owned();
     let r = get("/").header("cookie", &pair).send().await.unwrap();
     assert_eq!(r.status(), 200);

@@ -8,5 +8,8 @@ mod api;
 mod federation;
 mod geo_reference;
 mod harness;
+#[path = "../kit.rs"]
+mod kit;
 mod live;
 mod persistence;
+mod tls;
