@@ -400,8 +400,16 @@ fn issue(sans: &[String], days: u32, now: OffsetDateTime) -> Result<Issued, rcge
         dn
     };
 
+    let ca_key = KeyPair::generate_for(&rcgen::PKCS_ECDSA_P256_SHA256)?;
+    // Two missions provisioned in the same minute must not share an issuer name, or an agent
+    // of one would see the other's core as a bad signature rather than an unknown issuer: the
+    // CA's key names it too.
+    let key_id: String = ca_key.public_key_raw()[1..5]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
     let mut ca = CertificateParams::default();
-    ca.distinguished_name = name(format!("X-FACE mission CA {}", utc_minutes(now)));
+    ca.distinguished_name = name(format!("X-FACE mission CA {} {key_id}", utc_minutes(now)));
     ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
     ca.key_usages = vec![
         KeyUsagePurpose::KeyCertSign,
@@ -410,7 +418,6 @@ fn issue(sans: &[String], days: u32, now: OffsetDateTime) -> Result<Issued, rcge
     ];
     ca.not_before = not_before;
     ca.not_after = not_after;
-    let ca_key = KeyPair::generate_for(&rcgen::PKCS_ECDSA_P256_SHA256)?;
     let ca_cert = ca.self_signed(&ca_key)?;
 
     let mut core = CertificateParams::new(sans.to_vec())?;

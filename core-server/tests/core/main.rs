@@ -8,6 +8,9 @@ mod api;
 mod federation;
 mod geo_reference;
 mod harness;
+#[path = "../kit.rs"]
+mod kit;
 mod live;
 mod persistence;
 mod provision;
+mod tls;
