@@ -1549,6 +1549,7 @@ origin = [38.2682, 140.8694]
             kind,
             position: Cell::new(0, 0),
             battery: 1.0,
+            protocol: None,
         };
         core.mission.apply_join(id, &req, at_ms);
     }

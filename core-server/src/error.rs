@@ -28,6 +28,10 @@ pub enum AppError {
     /// An upload for the wrong round or from too old a base model.
     #[error("{0}")]
     Conflict(String),
+    /// A join from an agent of another major protocol version: `409` like any conflict, with
+    /// its own code so an agent can tell "upgrade one side" from a retryable conflict.
+    #[error("{0}")]
+    IncompatibleProtocol(String),
     #[error("{0}")]
     TooLarge(String),
     /// The agent exceeded its request rate.
@@ -50,6 +54,7 @@ impl AppError {
             AppError::Invalid(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid"),
             AppError::NotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
             AppError::Conflict(_) => (StatusCode::CONFLICT, "conflict"),
+            AppError::IncompatibleProtocol(_) => (StatusCode::CONFLICT, "incompatible_protocol"),
             AppError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
             AppError::RateLimited(_) => (StatusCode::TOO_MANY_REQUESTS, "rate_limited"),
             AppError::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),

@@ -1050,6 +1050,7 @@ rotation_deg = 12.5
             kind,
             position: Cell::new(0, 0),
             battery: 1.0,
+            protocol: None,
         };
         m.apply_join(id, &req, CAPTURED_MS - 60_000);
     }

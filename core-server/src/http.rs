@@ -12,15 +12,15 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, oneshot};
-use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use xface_protocol::grid::{Cell, Dims};
 use xface_protocol::wire::{
     CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
-    ReportRequest, ReportResponse, StatusResponse, UploadResponse,
+    PROTOCOL_MAJOR, ProtocolVersion, ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
 use crate::auth::{RateLimiter, Tokens};
@@ -79,6 +79,18 @@ pub struct Limits {
 
 /// The whole router.
 pub fn app(state: AppState, limits: Limits) -> Router {
+    // The document describes this core (its grid, limits and auth mode): built and encoded
+    // once, served as the same bytes.
+    let doc = crate::openapi::document(&crate::openapi::DocConfig {
+        dims: state.dims,
+        json_bytes: limits.json_bytes,
+        upload_bytes: limits.upload_bytes,
+        auth: !state.open,
+        protect_reads: state.protect_reads,
+        geo: state.geo.is_some(),
+    });
+    let doc = Bytes::from(serde_json::to_vec(&doc).unwrap_or_default());
+    let upload_bytes = limits.upload_bytes;
     let writes = Router::new()
         .route("/v1/agents/{id}/join", post(join))
         .route("/v1/agents/{id}/report", post(report))
@@ -87,7 +99,9 @@ pub fn app(state: AppState, limits: Limits) -> Router {
             Router::new()
                 .route("/v1/model", post(upload).get(get_model))
                 .layer(DefaultBodyLimit::max(limits.upload_bytes))
-                .layer(RequestBodyLimitLayer::new(limits.upload_bytes)),
+                .layer(middleware::from_fn(move |req: Request, next: Next| {
+                    refuse_declared_oversize(upload_bytes, req, next)
+                })),
         )
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let reads = Router::new()
@@ -104,7 +118,13 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .route_layer(middleware::from_fn_with_state(state.clone(), guard_views));
     Router::new()
         .route("/health", get(health))
-        .route("/openapi.json", get(openapi))
+        .route(
+            "/openapi.json",
+            get(move || {
+                let doc = doc.clone();
+                async move { ([(header::CONTENT_TYPE, "application/json")], doc) }
+            }),
+        )
         .merge(reads)
         .merge(views)
         .merge(writes)
@@ -128,6 +148,24 @@ pub fn app(state: AppState, limits: Limits) -> Router {
 
 async fn not_found() -> AppError {
     AppError::NotFound("no such route".into())
+}
+
+/// Refuses an upload whose `Content-Length` is over the limit before reading it, with the
+/// JSON error every other failure has (tower-http's limit layer answers in plain text). A
+/// body without a length is cut at the same limit by [`DefaultBodyLimit`] while it is read.
+async fn refuse_declared_oversize(limit: usize, req: Request, next: Next) -> Response {
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    match declared {
+        Some(n) if n > limit as u64 => AppError::TooLarge(format!(
+            "a body of {n} bytes, this core accepts at most {limit}"
+        ))
+        .into_response(),
+        _ => next.run(req).await,
+    }
 }
 
 /// Authenticates every `/v1/` call and applies the per-agent rate bound.
@@ -348,10 +386,21 @@ fn authorize(caller: Caller, id: u32) -> Result<(), AppError> {
     }
 }
 
+/// A path id: decimal digits only, no sign and no leading zeros (`+5` and `05` are refused:
+/// one id, one spelling), within `u32`.
 fn parse_id(raw: &str) -> Result<u32, AppError> {
-    raw.parse().map_err(|_| {
-        AppError::BadRequest(format!("agent id `{raw}` is not a non-negative integer"))
-    })
+    let canonical = !raw.is_empty()
+        && raw.bytes().all(|b| b.is_ascii_digit())
+        && (raw == "0" || !raw.starts_with('0'));
+    canonical
+        .then(|| raw.parse().ok())
+        .flatten()
+        .ok_or_else(|| {
+            AppError::BadRequest(format!(
+                "agent id `{raw}` is not a decimal integer in [0, {}]",
+                u32::MAX
+            ))
+        })
 }
 
 fn check_cell(dims: Dims, cell: Cell, what: &str) -> Result<(), AppError> {
@@ -391,14 +440,49 @@ async fn send<T>(
         .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?
 }
 
+/// Just the version of a join, read before the rest: a join of another major may have
+/// another shape, and must still be told that the version is the problem.
+#[derive(Deserialize)]
+struct JoinVersion {
+    #[serde(default)]
+    protocol: Option<ProtocolVersion>,
+}
+
+/// Refuses a join whose protocol major differs from ours.
+fn check_protocol(theirs: ProtocolVersion) -> Result<(), AppError> {
+    let ours = ProtocolVersion::CURRENT;
+    if theirs.compatible_with(ours) {
+        return Ok(());
+    }
+    let fix = if theirs.major > ours.major {
+        format!("upgrade this core to protocol {}.x", theirs.major)
+    } else {
+        format!("upgrade the agent to protocol {PROTOCOL_MAJOR}.x")
+    };
+    Err(AppError::IncompatibleProtocol(format!(
+        "agent speaks protocol {theirs}, this core {PROTOCOL_MAJOR}.x ({ours}): {fix}"
+    )))
+}
+
 async fn join(
     State(st): State<AppState>,
     Extension(caller): Extension<Caller>,
     Path(raw): Path<String>,
-    AppJson(req): AppJson<JoinRequest>,
+    AppJson(body): AppJson<serde_json::Value>,
 ) -> Result<Json<JoinResponse>, AppError> {
     let id = parse_id(&raw)?;
     authorize(caller, id)?;
+    if let Ok(JoinVersion {
+        protocol: Some(theirs),
+    }) = JoinVersion::deserialize(&body)
+    {
+        check_protocol(theirs)?;
+    }
+    let req = JoinRequest::deserialize(&body).map_err(|e| {
+        AppError::Invalid(format!(
+            "Failed to deserialize the JSON body into the target type: {e}"
+        ))
+    })?;
     check_cell(st.dims, req.position, "position")?;
     check_battery(req.battery)?;
     Ok(Json(
@@ -533,8 +617,4 @@ async fn metrics(State(st): State<AppState>) -> Response {
         st.shared.metrics.encode(),
     )
         .into_response()
-}
-
-async fn openapi() -> Json<serde_json::Value> {
-    Json(crate::openapi::document())
 }

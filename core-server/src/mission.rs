@@ -139,7 +139,7 @@ impl AgentRecord {
             return 1.0;
         }
         let numbered = self.last_seq.saturating_sub(self.first_seq) + 1;
-        let tried = numbered + self.duplicates;
+        let tried = numbered.saturating_add(self.duplicates);
         (self.reports as f64 / tried as f64).clamp(0.0, 1.0)
     }
 }
@@ -789,6 +789,7 @@ responder = 2
             kind: AgentKind::Responder,
             position: Cell::new(0, 0),
             battery: 1.0,
+            protocol: None,
         };
         m.apply_join(id, &req, at_ms);
     }

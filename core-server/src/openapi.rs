@@ -2,9 +2,28 @@
 //!
 //! Written as data rather than derived (utoipa): the wire types live in `xface-protocol`,
 //! which stays free of HTTP-documentation dependencies. A test checks that the document and
-//! the router name the same routes ([`ROUTES`]).
+//! the router name the same routes ([`ROUTES`]); the core's integration tests check that live
+//! answers carry exactly the documented fields, and `deploy/schemathesis.sh` fuzzes a live core
+//! against the document.
+//!
+//! # Exact for one core
+//!
+//! The document states every bound the core enforces, so it depends on the core that serves
+//! it ([`DocConfig`]): the grid (cells are `[x, y]` with `x < width`, `y < height`), the body
+//! limits, and the auth mode. With a token file, writes and `GET /v1/model` need a bearer
+//! token and may answer 401, 403 and 429; without one they are open, declare no security and
+//! never answer those. `--protect-reads` adds a token to the reads and the live views.
+//!
+//! Integers in requests are at most 2^53 - 1 ([`MAX_JSON_INT`]) and may carry a zero fraction
+//! (`3.0`), as JSON Schema's `integer` allows. Requests may hold fields the core does not know:
+//! they are ignored (protocol 1.1), so no request schema closes `additionalProperties`.
 
-use serde_json::{Value, json};
+use serde_json::{Map, Value, json};
+use xface_protocol::belief::{FEATURE_NAMES, FEATURES};
+use xface_protocol::grid::Dims;
+use xface_protocol::wire::{MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR};
+
+use crate::http::MAX_SCANS_PER_REPORT;
 
 /// Every route as `(method, path)`, the router's and the document's.
 pub const ROUTES: &[(&str, &str)] = &[
@@ -24,204 +43,713 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/export/kml"),
 ];
 
-fn cell() -> Value {
-    json!({"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 2, "maxItems": 2,
-           "description": "[x, y]: x the column, y the row, [0, 0] the north-west corner"})
+/// What the document depends on: the serving core's grid, limits and auth mode.
+#[derive(Clone, Copy, Debug)]
+pub struct DocConfig {
+    pub dims: Dims,
+    /// Largest JSON request body (`--max-json-bytes`).
+    pub json_bytes: usize,
+    /// Largest upload body.
+    pub upload_bytes: usize,
+    /// A token file is set: writes and `GET /v1/model` need a bearer token.
+    pub auth: bool,
+    /// `--protect-reads` (only with `auth`): reads and live views need a token too.
+    pub protect_reads: bool,
+    /// The scenario has `[geo]`: the exports answer.
+    pub geo: bool,
 }
 
-/// The `belief` property of `/status` and report answers (always present from this core;
-/// absent from an older one).
-fn belief_ref(what: &str) -> Value {
-    json!({"$ref": "#/components/schemas/BeliefStatus", "description": what})
+impl DocConfig {
+    fn reads_protected(&self) -> bool {
+        self.auth && self.protect_reads
+    }
 }
 
-fn belief_schema() -> Value {
-    let kinds =
-        |what: &str| json!({"$ref": "#/components/schemas/KindValues", "description": what});
-    json!({"type": "object", "required": ["false_alarm_prob", "detection_prob", "nominal_false_alarm_prob", "nominal_detection_prob", "prior_version", "prior_weights", "refits"],
-    "description": "the team's belief: sensor estimates (calibrated online by EM over the scans) and the survivor prior model; the heatmap is its posterior",
+/// Every error code the core sends, by status.
+const ERROR_CODES: &[&str] = &[
+    "unauthorized",
+    "forbidden",
+    "bad_request",
+    "invalid",
+    "not_found",
+    "conflict",
+    "incompatible_protocol",
+    "payload_too_large",
+    "rate_limited",
+    "unavailable",
+    "internal",
+];
+
+fn uint(max: u64, format: &str) -> Value {
+    json!({"type": "integer", "minimum": 0, "maximum": max, "format": format})
+}
+
+fn described(mut schema: Value, what: &str) -> Value {
+    schema["description"] = json!(what);
+    schema
+}
+
+/// A request integer: JSON-safe (at most 2^53 - 1).
+fn json_int(min: u64, what: &str) -> Value {
+    json!({"type": "integer", "minimum": min, "maximum": MAX_JSON_INT, "format": "uint64",
+           "description": what})
+}
+
+/// A counter in an answer.
+fn count(what: &str) -> Value {
+    json!({"type": "integer", "minimum": 0, "format": "uint64", "description": what})
+}
+
+fn nullable_count(what: &str) -> Value {
+    json!({"type": ["integer", "null"], "minimum": 0, "format": "uint64", "description": what})
+}
+
+fn prob(what: &str) -> Value {
+    json!({"type": "number", "minimum": 0, "maximum": 1, "format": "double", "description": what})
+}
+
+fn seconds(what: &str) -> Value {
+    json!({"type": "number", "minimum": 0, "format": "double", "description": what})
+}
+
+fn schema_ref(name: &str) -> Value {
+    json!({"$ref": format!("#/components/schemas/{name}")})
+}
+
+/// A cell of this core's grid: `[x, y]`, `0 <= x < width`, `0 <= y < height`.
+fn cell(d: Dims) -> Value {
+    json!({"type": "array", "minItems": 2, "maxItems": 2,
+        "prefixItems": [
+            described(uint(u64::from(d.width.saturating_sub(1)), "uint16"), "x, the column"),
+            described(uint(u64::from(d.height.saturating_sub(1)), "uint16"), "y, the row")],
+        "items": false,
+        "description": format!("[x, y] on this core's {}x{} grid: x the column, y the row, \
+            [0, 0] the north-west corner", d.width, d.height)})
+}
+
+/// An object whose properties are all always present (answers: serde writes every field).
+fn answer(what: &str, props: Value) -> Value {
+    let required: Vec<String> = props
+        .as_object()
+        .map(|p| p.keys().cloned().collect())
+        .unwrap_or_default();
+    json!({"type": "object", "description": what, "required": required, "properties": props})
+}
+
+/// A fixed-length row-major array of this grid.
+fn per_cell(d: Dims, items: Value, what: &str) -> Value {
+    json!({"type": "array", "items": items, "minItems": d.cells(), "maxItems": d.cells(),
+           "description": format!("{what}, row-major: index y * width + x")})
+}
+
+/// The most scans a report may hold on this core: the core's bound, or fewer when the body
+/// limit is reached first (a scan of this grid is at most `{"cell": [X, Y], "detected":
+/// false}, ` with the coordinates' digits, and the rest of a report fits in 512 bytes).
+fn max_scans(cfg: &DocConfig) -> usize {
+    let digits = |v: u16| v.saturating_sub(1).to_string().len();
+    let per_scan = 36 + digits(cfg.dims.width) + digits(cfg.dims.height);
+    MAX_SCANS_PER_REPORT.min(cfg.json_bytes.saturating_sub(512) / per_scan)
+}
+
+fn join_request(cfg: &DocConfig) -> Value {
+    json!({"type": "object", "required": ["kind", "position", "battery"],
+    "description": "fields the core does not know are ignored (protocol 1.1); a wrong type or an out-of-range value is refused with 422",
     "properties": {
-        "false_alarm_prob": {"type": "number", "minimum": 0, "maximum": 1, "description": "estimated false-alarm probability per scanned empty cell"},
-        "detection_prob": kinds("estimated detection probability per agent kind"),
-        "nominal_false_alarm_prob": {"type": "number", "minimum": 0, "maximum": 1, "description": "the scenario file's value; the estimate started from it, floored at a small positive prior mean"},
-        "nominal_detection_prob": kinds("the scenario file's values per agent kind"),
-        "prior_version": {"type": "integer", "minimum": 0, "description": "version of the shipped (federated) prior model in use; 0 for the uniform prior (--prior none)"},
-        "prior_weights": {"type": "array", "items": {"type": "number"}, "minItems": xface_protocol::belief::FEATURES, "maxItems": xface_protocol::belief::FEATURES,
-            "description": format!("the prior's weights as adapted online, one per feature: {}", xface_protocol::belief::FEATURE_NAMES.join(", "))},
-        "refits": {"type": "integer", "minimum": 0, "description": "EM refits so far"}
+        "kind": {"type": "string", "enum": ["responder", "drone", "robot"]},
+        "position": cell(cfg.dims),
+        "battery": prob("battery level"),
+        "protocol": {"anyOf": [schema_ref("ProtocolVersion"), {"type": "null"}],
+            "description": format!("the protocol version the agent speaks; absent or null: 1.0 (an agent from before versions). \
+                This core speaks {PROTOCOL_MAJOR}.{PROTOCOL_MINOR} and accepts any {PROTOCOL_MAJOR}.x; another major is refused with 409 incompatible_protocol")}
     }})
 }
 
-fn kind_values_schema() -> Value {
-    json!({"type": "object", "required": ["responder", "drone", "robot"], "description": "one number per agent kind", "properties": {
-        "responder": {"type": "number"}, "drone": {"type": "number"}, "robot": {"type": "number"}}})
+fn report_request(cfg: &DocConfig) -> Value {
+    let scan = json!({"type": "object", "required": ["cell", "detected"],
+        "properties": {"cell": cell(cfg.dims), "detected": {"type": "boolean"}}});
+    json!({"type": "object", "required": ["seq", "step", "position", "battery"],
+    "description": "fields the core does not know are ignored (protocol 1.1); a wrong type or an out-of-range value is refused with 422",
+    "properties": {
+        "seq": json_int(1, "per-agent report number from 1; at or below the last applied one: a replay, answered but not applied again"),
+        "step": json_int(0, "the agent's step counter; times the scenario's tick, mission time"),
+        "position": cell(cfg.dims),
+        "battery": prob("battery level"),
+        "scans": {"type": "array", "items": scan, "maxItems": max_scans(cfg),
+            "description": format!("cells scanned since the previous report; at most {MAX_SCANS_PER_REPORT}, and the whole body at most {} bytes (413 beyond)", cfg.json_bytes)},
+        "known_version": {"type": ["integer", "null"], "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64",
+            "description": "the map version the agent holds: the answer lists the cells changed after it; absent or null: how far the core's last answer got"},
+        "known_sector": {"type": ["integer", "null"], "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64",
+            "description": "sector_fingerprint of the sector the agent holds: while unchanged, answers leave its cells out"}
+    }})
 }
 
-fn err_responses() -> Value {
-    let e = json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
-    json!({"400": e, "401": e, "403": e, "404": e, "409": e, "413": e, "422": e, "429": e, "503": e})
+fn assignment(d: Dims) -> Value {
+    answer(
+        "the agent's sector and where to go next",
+        json!({
+            "sector_version": count("increases whenever the sectors are recomputed"),
+            "sector": {"type": "array", "items": cell(d), "maxItems": d.cells(), "description": "the sector's cells, row-major; empty when sector_omitted"},
+            "sector_fingerprint": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64", "description": "FNV-1a over the sector's (x, y) as u16 LE, cut to 53 bits"},
+            "sector_omitted": {"type": "boolean", "description": "the sector is the report's known_sector: keep it"},
+            "next_target": {"oneOf": [cell(d), {"type": "null"}], "description": "the cell to scan next; null when the sector is empty"}
+        }),
+    )
 }
 
-fn with_errors(mut ok: Value) -> Value {
-    if let (Some(o), Value::Object(errs)) = (ok.as_object_mut(), err_responses()) {
-        o.extend(errs);
+fn join_response() -> Value {
+    answer(
+        "the core's answer to a join",
+        json!({
+            "id": described(uint(u64::from(u32::MAX), "uint32"), "the agent's id"),
+            "last_seq": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64", "description": "the highest applied report seq (0 for none): continue numbering after it"},
+            "assignment": schema_ref("Assignment"),
+            "map_version": count("the shared map's version"),
+            "model_version": nullable_count("the newest global model's version; null before the first"),
+            "protocol": described(schema_ref("ProtocolVersion"), "the protocol version this core speaks")
+        }),
+    )
+}
+
+fn report_response(d: Dims) -> Value {
+    answer(
+        "the core's answer to a report",
+        json!({
+            "seq": {"type": "integer", "minimum": 1, "maximum": MAX_JSON_INT, "format": "uint64"},
+            "duplicate": {"type": "boolean", "description": "this (id, seq) had been applied before: nothing was applied now"},
+            "assignment": schema_ref("Assignment"),
+            "map_version": count("the shared map's version after this report"),
+            "changes": {"type": "array", "items": schema_ref("CellChange"), "description": "cells changed after the agent's known version, by any agent"},
+            "confirmed": {"type": "array", "items": cell(d), "description": "cells this report confirmed"},
+            "model_version": nullable_count("the newest global model's version"),
+            "truncated": {"type": "boolean", "description": "changes cut at the core's bound: complete through changes_through only"},
+            "changes_through": nullable_count("the map version changes is complete through"),
+            "teammates": {"type": "array", "items": cell(d), "description": "where the other active agents last reported standing"},
+            "belief": described(schema_ref("BeliefStatus"), "the core's belief after this report")
+        }),
+    )
+}
+
+fn status_schema() -> Value {
+    answer(
+        "mission status",
+        json!({
+            "agents": {"type": "array", "items": schema_ref("AgentStatus")},
+            "agents_active": count("agents heard from within the timeout"),
+            "confirmed_survivors": count("confirmed survivors"),
+            "coverage_ratio": prob("share of free cells scanned at least once"),
+            "model_version": nullable_count("the newest global model's version"),
+            "rounds": count("federation rounds closed"),
+            "sim_time_s": seconds("mission time: the largest reported step times the tick"),
+            "map_version": count("the shared map's version"),
+            "reports": count("reports applied, all agents"),
+            "scenario": {"type": "string"},
+            "belief": described(schema_ref("BeliefStatus"), "the current belief")
+        }),
+    )
+}
+
+fn agent_status(d: Dims) -> Value {
+    answer(
+        "one agent as the core sees it",
+        json!({
+            "id": uint(u64::from(u32::MAX), "uint32"),
+            "kind": {"type": "string", "enum": ["responder", "drone", "robot"]},
+            "position": cell(d),
+            "battery": prob("battery level"),
+            "active": {"type": "boolean", "description": "heard from within the timeout"},
+            "last_seen_s": seconds("seconds since the core last heard from the agent"),
+            "comm_success_rate": prob("applied reports over reports numbered plus replays"),
+            "reports": count("reports applied"),
+            "scans": count("scans in applied reports"),
+            "scans_applied": count("of those, scans that changed the map"),
+            "last_seq": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64"},
+            "step": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64"},
+            "sector_size": {"type": "integer", "minimum": 0, "maximum": d.cells(), "format": "uint64"},
+            "next_target": {"oneOf": [cell(d), {"type": "null"}]}
+        }),
+    )
+}
+
+fn coverage(d: Dims) -> Value {
+    answer(
+        "the shared map",
+        json!({
+            "width": {"type": "integer", "const": d.width, "format": "uint16"},
+            "height": {"type": "integer", "const": d.height, "format": "uint16"},
+            "obstacles": per_cell(d, json!({"type": "boolean"}), "obstacle per cell"),
+            "scans": per_cell(d, uint(u64::from(u32::MAX), "uint32"), "team scans per cell"),
+            "heatmap": per_cell(d, prob("P(survivor)"), "P(survivor) per cell"),
+            "sectors": per_cell(d, json!({"type": "integer", "minimum": -1, "maximum": u32::MAX, "format": "int64"}), "owning agent id per cell, -1 for none"),
+            "confirmed": per_cell(d, json!({"type": "boolean"}), "confirmed survivor per cell"),
+            "confirmations": {"type": "array", "items": schema_ref("Confirmation")},
+            "map_version": count("the shared map's version")
+        }),
+    )
+}
+
+fn small_schemas(d: Dims) -> Map<String, Value> {
+    let mut s = Map::new();
+    s.insert(
+        "Error".into(),
+        answer(
+            "every failed call",
+            json!({"error": {"type": "string", "enum": ERROR_CODES, "description": "machine-readable code"},
+                   "detail": {"type": "string", "description": "what went wrong, for a person"}}),
+        ),
+    );
+    s.insert(
+        "Health".into(),
+        answer(
+            "liveness",
+            json!({"status": {"type": "string", "enum": ["ok", "degraded"], "description": "degraded: the journal cannot make writes durable"}}),
+        ),
+    );
+    s.insert(
+        "ProtocolVersion".into(),
+        json!({"type": "object", "required": ["major", "minor"],
+            "description": "a protocol version; fields the core does not know are ignored",
+            "properties": {"major": uint(u64::from(u16::MAX), "uint16"), "minor": uint(u64::from(u16::MAX), "uint16")}}),
+    );
+    s.insert(
+        "CellChange".into(),
+        answer(
+            "one cell of the shared map as it is now",
+            json!({"cell": cell(d), "heat": prob("P(survivor) after the team's scans"),
+                   "scans": uint(u64::from(u32::MAX), "uint32"), "positives": uint(u64::from(u32::MAX), "uint32"),
+                   "confirmed": {"type": "boolean"}}),
+        ),
+    );
+    s.insert(
+        "UploadResponse".into(),
+        answer(
+            "the core's answer to an upload",
+            json!({"duplicate": {"type": "boolean", "description": "this upload had been accepted before (same agent and round)"},
+                   "round": count("the round the upload counts in"),
+                   "model_version": nullable_count("the global model version after this upload"),
+                   "round_closed": {"type": "boolean", "description": "this upload closed the round"}}),
+        ),
+    );
+    s.insert(
+        "Confirmation".into(),
+        answer(
+            "one confirmed survivor",
+            json!({"cell": cell(d), "time_s": seconds("mission time of the confirming report"),
+                   "agents": {"type": "array", "items": uint(u64::from(u32::MAX), "uint32"), "description": "agents whose positives confirmed it, in order"}}),
+        ),
+    );
+    let kinds = |what: &str| described(schema_ref("KindValues"), what);
+    s.insert("BeliefStatus".into(), answer(
+        "the team's belief: sensor estimates (calibrated online by EM over the scans) and the survivor prior model; the heatmap is its posterior",
+        json!({
+            "false_alarm_prob": prob("estimated false-alarm probability per scanned empty cell"),
+            "detection_prob": kinds("estimated detection probability per agent kind"),
+            "nominal_false_alarm_prob": prob("the scenario file's value; the estimate started from it, floored at a small positive prior mean"),
+            "nominal_detection_prob": kinds("the scenario file's values per agent kind"),
+            "prior_version": count("version of the shipped (federated) prior model in use; 0 for the uniform prior (--prior none)"),
+            "prior_weights": {"type": "array", "items": {"type": "number", "format": "double"}, "minItems": FEATURES, "maxItems": FEATURES,
+                "description": format!("the prior's weights as adapted online, one per feature: {}", FEATURE_NAMES.join(", "))},
+            "refits": count("EM refits so far")
+        }),
+    ));
+    s.insert(
+        "KindValues".into(),
+        answer(
+            "one probability per agent kind",
+            json!({"responder": prob("responder"), "drone": prob("drone"), "robot": prob("robot")}),
+        ),
+    );
+    s
+}
+
+fn schemas(cfg: &DocConfig) -> Map<String, Value> {
+    let d = cfg.dims;
+    let mut s = small_schemas(d);
+    s.insert("Cell".into(), cell(d));
+    s.insert("JoinRequest".into(), join_request(cfg));
+    s.insert("ReportRequest".into(), report_request(cfg));
+    s.insert("Assignment".into(), assignment(d));
+    s.insert("JoinResponse".into(), join_response());
+    s.insert("ReportResponse".into(), report_response(d));
+    s.insert("Status".into(), status_schema());
+    s.insert("AgentStatus".into(), agent_status(d));
+    s.insert("Coverage".into(), coverage(d));
+    s
+}
+
+/// What a status means on this core; the error body for 4xx and 5xx, none for 408.
+fn response(code: u16, cfg: &DocConfig) -> Value {
+    let what = match code {
+        400 => "malformed: not JSON, not application/json, or a path id that is not a decimal integer in [0, 4294967295] without sign or leading zeros".to_string(),
+        401 => "only with --token-file (and, on reads and live views, --protect-reads): no, malformed or unknown bearer token".into(),
+        403 => "only with --token-file: the token belongs to another agent".into(),
+        404 => "not found".into(),
+        408 => "the request took longer than the core's request timeout".into(),
+        409 => "conflict".into(),
+        413 => format!("the body is over this core's limit ({} bytes for JSON, {} for uploads)", cfg.json_bytes, cfg.upload_bytes),
+        422 => "well-formed but invalid: a wrong type, a missing field, an out-of-range value or a cell off the grid".into(),
+        429 => "only with --token-file: over the per-agent request rate".into(),
+        500 => "internal error".into(),
+        503 => "the journal cannot make writes durable (restart the core), or the core is shutting down".into(),
+        _ => "error".into(),
+    };
+    if code == 408 {
+        json!({"description": what})
+    } else {
+        json!({"description": what, "content": {"application/json": {"schema": schema_ref("Error")}}})
     }
-    ok
+}
+
+/// Responses: the given success entries plus the error codes, each with its description.
+fn responses(ok: Value, codes: &[u16], cfg: &DocConfig, notes: &[(u16, &str)]) -> Value {
+    let mut out = ok.as_object().cloned().unwrap_or_default();
+    for &code in codes.iter().chain(&[408]) {
+        let mut r = response(code, cfg);
+        if let Some((_, note)) = notes.iter().find(|(c, _)| *c == code) {
+            r["description"] = json!(note);
+        }
+        out.insert(code.to_string(), r);
+    }
+    Value::Object(out)
 }
 
 fn json_ok(schema: &str) -> Value {
-    json!({"200": {"description": "ok", "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{schema}")}}}}})
+    json!({"200": {"description": "ok", "content": {"application/json": {"schema": schema_ref(schema)}}}})
 }
 
-/// The document.
-pub fn document() -> Value {
-    let bearer = json!([{"bearer": []}]);
-    let id_param = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer", "minimum": 0}}]);
-    let json_body = |s: &str| json!({"required": true, "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{s}")}}}});
-    let mut doc = json!({
-        "openapi": "3.1.0",
-        "info": {"title": "xface-core", "version": env!("CARGO_PKG_VERSION"),
-                 "description": "X-FACE mission core: shared picture, sectors, federation rounds"},
-        "paths": {
-            "/health": {"get": {"summary": "Liveness", "responses": json_ok("Health")}},
-            "/status": {"get": {"summary": "Mission status", "responses": with_errors(json_ok("Status"))}},
-            "/coverage": {"get": {"summary": "Shared map (row-major arrays)", "responses": with_errors(json_ok("Coverage"))}},
-            "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {"200": {"description": "text exposition", "content": {"application/openmetrics-text": {}}}}}},
-            "/openapi.json": {"get": {"summary": "This document", "responses": {"200": {"description": "OpenAPI document"}}}},
-            "/v1/agents/{id}/join": {"post": {"summary": "An agent joins", "security": bearer, "parameters": id_param,
-                "requestBody": json_body("JoinRequest"), "responses": with_errors(json_ok("JoinResponse"))}},
-            "/v1/agents/{id}/report": {"post": {"summary": "Scans and position; idempotent by (id, seq)", "security": bearer, "parameters": id_param,
-                "requestBody": json_body("ReportRequest"), "responses": with_errors(json_ok("ReportResponse"))}},
-            "/v1/model": {
-                "post": {"summary": "Upload parameters (binary upload envelope)", "security": bearer,
-                    "requestBody": {"required": true, "content": {"application/octet-stream": {}}},
-                    "responses": with_errors(json_ok("UploadResponse"))},
-                "get": {"summary": "The newest global model (.xfm); version in x-xface-model-version", "security": bearer,
-                    "responses": with_errors(json!({"200": {"description": "model file", "headers": {"x-xface-model-version": {"schema": {"type": "integer"}}}, "content": {"application/octet-stream": {}}}}))}
-            }
-        },
-        "components": {
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"},
-                "viewer_cookie": {"type": "apiKey", "in": "cookie", "name": "xface_token"},
-                "viewer_query": {"type": "apiKey", "in": "query", "name": "token"}},
-            "schemas": {
-                "Cell": cell(),
-                "Error": {"type": "object", "required": ["error", "detail"], "properties": {"error": {"type": "string"}, "detail": {"type": "string"}}},
-                "Health": {"type": "object", "properties": {"status": {"type": "string"}}},
-                "JoinRequest": {"type": "object", "required": ["kind", "position", "battery"], "additionalProperties": false, "properties": {
-                    "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1}}},
-                "Assignment": {"type": "object", "properties": {"sector_version": {"type": "integer"}, "sector": {"type": "array", "items": cell(), "description": "empty when sector_omitted"},
-                    "sector_fingerprint": {"type": "integer", "description": "FNV-1a over the sector's (x, y) as u16 LE"},
-                    "sector_omitted": {"type": "boolean", "description": "the sector is the report's known_sector: keep it"},
-                    "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
-                "JoinResponse": {"type": "object", "properties": {"id": {"type": "integer"}, "last_seq": {"type": "integer"}, "assignment": {"$ref": "#/components/schemas/Assignment"}, "map_version": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}}},
-                "ReportRequest": {"type": "object", "required": ["seq", "step", "position", "battery"], "additionalProperties": false, "properties": {
-                    "seq": {"type": "integer", "minimum": 1}, "step": {"type": "integer", "minimum": 0}, "position": cell(), "battery": {"type": "number", "minimum": 0, "maximum": 1},
-                    "scans": {"type": "array", "maxItems": crate::http::MAX_SCANS_PER_REPORT, "items": {"type": "object", "required": ["cell", "detected"], "properties": {"cell": cell(), "detected": {"type": "boolean"}}}},
-                    "known_version": {"type": ["integer", "null"]},
-                    "known_sector": {"type": ["integer", "null"], "description": "sector_fingerprint of the sector the agent holds: while unchanged, answers leave its cells out"}}},
-                "CellChange": {"type": "object", "properties": {"cell": cell(), "heat": {"type": "number"}, "scans": {"type": "integer"}, "positives": {"type": "integer"}, "confirmed": {"type": "boolean"}}},
-                "ReportResponse": {"type": "object", "properties": {"seq": {"type": "integer"}, "duplicate": {"type": "boolean"}, "assignment": {"$ref": "#/components/schemas/Assignment"},
-                    "map_version": {"type": "integer"}, "changes": {"type": "array", "items": {"$ref": "#/components/schemas/CellChange"}}, "confirmed": {"type": "array", "items": cell()}, "model_version": {"type": ["integer", "null"]},
-                    "truncated": {"type": "boolean", "description": "changes cut at the core's bound: complete through changes_through only"},
-                    "changes_through": {"type": ["integer", "null"], "description": "the map version changes is complete through"},
-                    "teammates": {"type": "array", "items": cell(), "description": "where the other active agents last reported standing"},
-                    "belief": belief_ref("the core's belief after this report")}},
-                "UploadResponse": {"type": "object", "properties": {"duplicate": {"type": "boolean"}, "round": {"type": "integer"}, "model_version": {"type": ["integer", "null"]}, "round_closed": {"type": "boolean"}}},
-                "Status": {"type": "object", "required": ["agents", "agents_active", "confirmed_survivors", "coverage_ratio", "model_version", "rounds", "sim_time_s"], "properties": {
-                    "agents": {"type": "array", "items": {"$ref": "#/components/schemas/AgentStatus"}},
-                    "agents_active": {"type": "integer"}, "confirmed_survivors": {"type": "integer"}, "coverage_ratio": {"type": "number"},
-                    "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"},
-                    "map_version": {"type": "integer"}, "reports": {"type": "integer", "description": "reports applied, all agents"},
-                    "scenario": {"type": "string"},
-                    "belief": belief_ref("the current belief")}},
-                "AgentStatus": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"], "properties": {
-                    "id": {"type": "integer"}, "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(),
-                    "battery": {"type": "number"}, "active": {"type": "boolean", "description": "heard from within the timeout"},
-                    "last_seen_s": {"type": "number"},
-                    "comm_success_rate": {"type": "number", "description": "applied reports over reports numbered plus replays"},
-                    "reports": {"type": "integer"}, "scans": {"type": "integer", "description": "scans in applied reports"},
-                    "scans_applied": {"type": "integer", "description": "of those, scans that changed the map"},
-                    "last_seq": {"type": "integer"}, "step": {"type": "integer"}, "sector_size": {"type": "integer"},
-                    "next_target": {"oneOf": [cell(), {"type": "null"}]}}},
-                "Coverage": {"type": "object", "required": ["width", "height", "obstacles", "scans", "heatmap", "sectors", "confirmed"], "properties": {
-                    "width": {"type": "integer"}, "height": {"type": "integer"}, "obstacles": {"type": "array", "items": {"type": "boolean"}},
-                    "scans": {"type": "array", "items": {"type": "integer"}}, "heatmap": {"type": "array", "items": {"type": "number"}},
-                    "sectors": {"type": "array", "items": {"type": "integer"}, "description": "owning agent id, -1 for none"},
-                    "confirmed": {"type": "array", "items": {"type": "boolean"}},
-                    "confirmations": {"type": "array", "items": {"$ref": "#/components/schemas/Confirmation"}},
-                    "map_version": {"type": "integer"}}},
-                "Confirmation": {"type": "object", "properties": {"cell": cell(), "time_s": {"type": "number", "description": "mission time of the confirming report"},
-                    "agents": {"type": "array", "items": {"type": "integer"}, "description": "agents whose positives confirmed it, in order"}}}
-            }
-        }
-    });
-    // Added outside the macro, which is at serde_json's recursion limit.
-    if let Some(schemas) = doc["components"]["schemas"].as_object_mut() {
-        schemas.insert("BeliefStatus".into(), belief_schema());
-        schemas.insert("KindValues".into(), kind_values_schema());
+/// The statuses the write middleware adds with a token file.
+fn auth_codes(cfg: &DocConfig) -> &'static [u16] {
+    if cfg.auth { &[401, 403, 429] } else { &[] }
+}
+
+fn codes(parts: &[&[u16]]) -> Vec<u16> {
+    let mut v: Vec<u16> = parts.iter().flat_map(|p| p.iter().copied()).collect();
+    v.sort_unstable();
+    v.dedup();
+    v
+}
+
+fn write_security(cfg: &DocConfig) -> Value {
+    if cfg.auth {
+        json!([{"bearer": []}])
+    } else {
+        json!([])
     }
-    if let Some(paths) = doc["paths"].as_object_mut() {
-        paths.extend(view_paths());
+}
+
+fn read_security(cfg: &DocConfig) -> Value {
+    if cfg.reads_protected() {
+        json!([{"bearer": []}])
+    } else {
+        json!([])
     }
-    doc
+}
+
+fn read_codes(cfg: &DocConfig) -> &'static [u16] {
+    if cfg.reads_protected() { &[401] } else { &[] }
+}
+
+fn agent_paths(cfg: &DocConfig) -> Map<String, Value> {
+    let id_param = json!([{"name": "id", "in": "path", "required": true,
+    "schema": uint(u64::from(u32::MAX), "uint32"), "example": 1,
+    "description": if cfg.auth {
+        "the agent's id: with this core's token file, the id the bearer token names (another id: 403)"
+    } else {
+        "the agent's id (this core has no token file: any id)"
+    }}]);
+    let json_body = |s: &str, what: String, example: Value| {
+        json!({"required": true, "description": what,
+               "content": {"application/json": {"schema": schema_ref(s), "example": example}}})
+    };
+    let limit = format!("at most {} bytes (413 beyond)", cfg.json_bytes);
+    let mut join_ok = json_ok("JoinResponse");
+    join_ok["200"]["links"] = json!({"ReportAfterJoin": {"operationId": "report",
+        "parameters": {"path.id": "$request.path.id"},
+        "description": "the joined agent reports"}});
+    let mut paths = Map::new();
+    paths.insert("/v1/agents/{id}/join".into(), json!({"post": {
+        "operationId": "join", "summary": "An agent joins (or rejoins)", "security": write_security(cfg), "parameters": id_param,
+        "requestBody": json_body("JoinRequest", limit.clone(),
+            json!({"kind": "responder", "position": [0, 0], "battery": 1.0, "protocol": {"major": PROTOCOL_MAJOR, "minor": PROTOCOL_MINOR}})),
+        "responses": responses(join_ok, &codes(&[&[400, 409, 413, 422, 503], auth_codes(cfg)]), cfg,
+            &[(409, "incompatible_protocol: the agent speaks another major protocol version than this core; the detail says which side to upgrade. Not retryable")])}}));
+    paths.insert("/v1/agents/{id}/report".into(), json!({"post": {
+        "operationId": "report", "summary": "Scans and position; idempotent by (id, seq)", "security": write_security(cfg), "parameters": id_param,
+        "requestBody": json_body("ReportRequest", limit,
+            json!({"seq": 1, "step": 2, "position": [0, 0], "battery": 0.9, "scans": [{"cell": [0, 1], "detected": false}]})),
+        "responses": responses(json_ok("ReportResponse"), &codes(&[&[400, 404, 413, 422, 503], auth_codes(cfg)]), cfg,
+            &[(404, "the agent has not joined: join first")])}}));
+    let version_header = |required: bool| {
+        json!({MODEL_VERSION_HEADER: {"required": required, "description": "the global model's version",
+            "schema": {"type": "integer", "minimum": 0, "format": "uint64"}}})
+    };
+    let mut upload_ok = json_ok("UploadResponse");
+    upload_ok["200"]["headers"] = version_header(false);
+    let get_codes: &[u16] = if cfg.auth { &[401, 404, 429] } else { &[404] };
+    paths.insert("/v1/model".into(), json!({
+        "post": {"operationId": "uploadModel", "summary": "Upload parameters (the binary upload envelope: magic, version, length, CRC32, postcard body)", "security": write_security(cfg),
+            "requestBody": {"required": true, "description": format!("an upload envelope of at most {} bytes (413 beyond); bytes that are no valid envelope for the current round and architecture: 422", cfg.upload_bytes),
+                "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary", "maxLength": cfg.upload_bytes}}}},
+            "responses": responses(upload_ok, &codes(&[&[400, 409, 413, 422, 500, 503], auth_codes(cfg)]), cfg,
+                &[(409, "the upload is for another round or from too old a base model"),
+                  (403, "only with --token-file: the envelope names another agent than the token")])},
+        "get": {"operationId": "getModel", "summary": format!("The newest global model (.xfm); its version in {MODEL_VERSION_HEADER}"), "security": write_security(cfg),
+            "responses": responses(json!({"200": {"description": "the model file", "headers": version_header(true),
+                    "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}}),
+                get_codes, cfg, &[(404, "no global model yet")])}
+    }));
+    paths
+}
+
+fn read_paths(cfg: &DocConfig) -> Map<String, Value> {
+    let rc = read_codes(cfg);
+    let mut paths = Map::new();
+    paths.insert("/health".into(), json!({"get": {"operationId": "health", "summary": "Liveness", "security": [],
+        "responses": responses(json!({"200": {"description": "ok", "content": {"application/json": {"schema": schema_ref("Health")}}},
+            "503": {"description": "degraded: the journal cannot make writes durable", "content": {"application/json": {"schema": schema_ref("Health")}}}}), &[], cfg, &[])}}));
+    paths.insert("/status".into(), json!({"get": {"operationId": "status", "summary": "Mission status", "security": read_security(cfg),
+        "responses": responses(json_ok("Status"), rc, cfg, &[])}}));
+    paths.insert("/coverage".into(), json!({"get": {"operationId": "coverage", "summary": "Shared map (row-major arrays)", "security": read_security(cfg),
+        "responses": responses(json_ok("Coverage"), rc, cfg, &[])}}));
+    paths.insert("/metrics".into(), json!({"get": {"operationId": "metrics", "summary": "Prometheus metrics (OpenMetrics text)", "security": read_security(cfg),
+        "responses": responses(json!({"200": {"description": "text exposition", "content": {"application/openmetrics-text": {"schema": {"type": "string"}}}}}), rc, cfg, &[])}}));
+    paths.insert("/openapi.json".into(), json!({"get": {"operationId": "openapi", "summary": "This document (it describes this core: grid, limits, auth mode)", "security": [],
+        "responses": responses(json!({"200": {"description": "OpenAPI document", "content": {"application/json": {"schema": {"type": "object"}}}}}), &[], cfg, &[])}}));
+    paths
+}
+
+/// One event of `/v1/events` (OpenAPI 3.1 has a `text/event-stream` schema describe each
+/// event): its name, its increasing id and a JSON `data` line.
+fn sse_event() -> Value {
+    json!({"type": "object", "required": ["event", "id", "data"],
+    "properties": {
+        "event": {"type": "string", "enum": ["snapshot", "cells", "agents", "confirmed", "round", "sectors"]},
+        "id": {"type": "string", "pattern": "^(0|[1-9][0-9]*)$", "description": "increasing; send it back as Last-Event-ID to resume"},
+        "data": {"type": "string", "contentMediaType": "application/json", "description": "the event's JSON body"}
+    }})
 }
 
 /// The live views and exports: with `--protect-reads` they take a token in the header, the
 /// `xface_token` cookie or a `token` query parameter.
-fn view_paths() -> serde_json::Map<String, Value> {
-    let view_auth = json!([{}, {"bearer": []}, {"viewer_cookie": []}, {"viewer_query": []}]);
-    let export = |summary: &str, media: &str| {
-        json!({"get": {"summary": summary, "security": view_auth,
-            "responses": with_errors(json!({"200": {"description": "the export", "content": {media: {}}}}))}})
+fn view_paths(cfg: &DocConfig) -> Map<String, Value> {
+    let view_auth = if cfg.reads_protected() {
+        json!([{"bearer": []}, {"viewer_cookie": []}, {"viewer_query": []}])
+    } else {
+        json!([])
     };
-    let mut paths = serde_json::Map::new();
-    paths.insert("/".into(), json!({"get": {"summary": "The live map page (HTML; everything embedded, nothing fetched from other hosts). With --protect-reads, /?token=T stores the token in a cookie and redirects to /", "security": view_auth,
-        "responses": with_errors(json!({"200": {"description": "the page", "content": {"text/html": {}}}, "303": {"description": "token stored in the xface_token cookie; go to /"}}))}}));
-    paths.insert("/v1/events".into(), json!({"get": {"summary": "Server-sent events of the live picture: `snapshot` (the fields of /status and /coverage together, plus positives, scan_requirement, tracks, sector_summary, hours, expected_survivors, geo), then deltas `cells` ({map_version, cells: [[index, heat, scans, positives, confirmed 0|1]]}), `agents` ({agents, agents_active, sim_time_s, coverage_ratio, reports}), `confirmed` ({confirmations, confirmed_survivors}), `round` ({rounds, model_version}) and `sectors` ({sectors (only when the owners changed), sector_summary}); each with an increasing id. Send Last-Event-ID to resume", "security": view_auth,
+    let rc = read_codes(cfg);
+    let export = |id: &str, summary: &str, media: &str, can_fail: bool| {
+        let (ok, mut own): (Value, Vec<u16>) = if cfg.geo {
+            let ok = json!({"200": {"description": "the export", "content": {media: {"schema": {"type": "string"}}}}});
+            (ok, if can_fail { vec![500] } else { vec![] })
+        } else {
+            (json!({}), vec![409])
+        };
+        own.extend_from_slice(rc);
+        json!({"get": {"operationId": id, "summary": summary, "security": view_auth,
+            "responses": responses(ok, &codes(&[&own]), cfg,
+                &[(409, "this mission has no [geo] table: its grid is not placed on the globe, so there is nothing to export")])}})
+    };
+    let mut paths = Map::new();
+    let mut page_ok = json!({"200": {"description": "the page", "content": {"text/html": {"schema": {"type": "string"}}}}});
+    if cfg.reads_protected() {
+        page_ok["303"] = json!({"description": "a valid ?token= was stored in the xface_token cookie: go to /",
+            "headers": {"location": {"required": true, "schema": {"type": "string", "const": "/"}}}});
+    }
+    paths.insert("/".into(), json!({"get": {"operationId": "page", "summary": "The live map page (HTML; everything embedded, nothing fetched from other hosts). With --protect-reads, /?token=T stores the token in a cookie and redirects to /", "security": view_auth,
+        "responses": responses(page_ok, rc, cfg, &[])}}));
+    paths.insert("/v1/events".into(), json!({"get": {"operationId": "events", "summary": "Server-sent events of the live picture: `snapshot` (the fields of /status and /coverage together, plus positives, scan_requirement, tracks, sector_summary, hours, expected_survivors, geo), then deltas `cells` ({map_version, cells: [[index, heat, scans, positives, confirmed 0|1]]}), `agents` ({agents, agents_active, sim_time_s, coverage_ratio, reports}), `confirmed` ({confirmations, confirmed_survivors}), `round` ({rounds, model_version}) and `sectors` ({sectors (only when the owners changed), sector_summary}); each with an increasing id. Send Last-Event-ID to resume. The stream never ends by itself", "security": view_auth,
         "parameters": [{"name": "Last-Event-ID", "in": "header", "required": false, "schema": {"type": "string"}, "description": "the last event id seen: the events since are replayed when still held, else a new snapshot is sent"}],
-        "responses": with_errors(json!({"200": {"description": "an endless event stream", "content": {"text/event-stream": {}}}}))}}));
-    paths.insert("/v1/export/geojson".into(), export("The picture as an RFC 7946 FeatureCollection (sectors with POA/POD/POS, survivors, pending finds, tracks, agents, scanned ground); 409 without [geo]", "application/geo+json"));
+        "responses": responses(json!({"200": {"description": "an endless event stream", "content": {"text/event-stream": {"schema": sse_event()}}}}), rc, cfg, &[])}}));
+    paths.insert("/v1/export/geojson".into(), export("exportGeojson", "The picture as an RFC 7946 FeatureCollection (sectors with POA/POD/POS, survivors, pending finds, tracks, agents, scanned ground); 409 without [geo]", "application/geo+json", false));
     paths.insert(
         "/v1/export/gpx".into(),
         export(
+            "exportGpx",
             "Agent tracks and confirmed survivors as GPX 1.1; 409 without [geo]",
             "application/gpx+xml",
+            true,
         ),
     );
     paths.insert(
         "/v1/export/kml".into(),
         export(
+            "exportKml",
             "The picture as KML 2.2; 409 without [geo]",
             "application/vnd.google-earth.kml+xml",
+            true,
         ),
     );
     paths
+}
+
+/// The document for the core `cfg` describes.
+pub fn document(cfg: &DocConfig) -> Value {
+    let mut paths = read_paths(cfg);
+    paths.extend(agent_paths(cfg));
+    paths.extend(view_paths(cfg));
+    let auth = if cfg.auth {
+        format!(
+            "This core has a token file: writes and GET /v1/model need `Authorization: Bearer TOKEN` (401 without, 403 for another agent's id, 429 over the rate){}.",
+            if cfg.protect_reads {
+                "; with --protect-reads, so do the reads and the live views (those also take the xface_token cookie or ?token=)"
+            } else {
+                ""
+            }
+        )
+    } else {
+        "This core has no token file: nothing is authenticated and no call answers 401, 403 or 429 (with --token-file, writes need a bearer token).".into()
+    };
+    let mut doc = json!({
+        "openapi": "3.1.0",
+        "info": {"title": "xface-core", "version": env!("CARGO_PKG_VERSION"),
+            "description": format!("X-FACE mission core: shared picture, sectors, federation rounds. Protocol {PROTOCOL_MAJOR}.{PROTOCOL_MINOR}. \
+                This document describes the core serving it: a {}x{} grid, JSON bodies of at most {} bytes, uploads of at most {}. {auth} \
+                Integers in requests are at most 2^53 - 1 (exact as a double) and may be written with a zero fraction. \
+                Request fields the core does not know are ignored. Any call may answer 408 after the request timeout; \
+                an unknown route answers 404, a known one with another method 405.",
+                cfg.dims.width, cfg.dims.height, cfg.json_bytes, cfg.upload_bytes)},
+        "paths": Value::Object(paths),
+        "components": {"schemas": Value::Object(schemas(cfg))}
+    });
+    if cfg.auth {
+        doc["components"]["securitySchemes"] = json!({
+            "bearer": {"type": "http", "scheme": "bearer", "description": "a token of the core's token file; it names the agent"},
+            "viewer_cookie": {"type": "apiKey", "in": "cookie", "name": crate::http::VIEW_COOKIE},
+            "viewer_query": {"type": "apiKey", "in": "query", "name": "token"}});
+    }
+    doc
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn cfg(auth: bool, protect_reads: bool, geo: bool) -> DocConfig {
+        DocConfig {
+            dims: Dims::new(10, 8),
+            json_bytes: 256 << 10,
+            upload_bytes: 1 << 20,
+            auth,
+            protect_reads,
+            geo,
+        }
+    }
+
     #[test]
     fn document_lists_exactly_the_routes() {
-        let doc = document();
-        let paths = doc["paths"].as_object().unwrap();
-        let mut listed: Vec<(String, String)> = paths
-            .iter()
-            .flat_map(|(p, ops)| {
-                ops.as_object()
-                    .unwrap()
-                    .keys()
-                    .map(move |m| (m.clone(), p.clone()))
-            })
-            .collect();
-        listed.sort();
-        let mut want: Vec<(String, String)> = ROUTES
-            .iter()
-            .map(|(m, p)| (m.to_string(), p.to_string()))
-            .collect();
-        want.sort();
-        assert_eq!(listed, want);
+        for c in [cfg(false, false, false), cfg(true, true, true)] {
+            let doc = document(&c);
+            let paths = doc["paths"].as_object().unwrap();
+            let mut listed: Vec<(String, String)> = paths
+                .iter()
+                .flat_map(|(p, ops)| {
+                    ops.as_object()
+                        .unwrap()
+                        .keys()
+                        .map(move |m| (m.clone(), p.clone()))
+                })
+                .collect();
+            listed.sort();
+            let mut want: Vec<(String, String)> = ROUTES
+                .iter()
+                .map(|(m, p)| (m.to_string(), p.to_string()))
+                .collect();
+            want.sort();
+            assert_eq!(listed, want);
+        }
+    }
+
+    #[test]
+    fn bounds_follow_the_core() {
+        let doc = document(&cfg(false, false, false));
+        let s = &doc["components"]["schemas"];
+        let pos = &s["ReportRequest"]["properties"]["position"]["prefixItems"];
+        assert_eq!(
+            (pos[0]["maximum"].clone(), pos[1]["maximum"].clone()),
+            (json!(9), json!(7))
+        );
+        let seq = &s["ReportRequest"]["properties"]["seq"];
+        assert_eq!(
+            (seq["minimum"].clone(), seq["maximum"].clone()),
+            (json!(1), json!(MAX_JSON_INT))
+        );
+        assert_eq!(
+            s["ReportRequest"]["properties"]["scans"]["maxItems"],
+            MAX_SCANS_PER_REPORT
+        );
+        assert!(s["JoinRequest"].get("additionalProperties").is_none());
+        assert!(s["ReportRequest"].get("additionalProperties").is_none());
+        let upload = &doc["paths"]["/v1/model"]["post"]["requestBody"]["content"]["application/octet-stream"]
+            ["schema"];
+        assert_eq!(upload["maxLength"], 1 << 20);
+        // A small body limit caps the scans that fit.
+        let small = DocConfig {
+            json_bytes: 4096,
+            ..cfg(false, false, false)
+        };
+        let doc = document(&small);
+        let n = doc["components"]["schemas"]["ReportRequest"]["properties"]["scans"]["maxItems"]
+            .as_u64()
+            .unwrap();
+        assert!(n > 50 && (n as usize) * 38 + 512 <= 4096, "{n}");
+    }
+
+    #[test]
+    fn every_error_code_the_core_sends_is_documented() {
+        use crate::error::AppError;
+        let all = [
+            AppError::Unauthorized(String::new()),
+            AppError::Forbidden(String::new()),
+            AppError::BadRequest(String::new()),
+            AppError::Invalid(String::new()),
+            AppError::NotFound(String::new()),
+            AppError::Conflict(String::new()),
+            AppError::IncompatibleProtocol(String::new()),
+            AppError::TooLarge(String::new()),
+            AppError::RateLimited(String::new()),
+            AppError::Unavailable(String::new()),
+            AppError::Internal(String::new()),
+        ];
+        let codes: Vec<&str> = all.iter().map(|e| e.parts().1).collect();
+        assert_eq!(codes, ERROR_CODES);
+    }
+
+    #[test]
+    fn auth_codes_and_security_appear_only_with_a_token_file() {
+        let open = document(&cfg(false, false, false));
+        let join = &open["paths"]["/v1/agents/{id}/join"]["post"];
+        assert_eq!(join["security"], json!([]));
+        for code in ["401", "403", "429"] {
+            assert!(join["responses"].get(code).is_none(), "{code}");
+        }
+        assert!(join["responses"].get("409").is_some());
+        assert!(open["components"].get("securitySchemes").is_none());
+        let closed = document(&cfg(true, false, false));
+        let join = &closed["paths"]["/v1/agents/{id}/join"]["post"];
+        assert_eq!(join["security"], json!([{"bearer": []}]));
+        for code in ["401", "403", "429"] {
+            assert!(join["responses"].get(code).is_some(), "{code}");
+        }
+        // Reads stay open without --protect-reads.
+        assert_eq!(closed["paths"]["/status"]["get"]["security"], json!([]));
+        assert!(
+            closed["paths"]["/status"]["get"]["responses"]
+                .get("401")
+                .is_none()
+        );
+        let protected = document(&cfg(true, true, true));
+        assert_eq!(
+            protected["paths"]["/status"]["get"]["security"],
+            json!([{"bearer": []}])
+        );
+        assert!(
+            protected["paths"]["/"]["get"]["responses"]
+                .get("303")
+                .is_some()
+        );
+        let geojson = &protected["paths"]["/v1/export/geojson"]["get"]["responses"];
+        assert!(geojson.get("200").is_some() && geojson.get("409").is_none());
+        let geojson = &open["paths"]["/v1/export/geojson"]["get"]["responses"];
+        assert!(geojson.get("200").is_none() && geojson.get("409").is_some());
     }
 }

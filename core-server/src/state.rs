@@ -53,15 +53,16 @@ impl Core {
                 at_ms,
             } => {
                 let req = xface_protocol::wire::JoinRequest {
-                    kind,
-                    position,
+                    kind: kind.into(),
+                    position: position.into(),
                     battery,
+                    protocol: None,
                 };
                 self.mission.apply_join(id, &req, at_ms);
             }
             Record::Report { id, at_ms, report } => {
                 // Only acknowledged reports are journaled; each applied once at write time.
-                let _ = self.mission.apply_report(id, &report, at_ms);
+                let _ = self.mission.apply_report(id, &report.into(), at_ms);
             }
             Record::Upload { agent, at_ms, body } => {
                 let arch = self.fed.architecture();

@@ -36,27 +36,29 @@ use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use xface_protocol::grid::Cell;
-use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::ReportRequest;
+
+pub mod layout;
+
+use layout::{StoredCell, StoredKind, StoredReport};
 
 /// Largest frame accepted on recovery (an upload holds a whole model).
 pub const MAX_FRAME: usize = 64 << 20;
 
-/// One journal event.
+/// One journal event. Only stored types ([`layout`]) and plain numbers and bytes: no wire type,
+/// so the API can grow without touching what is on disk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Record {
     Join {
         id: u32,
-        kind: AgentKind,
-        position: Cell,
+        kind: StoredKind,
+        position: StoredCell,
         battery: f64,
         at_ms: u64,
     },
     Report {
         id: u32,
         at_ms: u64,
-        report: ReportRequest,
+        report: StoredReport,
     },
     /// An accepted model upload, as received (the envelope bytes).
     Upload {
@@ -108,7 +110,10 @@ pub enum StoreError {
 /// Layout version of the journal entries and snapshots, kept in `DATA_DIR/FORMAT`. Postcard is
 /// not self-describing, so data of another layout would decode as garbage: bump this on any
 /// change to [`Record`] or the snapshot's types, and such data is refused instead.
-pub const FORMAT: u32 = 4;
+///
+/// 5: records hold the [`layout`] types instead of wire types (a report no longer stores
+/// `known_version` and `known_sector`).
+pub const FORMAT: u32 = 5;
 
 const FORMAT_FILE: &str = "FORMAT";
 
@@ -430,8 +435,8 @@ mod tests {
     fn join(id: u32) -> Record {
         Record::Join {
             id,
-            kind: AgentKind::Responder,
-            position: Cell::new(0, 0),
+            kind: StoredKind::Responder,
+            position: StoredCell { x: 0, y: 0 },
             battery: 1.0,
             at_ms: 7,
         }
@@ -522,6 +527,10 @@ mod tests {
         fs::write(&marker, "xface-store 2\n").unwrap();
         let e = Journal::open(dir.path()).err().unwrap();
         assert!(e.to_string().contains("format 2,"), "{e}");
+        // Format 4 records held wire types: refused too.
+        fs::write(&marker, "xface-store 4\n").unwrap();
+        let e = Journal::open(dir.path()).err().unwrap();
+        assert!(e.to_string().contains("format 4,"), "{e}");
         // Data from before the marker existed is refused too.
         fs::remove_file(&marker).unwrap();
         assert!(matches!(

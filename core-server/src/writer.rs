@@ -18,7 +18,7 @@ use std::thread::JoinHandle;
 
 use tokio::sync::{mpsc, oneshot};
 use xface_protocol::wire::{
-    JoinRequest, JoinResponse, ReportRequest, ReportResponse, UploadResponse,
+    JoinRequest, JoinResponse, ProtocolVersion, ReportRequest, ReportResponse, UploadResponse,
 };
 
 use crate::error::AppError;
@@ -295,8 +295,8 @@ impl Writer {
                 m.joins.inc();
                 records.push(Record::Join {
                     id,
-                    kind: req.kind,
-                    position: req.position,
+                    kind: req.kind.into(),
+                    position: req.position.into(),
                     battery: req.battery,
                     at_ms,
                 });
@@ -308,6 +308,7 @@ impl Writer {
                         assignment,
                         map_version,
                         model_version,
+                        protocol: Some(ProtocolVersion::CURRENT),
                     }),
                 ));
             }
@@ -334,7 +335,7 @@ impl Writer {
                             records.push(Record::Report {
                                 id,
                                 at_ms,
-                                report: req,
+                                report: req.into(),
                             });
                         }
                         Ok(answer)

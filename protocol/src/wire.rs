@@ -6,6 +6,20 @@
 //!
 //! Field names are a contract; new fields are added with `#[serde(default)]` so an older peer
 //! still parses a newer body.
+//!
+//! # Compatibility
+//!
+//! The protocol has a version, [`PROTOCOL_MAJOR`]`.`[`PROTOCOL_MINOR`], that an agent sends in
+//! its join (an agent from before 1.1 sends none and counts as 1.0) and the core answers with
+//! its own. Within one major version changes are additive: a peer ignores the fields it does
+//! not know (no type here denies unknown fields), so a newer agent's extra fields reach an
+//! older core harmlessly. A different major version is refused at join with `409` and the
+//! error code `incompatible_protocol`. What still fails is what would change meaning: a wrong
+//! type, an out-of-range value, an unknown agent kind.
+//!
+//! Integers in requests are at most [`MAX_JSON_INT`] (2^53 - 1) and may be written with a zero
+//! fraction (`3.0`): JSON has one number type, and a peer that reads numbers as doubles (a
+//! browser, many JSON libraries) can only hold integers that large exactly.
 
 use serde::{Deserialize, Serialize};
 
@@ -15,15 +29,73 @@ use crate::scenario::AgentKind;
 /// HTTP header carrying the global model's version on `GET /v1/model` and on upload answers.
 pub const MODEL_VERSION_HEADER: &str = "x-xface-model-version";
 
+/// The protocol's major version: peers of different majors cannot talk (the core refuses the
+/// join). Bumped only by a change an older peer would misread.
+pub const PROTOCOL_MAJOR: u16 = 1;
+/// The protocol's minor version: additive changes (new optional fields) within the major.
+/// 1.1 added the version itself and the tolerance of unknown fields.
+pub const PROTOCOL_MINOR: u16 = 1;
+
+/// Largest integer a request may carry, 2^53 - 1: the largest that survives a JSON parser
+/// reading numbers as doubles, and the largest a zero-fraction number (`3.0`) holds exactly.
+pub const MAX_JSON_INT: u64 = (1 << 53) - 1;
+
+/// A protocol version, `{"major": 1, "minor": 1}` on the wire.
+///
+/// An object rather than a `"1.1"` string: each part is a plain bounded integer that any JSON
+/// schema states exactly, and there is no string syntax to parse or get wrong. Unknown fields
+/// in it (a future `patch`) are ignored like everywhere else.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ProtocolVersion {
+    #[serde(deserialize_with = "json_int::u16")]
+    pub major: u16,
+    #[serde(deserialize_with = "json_int::u16")]
+    pub minor: u16,
+}
+
+impl ProtocolVersion {
+    /// What this build speaks.
+    pub const CURRENT: Self = Self {
+        major: PROTOCOL_MAJOR,
+        minor: PROTOCOL_MINOR,
+    };
+    /// What a peer that sends no version speaks: everything before versions existed.
+    pub const LEGACY: Self = Self { major: 1, minor: 0 };
+
+    /// Whether a peer speaking `self` and one speaking `other` understand each other: the
+    /// same major (minors differ only by fields the other side ignores).
+    pub fn compatible_with(self, other: Self) -> bool {
+        self.major == other.major
+    }
+}
+
+impl std::fmt::Display for ProtocolVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}.{}", self.major, self.minor)
+    }
+}
+
 /// `POST /v1/agents/{id}/join`: an agent announces itself (again) to the core.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct JoinRequest {
     pub kind: AgentKind,
     /// Where the agent is now (normally the base).
+    #[serde(deserialize_with = "json_int::cell")]
     pub position: Cell,
     /// Battery level in `[0, 1]`.
     pub battery: f64,
+    /// The protocol version the agent speaks; absent (or `null`) from an agent before 1.1,
+    /// which counts as [`ProtocolVersion::LEGACY`]. Left out when `None`, so such a join is
+    /// byte for byte what a 1.0 core accepts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub protocol: Option<ProtocolVersion>,
+}
+
+impl JoinRequest {
+    /// The version the agent speaks, [`ProtocolVersion::LEGACY`] when it sent none.
+    pub fn protocol(&self) -> ProtocolVersion {
+        self.protocol.unwrap_or(ProtocolVersion::LEGACY)
+    }
 }
 
 /// The answer to a join.
@@ -39,12 +111,15 @@ pub struct JoinResponse {
     /// The newest global model's version, if the core has one.
     #[serde(default)]
     pub model_version: Option<u64>,
+    /// The protocol version the core speaks; absent from a core before 1.1.
+    #[serde(default)]
+    pub protocol: Option<ProtocolVersion>,
 }
 
 /// One scanned cell in a report.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ScanReport {
+    #[serde(deserialize_with = "json_int::cell")]
     pub cell: Cell,
     pub detected: bool,
 }
@@ -54,13 +129,15 @@ pub struct ScanReport {
 /// Idempotent by `(id, seq)`: `seq` increases by one per new report; a report whose `seq` is at or
 /// below the last applied one is a replay, answered but not applied again.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ReportRequest {
-    /// Per-agent report number, starting at 1.
+    /// Per-agent report number, starting at 1, at most [`MAX_JSON_INT`].
+    #[serde(deserialize_with = "json_int::u64")]
     pub seq: u64,
     /// The agent's step counter (one per decision); with the scenario's tick it gives mission
-    /// time.
+    /// time. At most [`MAX_JSON_INT`].
+    #[serde(deserialize_with = "json_int::u64")]
     pub step: u64,
+    #[serde(deserialize_with = "json_int::cell")]
     pub position: Cell,
     /// Battery level in `[0, 1]`.
     pub battery: f64,
@@ -69,11 +146,11 @@ pub struct ReportRequest {
     pub scans: Vec<ScanReport>,
     /// The map version the agent already holds: the answer lists the cells changed after it.
     /// Absent: how far the core's last answer to this agent got (its `changes_through`).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_int::opt_u64")]
     pub known_version: Option<u64>,
     /// The [`Assignment::sector_fingerprint`] of the sector the agent holds: while that is
     /// still its sector, the answer leaves the cells out (`sector_omitted`).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_int::opt_u64")]
     pub known_sector: Option<u64>,
 }
 
@@ -330,6 +407,133 @@ pub struct ErrorBody {
     pub detail: String,
 }
 
+/// Lenient readers of the integers in requests.
+///
+/// JSON has one number type: `3`, `3.0` and `3e0` are the same number, and a JSON Schema
+/// `integer` admits all three. serde's own readers refuse the last two, so these accept any
+/// number with a zero fraction, within bounds (at most [`MAX_JSON_INT`] for `u64`, where a
+/// double is still exact). Each asks the format for the integer type it wants
+/// (`deserialize_u64`, ...), so a non-self-describing format such as postcard still works.
+mod json_int {
+    use std::fmt;
+
+    use serde::Deserializer;
+    use serde::de::{self, DeserializeSeed, Error, IgnoredAny, SeqAccess, Unexpected, Visitor};
+
+    use super::MAX_JSON_INT;
+    use crate::grid::Cell;
+
+    /// An integer in `[0, max]`, written as an integer or as a number with a zero fraction.
+    struct UpTo(u64);
+
+    impl<'de> Visitor<'de> for UpTo {
+        type Value = u64;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "an integer in [0, {}]", self.0)
+        }
+
+        fn visit_u64<E: Error>(self, v: u64) -> Result<u64, E> {
+            if v <= self.0 {
+                Ok(v)
+            } else {
+                Err(E::invalid_value(Unexpected::Unsigned(v), &self))
+            }
+        }
+
+        fn visit_i64<E: Error>(self, v: i64) -> Result<u64, E> {
+            match u64::try_from(v) {
+                Ok(u) => self.visit_u64(u),
+                Err(_) => Err(E::invalid_value(Unexpected::Signed(v), &self)),
+            }
+        }
+
+        fn visit_f64<E: Error>(self, v: f64) -> Result<u64, E> {
+            // `max` is at most 2^53 - 1, exact as a double, so the comparison is exact too.
+            if v.fract() == 0.0 && v >= 0.0 && v <= self.0 as f64 {
+                Ok(v as u64)
+            } else {
+                Err(E::invalid_value(Unexpected::Float(v), &self))
+            }
+        }
+    }
+
+    pub fn u64<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        d.deserialize_u64(UpTo(MAX_JSON_INT))
+    }
+
+    pub fn u16<'de, D: Deserializer<'de>>(d: D) -> Result<u16, D::Error> {
+        // UpTo(u16::MAX) only yields values that fit.
+        d.deserialize_u16(UpTo(u64::from(u16::MAX)))
+            .map(|v| u16::try_from(v).unwrap_or(u16::MAX))
+    }
+
+    struct Opt;
+
+    impl<'de> Visitor<'de> for Opt {
+        type Value = Option<u64>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "null or an integer in [0, {MAX_JSON_INT}]")
+        }
+
+        fn visit_none<E: Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+
+        fn visit_unit<E: Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+
+        fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+            u64(d).map(Some)
+        }
+    }
+
+    pub fn opt_u64<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+        d.deserialize_option(Opt)
+    }
+
+    /// One coordinate of a cell.
+    struct Coord;
+
+    impl<'de> DeserializeSeed<'de> for Coord {
+        type Value = u16;
+
+        fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<u16, D::Error> {
+            u16(d)
+        }
+    }
+
+    struct CellVisitor;
+
+    impl<'de> Visitor<'de> for CellVisitor {
+        type Value = Cell;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a cell [x, y] of two integers in [0, 65535]")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Cell, A::Error> {
+            let x = seq
+                .next_element_seed(Coord)?
+                .ok_or_else(|| de::Error::invalid_length(0, &self))?;
+            let y = seq
+                .next_element_seed(Coord)?
+                .ok_or_else(|| de::Error::invalid_length(1, &self))?;
+            if seq.next_element::<IgnoredAny>()?.is_some() {
+                return Err(de::Error::invalid_length(3, &self));
+            }
+            Ok(Cell::new(x, y))
+        }
+    }
+
+    /// A cell as [`Cell`]'s own `[x, y]` form, with lenient coordinates.
+    pub fn cell<'de, D: Deserializer<'de>>(d: D) -> Result<Cell, D::Error> {
+        d.deserialize_tuple(2, CellVisitor)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -349,5 +553,98 @@ mod tests {
         let r: JoinRequest =
             serde_json::from_str(r#"{"kind":"drone","position":[0,0],"battery":1.0}"#).unwrap();
         assert_eq!(r.kind, AgentKind::Drone);
+        // Sent by an agent from before versions: 1.0.
+        assert_eq!(r.protocol(), ProtocolVersion::LEGACY);
+    }
+
+    #[test]
+    fn unknown_fields_of_a_newer_peer_are_ignored() {
+        let r: JoinRequest = serde_json::from_str(
+            r#"{"kind":"robot","position":[1,2],"battery":0.5,"wings":2,
+                "protocol":{"major":1,"minor":9,"patch":3}}"#,
+        )
+        .unwrap();
+        assert_eq!(r.protocol(), ProtocolVersion { major: 1, minor: 9 });
+        assert!(r.protocol().compatible_with(ProtocolVersion::CURRENT));
+        let r: ReportRequest = serde_json::from_str(
+            r#"{"seq":1,"step":2,"position":[0,0],"battery":1,"heading":90,
+                "scans":[{"cell":[0,1],"detected":false,"confidence":0.9}]}"#,
+        )
+        .unwrap();
+        assert_eq!(r.scans.len(), 1);
+        assert!(!ProtocolVersion { major: 2, minor: 0 }.compatible_with(ProtocolVersion::CURRENT));
+    }
+
+    #[test]
+    fn a_join_from_this_build_names_its_version_and_one_without_leaves_it_out() {
+        let mut r = JoinRequest {
+            kind: AgentKind::Drone,
+            position: Cell::new(0, 0),
+            battery: 1.0,
+            protocol: Some(ProtocolVersion::CURRENT),
+        };
+        let v = serde_json::to_value(&r).unwrap();
+        assert_eq!(
+            v["protocol"],
+            serde_json::json!({"major": PROTOCOL_MAJOR, "minor": PROTOCOL_MINOR})
+        );
+        r.protocol = None;
+        let v = serde_json::to_value(&r).unwrap();
+        assert!(v.get("protocol").is_none(), "{v}");
+    }
+
+    #[test]
+    fn integers_may_have_a_zero_fraction_but_stay_in_bounds() {
+        let parse = |seq: &str, cell: &str| {
+            serde_json::from_str::<ReportRequest>(&format!(
+                r#"{{"seq":{seq},"step":0,"position":{cell},"battery":0.5,"known_version":2.0}}"#
+            ))
+        };
+        let r = parse("3.0", "[1.0, 2e0]").unwrap();
+        assert_eq!(
+            (r.seq, r.position, r.known_version),
+            (3, Cell::new(1, 2), Some(2))
+        );
+        assert_eq!(
+            parse("9007199254740991", "[0,0]").unwrap().seq,
+            MAX_JSON_INT
+        );
+        for (seq, cell) in [
+            ("3.5", "[0,0]"),
+            ("-1", "[0,0]"),
+            ("9007199254740992", "[0,0]"),
+            ("9007199254740992.0", "[0,0]"),
+            ("1", "[0.5,0]"),
+            ("1", "[65536,0]"),
+            ("1", "[-1,0]"),
+            ("1", "[0]"),
+            ("1", "[0,0,0]"),
+            ("1", "\"0,0\""),
+        ] {
+            assert!(parse(seq, cell).is_err(), "{seq} {cell}");
+        }
+        let r: ReportRequest = serde_json::from_str(
+            r#"{"seq":1,"step":0,"position":[0,0],"battery":0.5,"known_version":null}"#,
+        )
+        .unwrap();
+        assert_eq!((r.known_version, r.known_sector), (None, None));
+    }
+
+    #[test]
+    fn lenient_fields_still_round_trip_through_postcard() {
+        let r = ReportRequest {
+            seq: 7,
+            step: 9,
+            position: Cell::new(3, 4),
+            battery: 0.25,
+            scans: vec![ScanReport {
+                cell: Cell::new(5, 6),
+                detected: true,
+            }],
+            known_version: Some(11),
+            known_sector: None,
+        };
+        let bytes = postcard::to_stdvec(&r).unwrap();
+        assert_eq!(postcard::from_bytes::<ReportRequest>(&bytes).unwrap(), r);
     }
 }

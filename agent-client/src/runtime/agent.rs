@@ -20,7 +20,8 @@ use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 use xface_protocol::wire::{
-    BeliefStatus, CellChange, JoinRequest, ReportRequest, ReportResponse, ScanReport,
+    BeliefStatus, CellChange, JoinRequest, ProtocolVersion, ReportRequest, ReportResponse,
+    ScanReport,
 };
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::sensor::{Reading, Sensor, SimSensor};
@@ -126,6 +127,9 @@ pub enum RuntimeError {
     Queue(#[from] QueueError),
     #[error("link: {0}")]
     Link(#[from] LinkError),
+    /// The core speaks another major protocol version: retrying cannot help.
+    #[error("the core refused this agent's protocol {ours} (incompatible_protocol): {0}", ours = ProtocolVersion::CURRENT)]
+    IncompatibleProtocol(String),
     #[error("learner: {0}")]
     Learner(String),
     #[error("{file}: {source}")]
@@ -454,14 +458,37 @@ impl Agent {
     }
 
     async fn try_join(&mut self) -> Result<bool, RuntimeError> {
-        let req = JoinRequest {
+        let mut req = JoinRequest {
             kind: self.kind,
             position: self.body.pos,
             battery: self.body.battery,
+            protocol: Some(ProtocolVersion::CURRENT),
         };
         let mut b = Backoff::new(Duration::from_millis(5), Duration::from_millis(50));
-        match self.link.join(self.id(), &req, 2, &mut b).await {
+        let mut answer = self.link.join(self.id(), &req, 2, &mut b).await;
+        if answer
+            .as_ref()
+            .is_err_and(LinkError::unknown_protocol_field)
+        {
+            // A 1.0 core refuses unknown fields: join as a 1.0 agent, which is what it speaks.
+            tracing::warn!(
+                id = self.id(),
+                "the core predates protocol versions (1.0); joining without one"
+            );
+            req.protocol = None;
+            answer = self.link.join(self.id(), &req, 2, &mut b).await;
+        }
+        if let Some(detail) = answer
+            .as_ref()
+            .err()
+            .and_then(LinkError::incompatible_protocol)
+        {
+            return Err(RuntimeError::IncompatibleProtocol(detail));
+        }
+        match answer {
             Ok(ans) => {
+                let core = ans.protocol.unwrap_or(ProtocolVersion::LEGACY);
+                tracing::debug!(id = self.id(), %core, "core protocol");
                 // Everything up to last_seq is in the core's state: acknowledged.
                 self.queue.ack(ans.last_seq)?;
                 self.queue.ensure_after(ans.last_seq);

@@ -16,8 +16,8 @@ use reqwest::header::HeaderMap;
 use thiserror::Error;
 use xface_protocol::seed::{self, Stream};
 use xface_protocol::wire::{
-    JoinRequest, JoinResponse, MODEL_VERSION_HEADER, ReportRequest, ReportResponse, StatusResponse,
-    UploadResponse,
+    ErrorBody, JoinRequest, JoinResponse, MODEL_VERSION_HEADER, ReportRequest, ReportResponse,
+    StatusResponse, UploadResponse,
 };
 
 /// Why one exchange failed.
@@ -51,6 +51,27 @@ impl LinkError {
             Self::Status { status, .. } => Some(*status),
             _ => None,
         }
+    }
+
+    /// The core's refusal of this agent's protocol version (`409`, error code
+    /// `incompatible_protocol`), with its detail: no retry can fix that, only an upgrade.
+    pub fn incompatible_protocol(&self) -> Option<String> {
+        let Self::Status { status: 409, body } = self else {
+            return None;
+        };
+        match serde_json::from_str::<ErrorBody>(body) {
+            Ok(e) if e.error == "incompatible_protocol" => Some(e.detail),
+            Ok(_) => None,
+            // The body is cut to 300 characters for the log: recognise the code in what is left.
+            Err(_) => body
+                .contains("\"incompatible_protocol\"")
+                .then(|| body.clone()),
+        }
+    }
+
+    /// A core from before protocol 1.1 refusing the join's `protocol` field as unknown.
+    pub fn unknown_protocol_field(&self) -> bool {
+        matches!(self, Self::Status { status: 422, body } if body.contains("unknown field `protocol`"))
     }
 }
 
@@ -400,6 +421,34 @@ mod tests {
         assert!(waits.iter().all(|w| *w <= Duration::from_millis(100)));
         b.reset();
         assert_eq!(b.attempts(), 0);
+    }
+
+    #[test]
+    fn an_incompatible_protocol_is_told_apart_from_other_refusals() {
+        let refused = LinkError::Status {
+            status: 409,
+            body: r#"{"error":"incompatible_protocol","detail":"agent speaks protocol 2.0, this core 1.x (1.1): upgrade this core to protocol 2.x"}"#.into(),
+        };
+        assert!(refused.incompatible_protocol().unwrap().contains("upgrade"));
+        let cut = LinkError::Status {
+            status: 409,
+            body: r#"{"error":"incompatible_protocol","detail":"agent sp"#.into(),
+        };
+        assert!(cut.incompatible_protocol().is_some());
+        let stale = LinkError::Status {
+            status: 409,
+            body: r#"{"error":"conflict","detail":"stale upload"}"#.into(),
+        };
+        assert_eq!(stale.incompatible_protocol(), None);
+        assert_eq!(LinkError::DroppedAnswer.incompatible_protocol(), None);
+        let old_core = LinkError::Status {
+            status: 422,
+            body: "Failed to deserialize the JSON body into the target type: unknown field \
+                   `protocol`, expected one of `kind`, `position`, `battery`"
+                .into(),
+        };
+        assert!(old_core.unknown_protocol_field());
+        assert!(!stale.unknown_protocol_field());
     }
 
     #[test]

@@ -277,16 +277,19 @@ async fn bad_input_is_refused_with_json_errors() {
         400,
     )
     .await;
-    expect_error(
-        c.post(app.url("/v1/agents/x/report"))
-            .bearer_auth(token(1))
-            .json(&good)
-            .send()
-            .await
-            .unwrap(),
-        400,
-    )
-    .await;
+    // An id has one spelling: decimal digits, no sign, no leading zero, within u32.
+    for id in ["x", "+1", "01", "-1", "1.0", "4294967296"] {
+        expect_error(
+            c.post(app.url(&format!("/v1/agents/{id}/report")))
+                .bearer_auth(token(1))
+                .json(&good)
+                .send()
+                .await
+                .unwrap(),
+            400,
+        )
+        .await;
+    }
     // 413: body over the limit.
     let big = json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5,
         "scans": vec![json!({"cell": [0, 0], "detected": false}); 400]});
@@ -300,15 +303,21 @@ async fn bad_input_is_refused_with_json_errors() {
         413,
     )
     .await;
-    // 422: shape, range, off-grid, unknown field, seq 0.
+    // 422: shape, range, off-grid, seq 0, integers past 2^53 - 1 or with a fraction. (An
+    // unknown field is no error: see `a_newer_agent_is_understood_and_another_major_refused`.)
     for bad in [
         json!({"seq": 1, "step": 1, "position": [0, 0]}),
         json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 1.5, "scans": []}),
         json!({"seq": 1, "step": 1, "position": [10, 0], "battery": 0.5, "scans": []}),
         json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "scans": [{"cell": [0, 99], "detected": true}]}),
-        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "extra": 1}),
         json!({"seq": 0, "step": 1, "position": [0, 0], "battery": 0.5}),
         json!({"seq": -1, "step": 1, "position": [0, 0], "battery": 0.5}),
+        json!({"seq": 9_007_199_254_740_992u64, "step": 1, "position": [0, 0], "battery": 0.5}),
+        json!({"seq": 1, "step": 9_007_199_254_740_992u64, "position": [0, 0], "battery": 0.5}),
+        json!({"seq": 1.5, "step": 1, "position": [0, 0], "battery": 0.5}),
+        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "known_version": 9_007_199_254_740_992u64}),
+        json!({"seq": 1, "step": 1, "position": [0, 0], "battery": 0.5, "known_sector": -1}),
+        json!({"seq": 1, "step": 1, "position": [0.5, 0], "battery": 0.5}),
     ] {
         let r = c
             .post(&url)
@@ -352,6 +361,107 @@ async fn bad_input_is_refused_with_json_errors() {
     let status = app.get_json("/status").await;
     assert_eq!(status["reports"], 0);
     assert_eq!(app.report(1, 1, json!([])).await.0, 200);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_newer_agent_is_understood_and_another_major_refused() {
+    let fx = Fixture::new();
+    let app = TestApp::spawn(fx.settings()).await;
+    let ours = json!({"major": xface_protocol::wire::PROTOCOL_MAJOR,
+                      "minor": xface_protocol::wire::PROTOCOL_MINOR});
+    // A join with a field this core does not know, from a newer minor: accepted, and the
+    // answer names the core's version.
+    let (s, j) = app
+        .post(
+            "/v1/agents/1/join",
+            1,
+            &json!({"kind": "drone", "position": [0, 0], "battery": 1.0, "wings": 4,
+                    "protocol": {"major": 1, "minor": 9, "patch": 2}}),
+        )
+        .await;
+    assert_eq!(s, 200, "{j}");
+    assert_eq!(j["protocol"], ours);
+    // A report with unknown fields, at the top and in a scan: applied.
+    let (s, r) = app
+        .post(
+            "/v1/agents/1/report",
+            1,
+            &json!({"seq": 1, "step": 2, "position": [0, 0], "battery": 0.9, "heading": 90,
+                    "scans": [{"cell": [0, 0], "detected": false, "confidence": 0.7}]}),
+        )
+        .await;
+    assert_eq!(s, 200, "{r}");
+    assert_eq!(r["duplicate"], false);
+    assert_eq!(app.get_json("/coverage").await["scans"][0], 1);
+    // An agent from before versions (none sent) is 1.0: accepted.
+    assert_eq!(app.join(2).await["protocol"], ours);
+    // Another major is refused with its own code, also when the rest of its join has
+    // another shape, and nothing is applied.
+    for body in [
+        json!({"kind": "drone", "position": [0, 0], "battery": 1.0, "protocol": {"major": 2, "minor": 0}}),
+        json!({"kind": "helicopter", "where": "base", "protocol": {"major": 2, "minor": 0}}),
+    ] {
+        let (s, e) = app.post("/v1/agents/3/join", 3, &body).await;
+        assert_eq!(s, 409, "{e}");
+        assert_eq!(e["error"], "incompatible_protocol", "{e}");
+        let detail = e["detail"].as_str().unwrap();
+        assert!(
+            detail.contains("agent speaks protocol 2.0") && detail.contains("upgrade"),
+            "{detail}"
+        );
+    }
+    let (s, e) = app
+        .post(
+            "/v1/agents/3/join",
+            3,
+            &json!({"kind": "drone", "position": [0, 0], "battery": 1.0, "protocol": {"major": 0, "minor": 7}}),
+        )
+        .await;
+    assert_eq!(
+        (s, e["error"].as_str()),
+        (409, Some("incompatible_protocol"))
+    );
+    // A malformed version is invalid, not a version.
+    let (s, _) = app
+        .post(
+            "/v1/agents/3/join",
+            3,
+            &json!({"kind": "drone", "position": [0, 0], "battery": 1.0, "protocol": "2.0"}),
+        )
+        .await;
+    assert_eq!(s, 422);
+    let status = app.get_json("/status").await;
+    assert_eq!(status["agents"].as_array().unwrap().len(), 2, "{status}");
+    // Integers may carry a zero fraction, exactly, up to 2^53 - 1.
+    let (s, r) = app
+        .post(
+            "/v1/agents/2/report",
+            2,
+            &json!({"seq": 2_251_799_813_685_247.0, "step": 4.0, "position": [1.0, 0], "battery": 1}),
+        )
+        .await;
+    assert_eq!(s, 200, "{r}");
+    assert_eq!(r["seq"], 2_251_799_813_685_247u64);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn an_upload_over_the_limit_is_refused_with_a_json_error() {
+    let fx = Fixture::new();
+    let mut settings = fx.settings();
+    settings.max_upload_bytes = 1024;
+    let app = TestApp::spawn(settings).await;
+    let r = app
+        .http
+        .post(app.url("/v1/model"))
+        .bearer_auth(token(1))
+        .header("content-type", "application/octet-stream")
+        .body(vec![0u8; 1025])
+        .send()
+        .await
+        .unwrap();
+    expect_error(r, 413).await;
     app.stop().await;
 }
 
@@ -471,6 +581,18 @@ async fn openapi_describes_exactly_what_the_routes_return() {
     let fx = Fixture::new();
     let app = TestApp::spawn(fx.settings()).await;
     let doc = app.get_json("/openapi.json").await;
+    // The document states this core's bounds: its 10x10 grid, its body limit.
+    let position = &doc["components"]["schemas"]["ReportRequest"]["properties"]["position"];
+    assert_eq!(position["prefixItems"][0]["maximum"], 9);
+    assert_eq!(position["prefixItems"][1]["maximum"], 9);
+    assert_eq!(
+        doc["components"]["schemas"]["Coverage"]["properties"]["heatmap"]["maxItems"],
+        100
+    );
+    assert_eq!(
+        doc["paths"]["/v1/agents/{id}/join"]["post"]["security"],
+        json!([{"bearer": []}])
+    );
     let join = app.join(1).await;
     app.join(2).await;
     let free = free_cells(&app.get_json("/coverage").await);

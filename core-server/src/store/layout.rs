@@ -1,0 +1,246 @@
+//! The journal's own record types: what replay needs, laid out for postcard, apart from the
+//! wire types.
+//!
+//! Postcard is not self-describing: the bytes of a record are its fields in declaration order.
+//! When records held wire types (`ReportRequest` inside [`Record::Report`]), any field added to
+//! the JSON API (a new optional request field, say) silently changed the journal's layout, and
+//! a core reading an older data dir would decode garbage or refuse it. These types change only
+//! when the journal needs it, by a deliberate edit that bumps [`super::FORMAT`]; the golden
+//! bytes in the tests below fail on any other change. The conversions to and from the wire
+//! types are explicit (`From` impls), so a wire change shows up here as a compile error, not
+//! as a new layout.
+//!
+//! [`Record::Report`]: super::Record::Report
+
+use serde::{Deserialize, Serialize};
+use xface_protocol::grid::Cell;
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::{ReportRequest, ScanReport};
+
+/// A grid cell as stored: two coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StoredCell {
+    pub x: u16,
+    pub y: u16,
+}
+
+impl From<Cell> for StoredCell {
+    fn from(c: Cell) -> Self {
+        Self { x: c.x, y: c.y }
+    }
+}
+
+impl From<StoredCell> for Cell {
+    fn from(c: StoredCell) -> Self {
+        Cell::new(c.x, c.y)
+    }
+}
+
+/// An agent kind as stored (the variant index); new kinds are appended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StoredKind {
+    Responder,
+    Drone,
+    Robot,
+}
+
+impl From<AgentKind> for StoredKind {
+    fn from(k: AgentKind) -> Self {
+        match k {
+            AgentKind::Responder => Self::Responder,
+            AgentKind::Drone => Self::Drone,
+            AgentKind::Robot => Self::Robot,
+        }
+    }
+}
+
+impl From<StoredKind> for AgentKind {
+    fn from(k: StoredKind) -> Self {
+        match k {
+            StoredKind::Responder => Self::Responder,
+            StoredKind::Drone => Self::Drone,
+            StoredKind::Robot => Self::Robot,
+        }
+    }
+}
+
+/// One scan of a stored report.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StoredScan {
+    pub cell: StoredCell,
+    pub detected: bool,
+}
+
+/// An applied report as replay needs it. Left out on purpose: `known_version` and
+/// `known_sector`, which only shape the answer (already sent), never the state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredReport {
+    pub seq: u64,
+    pub step: u64,
+    pub position: StoredCell,
+    pub battery: f64,
+    pub scans: Vec<StoredScan>,
+}
+
+impl From<ReportRequest> for StoredReport {
+    fn from(r: ReportRequest) -> Self {
+        Self {
+            seq: r.seq,
+            step: r.step,
+            position: r.position.into(),
+            battery: r.battery,
+            scans: r
+                .scans
+                .into_iter()
+                .map(|s| StoredScan {
+                    cell: s.cell.into(),
+                    detected: s.detected,
+                })
+                .collect(),
+        }
+    }
+}
+
+impl From<StoredReport> for ReportRequest {
+    fn from(r: StoredReport) -> Self {
+        Self {
+            seq: r.seq,
+            step: r.step,
+            position: r.position.into(),
+            battery: r.battery,
+            scans: r
+                .scans
+                .into_iter()
+                .map(|s| ScanReport {
+                    cell: s.cell.into(),
+                    detected: s.detected,
+                })
+                .collect(),
+            known_version: None,
+            known_sector: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{EntryRef, Record};
+    use super::*;
+
+    fn hex(bytes: &[u8]) -> String {
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    fn entry(lsn: u64, record: &Record) -> String {
+        hex(&postcard::to_stdvec(&EntryRef { lsn, record }).unwrap())
+    }
+
+    /// The stored layout, pinned: these bytes are what format 5 data dirs hold. If this test
+    /// fails, the layout changed: bump `FORMAT` (older data is then refused, not misread) and
+    /// update the bytes in the same commit.
+    #[test]
+    fn the_stored_layout_is_pinned_by_golden_bytes() {
+        let join = Record::Join {
+            id: 3,
+            kind: StoredKind::Drone,
+            position: StoredCell { x: 2, y: 300 },
+            battery: 0.5,
+            at_ms: 1_700_000_000_000,
+        };
+        // lsn 1, variant 0, id 3, Drone, [2, 300] as varints, 0.5 as f64 LE, at_ms varint.
+        assert_eq!(
+            entry(1, &join),
+            "0100030102ac02000000000000e03f80d095ffbc31"
+        );
+        let report = Record::Report {
+            id: 3,
+            at_ms: 1_700_000_000_123,
+            report: StoredReport {
+                seq: 7,
+                step: 130,
+                position: StoredCell { x: 1, y: 2 },
+                battery: 1.0,
+                scans: vec![
+                    StoredScan {
+                        cell: StoredCell { x: 0, y: 1 },
+                        detected: true,
+                    },
+                    StoredScan {
+                        cell: StoredCell { x: 9, y: 9 },
+                        detected: false,
+                    },
+                ],
+            },
+        };
+        assert_eq!(
+            entry(2, &report),
+            // lsn 2, variant 1, id 3, at_ms; seq 7, step 130, [1, 2], 1.0 as f64 LE,
+            // two scans ([0, 1] true, [9, 9] false).
+            "020103fbd095ffbc310782010102000000000000f03f02000101090900"
+        );
+        let upload = Record::Upload {
+            agent: 4,
+            at_ms: 5,
+            body: vec![0xde, 0xad],
+        };
+        assert_eq!(entry(3, &upload), "0302040502dead");
+        let closed = Record::RoundClosed {
+            round: 2,
+            version: 3,
+            at_ms: 6,
+            contributors: vec![1, 4],
+            model: vec![0x58],
+        };
+        assert_eq!(entry(4, &closed), "04030203060201040158");
+    }
+
+    /// Snapshots still hold a few protocol types (`MissionSnapshot`: agents' kinds and cells,
+    /// `wire::Confirmation`): pinned here too, so a change to them fails this test and gets a
+    /// `FORMAT` bump instead of silently moving the snapshot layout.
+    #[test]
+    fn the_protocol_types_inside_snapshots_are_pinned_too() {
+        use xface_protocol::wire::Confirmation;
+        let c = Confirmation {
+            cell: Cell::new(2, 300),
+            time_s: 0.5,
+            agents: vec![1, 4],
+        };
+        assert_eq!(
+            hex(&postcard::to_stdvec(&c).unwrap()),
+            "02ac02000000000000e03f020104"
+        );
+        let kinds: Vec<String> = AgentKind::ALL
+            .iter()
+            .map(|k| hex(&postcard::to_stdvec(k).unwrap()))
+            .collect();
+        assert_eq!(kinds, ["00", "01", "02"]);
+    }
+
+    #[test]
+    fn a_report_survives_the_trip_through_the_stored_layout() {
+        let wire = ReportRequest {
+            seq: 9,
+            step: 11,
+            position: Cell::new(4, 5),
+            battery: 0.75,
+            scans: vec![ScanReport {
+                cell: Cell::new(6, 7),
+                detected: true,
+            }],
+            known_version: Some(3),
+            known_sector: Some(99),
+        };
+        let back = ReportRequest::from(StoredReport::from(wire.clone()));
+        assert_eq!(
+            back,
+            ReportRequest {
+                known_version: None,
+                known_sector: None,
+                ..wire
+            }
+        );
+        for k in AgentKind::ALL {
+            assert_eq!(AgentKind::from(StoredKind::from(k)), k);
+        }
+    }
+}
