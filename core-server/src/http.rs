@@ -434,7 +434,7 @@ async fn send<T>(
 ) -> Result<T, AppError> {
     if st.shared.is_poisoned() {
         return Err(AppError::Unavailable(
-            "store is poisoned; restart the core".into(),
+            "the journal cannot be written; retry later (the core recovers by itself)".into(),
         ));
     }
     let (tx, rx) = oneshot::channel();

@@ -60,7 +60,7 @@ use tokio::net::TcpListener;
 use tokio::sync::{mpsc, oneshot};
 use xface_protocol::belief::{PriorError, PriorModel};
 use xface_protocol::map::Map;
-use xface_protocol::scenario::ScenarioFile;
+use xface_protocol::scenario::{Scenario, ScenarioFile};
 
 use crate::auth::{RateLimiter, TokenStore};
 use crate::events::{EventHub, Publisher};
@@ -178,7 +178,8 @@ impl Application {
             max_staleness: settings.max_staleness,
             keep_models: settings.keep_models,
         };
-        let fed = Federation::new(fed_config, initial).map_err(|e| CoreError::Model {
+        // Checked here for the error naming the file; each recovery makes its own.
+        Federation::new(fed_config.clone(), initial.clone()).map_err(|e| CoreError::Model {
             path: settings
                 .model
                 .as_ref()
@@ -203,26 +204,15 @@ impl Application {
             scenario.hours,
             scenario.expected_survivors,
         ));
-        let mut core = Core {
-            mission: Mission::new(scenario, map, &prior, mission_config),
-            fed,
+        let blank = Blank {
+            scenario,
+            map,
+            prior,
+            mission_config,
+            fed_config,
+            initial,
         };
-        let (journal, recovered) = Journal::open(&settings.data_dir)?;
-        let restored = recovered.records.len();
-        if let Some((lsn, payload)) = &recovered.snapshot {
-            core.restore(payload)?;
-            tracing::info!(lsn, "snapshot restored");
-            if core.mission.belief().prior_model().1 != &prior {
-                tracing::warn!(
-                    "the snapshot's belief started from another prior model than --prior; \
-                     it is kept (the prior applies to a new data dir)"
-                );
-            }
-        }
-        for record in recovered.records {
-            core.replay(record)?;
-        }
-        core.mission.reallocate(state::now_ms());
+        let (journal, core, restored) = blank.recover(&settings.data_dir)?;
         tracing::info!(
             records = restored,
             agents = core.mission.agents().len(),
@@ -238,9 +228,16 @@ impl Application {
         let shared = Shared::new(core, metrics);
         shared.mark_durable(durable);
         let (tx, rx) = mpsc::channel(4096);
+        let data_dir = settings.data_dir.clone();
+        let rebuild: writer::Rebuild = Box::new(move || {
+            let (mut journal, core, _) = blank.recover(&data_dir).map_err(|e| e.to_string())?;
+            journal.probe().map_err(|e| e.to_string())?;
+            Ok((journal, core))
+        });
         let writer = writer::spawn(
             Arc::clone(&shared),
             journal,
+            rebuild,
             rx,
             WriterConfig {
                 snapshot_every: settings.snapshot_every,
@@ -393,6 +390,56 @@ impl Application {
 }
 
 /// Reads the survivor prior model (`--prior`); the uniform one for `none`.
+/// What a blank core is made of. The state is recovered from it at start and again, in
+/// process, after a failed journal write ([`writer`]).
+struct Blank {
+    scenario: Scenario,
+    map: Map,
+    prior: PriorModel,
+    mission_config: MissionConfig,
+    fed_config: FedConfig,
+    initial: Option<Vec<u8>>,
+}
+
+impl Blank {
+    /// Opens the journal in `dir` and rebuilds the state it holds: the newest snapshot, then
+    /// every entry after it. Also returns how many entries were replayed.
+    fn recover(&self, dir: &std::path::Path) -> Result<(Journal, Core, usize), CoreError> {
+        let fed = Federation::new(self.fed_config.clone(), self.initial.clone()).map_err(|e| {
+            CoreError::Model {
+                path: "--model".into(),
+                reason: e.to_string(),
+            }
+        })?;
+        let mut core = Core {
+            mission: Mission::new(
+                self.scenario.clone(),
+                self.map.clone(),
+                &self.prior,
+                self.mission_config.clone(),
+            ),
+            fed,
+        };
+        let (journal, recovered) = Journal::open(dir)?;
+        let restored = recovered.records.len();
+        if let Some((lsn, payload)) = &recovered.snapshot {
+            core.restore(payload)?;
+            tracing::info!(lsn, "snapshot restored");
+            if core.mission.belief().prior_model().1 != &self.prior {
+                tracing::warn!(
+                    "the snapshot's belief started from another prior model than --prior; \
+                     it is kept (the prior applies to a new data dir)"
+                );
+            }
+        }
+        for record in recovered.records {
+            core.replay(record)?;
+        }
+        core.mission.reallocate(state::now_ms());
+        Ok((journal, core, restored))
+    }
+}
+
 fn load_prior(source: &PriorSource) -> Result<PriorModel, CoreError> {
     let path = match source {
         PriorSource::Uniform => {

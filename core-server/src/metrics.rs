@@ -49,6 +49,8 @@ pub struct Metrics {
     pub cot_sent: Counter,
     pub cot_dropped: Counter,
     pub cot_connects: Counter,
+    pub journal_failures: Counter,
+    pub store_recoveries: Counter,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -85,9 +87,21 @@ impl Metrics {
             cot_sent: Counter::default(),
             cot_dropped: Counter::default(),
             cot_connects: Counter::default(),
+            journal_failures: Counter::default(),
+            store_recoveries: Counter::default(),
             registry: Registry::default(),
         };
         registry.register("reports", "Reports applied", m.reports.clone());
+        registry.register(
+            "journal_failures",
+            "Journal writes that failed (writes refused with 503 until recovered)",
+            m.journal_failures.clone(),
+        );
+        registry.register(
+            "store_recoveries",
+            "Times the state was rebuilt from the journal after a failed write",
+            m.store_recoveries.clone(),
+        );
         registry.register(
             "report_replays",
             "Report replays answered without applying",

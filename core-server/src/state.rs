@@ -168,6 +168,16 @@ impl Shared {
         self.core.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// Puts a state rebuilt from the journal in place of one that ran ahead of it (after a
+    /// failed write), and accepts writes again.
+    pub fn recovered(&self, core: Core) {
+        let version = core.mission.version();
+        *self.lock() = core;
+        self.durable.store(version, Ordering::Release);
+        self.poisoned.store(false, Ordering::Release);
+        self.durable_notify.notify_one();
+    }
+
     pub fn is_poisoned(&self) -> bool {
         self.poisoned.load(Ordering::Acquire)
     }

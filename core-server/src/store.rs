@@ -44,6 +44,10 @@ use layout::{StoredCell, StoredKind, StoredReport};
 /// Largest frame accepted on recovery (an upload holds a whole model).
 pub const MAX_FRAME: usize = 64 << 20;
 
+/// What [`Journal::probe`] writes: enough that a nearly full disk or a file-size limit fails
+/// it as it would fail the next batch.
+pub const PROBE_BYTES: usize = 64 << 10;
+
 /// One journal event. Only stored types ([`layout`]) and plain numbers and bytes: no wire type,
 /// so the API can grow without touching what is on disk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -391,6 +395,21 @@ impl Journal {
         Ok(())
     }
 
+    /// Checks that the journal takes writes again after a failure: appends [`PROBE_BYTES`]
+    /// at its end, syncs, and cuts them off again (also after a partial write). A crash
+    /// mid-probe leaves `0xFF` bytes, an oversized frame header, which recovery cuts as a torn
+    /// tail: the probe can never be read as an entry.
+    pub fn probe(&mut self) -> Result<(), StoreError> {
+        let len = self.file.metadata().map_err(io_err(&self.path))?.len();
+        let wrote = self
+            .file
+            .write_all(&[0xFF; PROBE_BYTES])
+            .and_then(|()| self.file.sync_data());
+        let cut = self.file.set_len(len).and_then(|()| self.file.sync_data());
+        wrote.map_err(io_err(&self.path))?;
+        cut.map_err(io_err(&self.path))
+    }
+
     /// Writes a snapshot of the state after the last appended entry, starts a new segment and
     /// deletes what the snapshot replaces.
     pub fn snapshot(&mut self, payload: &[u8]) -> Result<(), StoreError> {
@@ -468,6 +487,27 @@ mod tests {
         }
         let (_, rec) = Journal::open(dir.path()).unwrap();
         assert_eq!(rec.records.len(), 4);
+    }
+
+    #[test]
+    fn the_write_probe_leaves_nothing_and_a_crash_mid_probe_is_a_torn_tail() {
+        let dir = tempfile::tempdir().unwrap();
+        let seg = {
+            let (mut j, _) = Journal::open(dir.path()).unwrap();
+            j.append(&[join(1), join(2)]).unwrap();
+            let len = fs::metadata(&j.path).unwrap().len();
+            j.probe().unwrap();
+            assert_eq!(fs::metadata(&j.path).unwrap().len(), len);
+            j.append(&[join(3)]).unwrap();
+            j.path.clone()
+        };
+        // Killed between the probe's write and its cut: its bytes stay at the end.
+        let mut f = OpenOptions::new().append(true).open(&seg).unwrap();
+        f.write_all(&[0xFF; PROBE_BYTES / 2]).unwrap();
+        drop(f);
+        let (_, rec) = Journal::open(dir.path()).unwrap();
+        assert_eq!(rec.records, vec![join(1), join(2), join(3)]);
+        assert_eq!(rec.dropped_tail_bytes, (PROBE_BYTES / 2) as u64);
     }
 
     #[test]

@@ -10,11 +10,18 @@
 //! nothing but are answered after the same sync, so they never overtake the write they repeat.
 //!
 //! A failed sync poisons the store: memory may now be ahead of disk, so every pending and later
-//! write is answered `503` until the daemon restarts and recovers from the journal.
+//! write is answered `503`. Then, about once a second, the apply thread asks the sync thread to
+//! recover in process, exactly as a restart would: reopen the journal (cutting the torn tail
+//! of the failed write), check that it takes writes again ([`Journal::probe`]), rebuild the
+//! state from snapshot and journal, and put it in place of the one that ran ahead. Nothing
+//! acknowledged is lost (it is on disk), nothing refused stays applied (it is not), and agents
+//! resend what was refused; their `(id, seq)` makes a resent report that did reach the disk a
+//! replay. Recovery runs between batches, so no batch sees two states.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc, oneshot};
 use xface_protocol::wire::{
@@ -24,11 +31,18 @@ use xface_protocol::wire::{
 use crate::error::AppError;
 use crate::federation::{Admission, Decoded};
 use crate::mission::MissionError;
-use crate::state::{Shared, now_ms};
+use crate::state::{Core, Shared, now_ms};
 use crate::store::{Journal, Record};
 
 /// Most commands folded into one group commit.
 pub const MAX_BATCH: usize = 512;
+
+/// How often a poisoned store tries to recover.
+pub const RECOVER_EVERY: Duration = Duration::from_secs(1);
+
+/// Reopens the data dir after a failed write: the journal, checked writable, and the state it
+/// holds. An error says why it cannot yet (the disk still failing, say).
+pub type Rebuild = Box<dyn FnMut() -> Result<(Journal, Core), String> + Send>;
 
 type Reply<T> = oneshot::Sender<Result<T, AppError>>;
 
@@ -91,6 +105,7 @@ pub struct WriterConfig {
 pub fn spawn(
     shared: Arc<Shared>,
     journal: Journal,
+    rebuild: Rebuild,
     rx: mpsc::Receiver<Command>,
     config: WriterConfig,
 ) -> std::io::Result<JoinHandle<()>> {
@@ -102,6 +117,7 @@ pub fn spawn(
             Syncer {
                 shared: sync_shared,
                 journal,
+                rebuild,
             }
             .run(job_rx)
         })?;
@@ -114,6 +130,7 @@ pub fn spawn(
                 jobs,
                 config,
                 since_snapshot,
+                last_recovery: None,
             }
             .run(rx);
             let _ = syncer.join();
@@ -127,11 +144,14 @@ enum Job {
     /// Make these records durable now and say whether that worked (round close).
     Flush(Vec<Record>, std::sync::mpsc::Sender<bool>),
     Snapshot(Vec<u8>),
+    /// After a failed write: rebuild from disk and send the state back, or `None`.
+    Recover(std::sync::mpsc::Sender<Option<Box<Core>>>),
 }
 
 struct Syncer {
     shared: Arc<Shared>,
     journal: Journal,
+    rebuild: Rebuild,
 }
 
 impl Syncer {
@@ -160,6 +180,12 @@ impl Syncer {
                         let ok = self.append(&mut records);
                         let _ = done.send(ok);
                     }
+                    Job::Recover(reply) => {
+                        self.commit(&mut records, &mut replies, version);
+                        // The rebuilt state starts at its own version.
+                        version = 0;
+                        let _ = reply.send(self.recover());
+                    }
                     Job::Snapshot(bytes) => {
                         self.commit(&mut records, &mut replies, version);
                         if !self.shared.is_poisoned() {
@@ -171,6 +197,19 @@ impl Syncer {
                 }
             }
             self.commit(&mut records, &mut replies, version);
+        }
+    }
+
+    fn recover(&mut self) -> Option<Box<Core>> {
+        match (self.rebuild)() {
+            Ok((journal, core)) => {
+                self.journal = journal;
+                Some(Box::new(core))
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "journal still not writable; writes stay refused");
+                None
+            }
         }
     }
 
@@ -190,7 +229,8 @@ impl Syncer {
         let ok = match self.journal.append(records) {
             Ok(()) => true,
             Err(e) => {
-                tracing::error!(error = %e, "journal append failed; refusing writes until restart");
+                tracing::error!(error = %e, "journal append failed; refusing writes until it recovers");
+                self.shared.metrics.journal_failures.inc();
                 self.shared.poisoned.store(true, Ordering::Release);
                 false
             }
@@ -206,7 +246,8 @@ impl Syncer {
         if ok {
             self.shared.mark_durable(version);
         }
-        let fail = (!ok).then_some("journal write failed; restart the core");
+        let fail =
+            (!ok).then_some("journal write failed; retry later (the core recovers by itself)");
         for r in replies.drain(..) {
             r.send(fail);
         }
@@ -218,12 +259,16 @@ struct Writer {
     jobs: std::sync::mpsc::SyncSender<Job>,
     config: WriterConfig,
     since_snapshot: u64,
+    last_recovery: Option<Instant>,
 }
 
 impl Writer {
     fn run(mut self, mut rx: mpsc::Receiver<Command>) {
         let mut batch = Vec::with_capacity(MAX_BATCH);
         while let Some(first) = rx.blocking_recv() {
+            if self.shared.is_poisoned() {
+                self.try_recover();
+            }
             batch.clear();
             batch.push(first);
             while batch.len() < MAX_BATCH {
@@ -258,6 +303,33 @@ impl Writer {
                 return;
             }
         }
+    }
+
+    /// At most every [`RECOVER_EVERY`] (the ticker wakes this thread five times a second).
+    fn try_recover(&mut self) {
+        if self
+            .last_recovery
+            .is_some_and(|at| at.elapsed() < RECOVER_EVERY)
+        {
+            return;
+        }
+        self.last_recovery = Some(Instant::now());
+        let (tx, rx) = std::sync::mpsc::channel();
+        if self.jobs.send(Job::Recover(tx)).is_err() {
+            return;
+        }
+        let Ok(Some(core)) = rx.recv() else { return };
+        let m = &self.shared.metrics;
+        m.agents_active.set(core.mission.active_count() as i64);
+        m.store_recoveries.inc();
+        let reports = core.mission.reports_total();
+        self.shared.recovered(*core);
+        // The next snapshot compacts whatever the journal holds now.
+        self.since_snapshot = self.config.snapshot_every;
+        tracing::warn!(
+            reports,
+            "journal writable again: state rebuilt from it, writes accepted"
+        );
     }
 
     fn snapshot(&mut self) {

@@ -275,3 +275,146 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
     assert_eq!((s, r["duplicate"].as_bool()), (200, Some(false)));
     app.stop().await;
 }
+
+/// The running core's file-size limit, set from outside as an operator's `prlimit` would:
+/// `None` lifts it.
+fn limit_file_size(pid: u32, bytes: Option<u64>) {
+    let soft = bytes.map_or("unlimited".to_string(), |b| b.to_string());
+    let status = Command::new("prlimit")
+        .arg(format!("--pid={pid}"))
+        .arg(format!("--fsize={soft}:unlimited"))
+        .status()
+        .expect("prlimit (util-linux) runs");
+    assert!(status.success(), "prlimit --fsize={soft}");
+}
+
+async fn counter(app: &TestApp, name: &str) -> f64 {
+    let text = app
+        .http
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{name} not in /metrics:\n{text}"))
+}
+
+fn journal_bytes(fx: &Fixture) -> u64 {
+    std::fs::read_dir(fx.path("data"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().starts_with("journal-"))
+        .map(|e| e.metadata().unwrap().len())
+        .max()
+        .unwrap_or(0)
+}
+
+/// A disk that refuses writes for a while (a file-size limit, as a full or failing disk
+/// would): writes are answered 503 and nothing is applied, then the core recovers in process
+/// from its journal, and every acknowledged scan is there exactly once, also after a SIGKILL.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failing_disk_answers_503_then_the_core_recovers_by_itself() {
+    let fx = Fixture::new();
+    std::fs::write(fx.path("init.xfm"), model_bytes(&params(1.0), 0)).unwrap();
+    let port = free_port();
+    // SIGXFSZ ignored (inherited through exec): a write past the limit fails with EFBIG
+    // instead of killing the process, as a full disk fails with ENOSPC.
+    let core = core_command(&fx, port, &[]);
+    let mut child = Command::new("sh")
+        .arg("-c")
+        .arg("trap '' XFSZ; exec \"$0\" \"$@\"")
+        .arg(core.get_program())
+        .args(core.get_args())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let app = TestApp::remote(format!("127.0.0.1:{port}").parse().unwrap());
+    let mut up = false;
+    for _ in 0..100 {
+        if app.http.get(app.url("/health")).send().await.is_ok() {
+            up = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(up, "daemon did not come up");
+    let free = free_cells(&app.get_json("/coverage").await);
+    app.join(1).await;
+    let mut acked = 0u64;
+    let mut seq = 0u64;
+    for _ in 0..10 {
+        seq += 1;
+        let (s, _) = app
+            .report(
+                1,
+                seq,
+                json!([{"cell": free[seq as usize], "detected": false}]),
+            )
+            .await;
+        assert_eq!(s, 200);
+        acked += 1;
+    }
+
+    limit_file_size(child.id(), Some(journal_bytes(&fx)));
+    seq += 1;
+    let refused_seq = seq;
+    let refused = json!([{"cell": free[seq as usize], "detected": false}]);
+    let (s, r) = app.report(1, refused_seq, refused.clone()).await;
+    assert_eq!(s, 503, "{r}");
+    assert_eq!(r["error"], "unavailable");
+    // Still refused while the disk fails, and the refused scan is not in the picture.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (s, _) = app.report(1, refused_seq, refused.clone()).await;
+    assert_eq!(s, 503);
+    let health = app.http.get(app.url("/health")).send().await.unwrap();
+    assert_eq!(health.status(), 503);
+    assert!(counter(&app, "xface_journal_failures_total").await >= 1.0);
+
+    limit_file_size(child.id(), None);
+    let mut recovered = false;
+    for _ in 0..60 {
+        let (s, r) = app.report(1, refused_seq, refused.clone()).await;
+        if s == 200 {
+            assert_eq!(
+                r["duplicate"], false,
+                "the refused report was never applied"
+            );
+            recovered = true;
+            break;
+        }
+        assert_eq!(s, 503, "{r}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(
+        recovered,
+        "the core did not recover within 6 s of the disk's return"
+    );
+    acked += 1;
+    assert!(counter(&app, "xface_store_recoveries_total").await >= 1.0);
+    let status = app.get_json("/status").await;
+    assert_eq!(status["reports"], acked);
+    let agent = &status["agents"][0];
+    assert_eq!(agent["last_seq"], refused_seq);
+    let scans_before = app.get_json("/coverage").await["scans"].clone();
+    let total: u64 = scans_before
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(total, acked, "every acknowledged scan exactly once");
+
+    // And it is all on disk: a SIGKILL and a restart give the same picture.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut d = start_binary(&fx, port).await;
+    assert_eq!(d.app.get_json("/coverage").await["scans"], scans_before);
+    assert_eq!(d.app.get_json("/status").await["reports"], acked);
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+}
