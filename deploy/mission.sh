@@ -65,6 +65,12 @@ fi
 for f in ca.pem core/core.pem core/core.key core/tokens; do
   [[ -f "$KIT/$f" ]] || { echo "$KIT/$f is missing: not a startup kit of xface-core init"; exit 1; }
 done
+for id in $(seq "$AGENTS"); do
+  [[ -f "$KIT/agent-$id/token" ]] || {
+    echo "$KIT has no kit for agent $id: $SCENARIO has $AGENTS agents (xface-core init --out $KIT --add-agent $id)"
+    exit 1
+  }
+done
 CA="$KIT/ca.pem"
 # Any token of the token file opens the protected views; agent 1's serves the viewer here.
 VIEW_TOKEN="$(tr -d '[:space:]' <"$KIT/agent-1/token")"
