@@ -16,8 +16,9 @@
 #   - one disk-fault window of DISK_FAULT_S (4) seconds: the core runs with SIGXFSZ ignored
 #     (`sh -c "trap '' XFSZ; exec ..."`), so `prlimit --fsize` at the newest journal segment's
 #     size makes every journal write fail with EFBIG, as a full disk would. During the window
-#     /health is sampled every 0.1 s (503s counted); after the limit is lifted the time until
-#     /health answers 200 again is the recovery time (the core recovers in process).
+#     /health is sampled every 0.1 s (503s counted, and the writes the core refused with 503
+#     are counted from its log); after the limit is lifted the time until /health answers 200
+#     again is the recovery time (the core recovers in process).
 # Then it waits for every agent to exit, checks exactly-once (each agent's acknowledged
 # seq/reports/scans against the core's /status row, the core's applied scans against the
 # map's per-cell scan counts), compares confirmed survivors with the in-process evaluation of
@@ -119,10 +120,12 @@ for t, kind in zip(times, kinds):
         print("%.1f disk 0 %s" % (t, disk_s))
 EOF
 
-# The disk fault's probe of /health: "window SECONDS" prints "window SAMPLES N503 FIRST_503_S"
-# (one sample every 0.1 s), "until200 SECONDS" prints "recovered SECONDS" once it answers 200.
-cat >"$RUN_DIR/probe.py" <<EOF
-import http.client, ssl, sys, time
+# The disk fault, in one process so that its times are exact: `fault.py PID LIMIT SECONDS` sets
+# the core's file-size limit, samples /health every 0.1 s for SECONDS (503s counted), lifts the
+# limit and polls /health until it answers 200 again (at most 15 s); it prints
+# "SAMPLES N503 FIRST_503_S RECOVERY_S" (null when never).
+cat >"$RUN_DIR/fault.py" <<EOF
+import http.client, ssl, subprocess, sys, time
 ctx = ssl.create_default_context(cafile="$CA")
 headers = {"Authorization": "Bearer $TOKEN"}
 conn = None
@@ -139,25 +142,30 @@ def health():
     except Exception:
         conn = None
         return None
-mode, limit = sys.argv[1], float(sys.argv[2])
-start = time.time()
-if mode == "window":
-    samples = n503 = 0
-    first = None
-    while time.time() - start < limit:
-        samples += 1
-        if health() == 503:
-            n503 += 1
-            first = first if first is not None else time.time() - start
-        time.sleep(0.1)
-    print("window %d %d %s" % (samples, n503, "%.2f" % first if first is not None else "null"))
-else:
-    while time.time() - start < limit:
-        if health() == 200:
-            print("recovered %.2f" % (time.time() - start))
-            sys.exit(0)
+def fsize(pid, soft):
+    subprocess.run(["prlimit", "--pid=%s" % pid, "--fsize=%s:unlimited" % soft], check=True)
+pid, limit, window = sys.argv[1], sys.argv[2], float(sys.argv[3])
+health()
+fsize(pid, limit)
+start = time.monotonic()
+samples = n503 = 0
+first = None
+while time.monotonic() - start < window:
+    samples += 1
+    if health() == 503:
+        n503 += 1
+        first = first if first is not None else time.monotonic() - start
+    time.sleep(0.1)
+fsize(pid, "unlimited")
+lifted = time.monotonic()
+recovered = None
+while recovered is None and time.monotonic() - lifted < 15:
+    if health() == 200:
+        recovered = time.monotonic() - lifted
+    else:
         time.sleep(0.05)
-    sys.exit(1)
+fmt = lambda v: "null" if v is None else "%.2f" % v
+print(samples, n503, fmt(first), fmt(recovered))
 EOF
 
 INCARNATION=0
@@ -230,19 +238,15 @@ while read -r at kind victim pause; do
       limit="$(stat -c %s "$seg")"
       fail_before="$(metric xface_journal_failures_total)"
       rec_before="$(metric xface_store_recoveries_total)"
-      prlimit --pid="$CORE_PID" --fsize="$limit:unlimited"
-      # /health every 0.1 s through the window (503s counted), then the limit is lifted and
-      # /health polled until it answers 200 again.
-      python3 "$RUN_DIR/probe.py" window "$pause" >"$RUN_DIR/probe-window"
-      prlimit --pid="$CORE_PID" --fsize=unlimited:unlimited
-      python3 "$RUN_DIR/probe.py" until200 15 >"$RUN_DIR/probe-recovery" || true
-      read -r _ samples n503 first503 <"$RUN_DIR/probe-window"
-      recovered="$(awk '$1 == "recovered" { print $2 }' "$RUN_DIR/probe-recovery")"
+      python3 "$RUN_DIR/fault.py" "$CORE_PID" "$limit" "$pause" >"$RUN_DIR/fault-out"
+      read -r samples n503 first503 recovered <"$RUN_DIR/fault-out"
+      [[ "$recovered" != null ]] || recovered=""
+      refused="$(grep -c 'xface_core::error: request failed' "$RUN_DIR/core-$INCARNATION.log" || true)"
       [[ -n "$recovered" ]] || fail "the core did not recover within 15 s of the disk's return"
       jf=$(python3 -c "import sys; print(int(float(sys.argv[1]) - float(sys.argv[2] or 0)))" "$(metric xface_journal_failures_total)" "$fail_before")
       rc=$(python3 -c "import sys; print(int(float(sys.argv[1]) - float(sys.argv[2] or 0)))" "$(metric xface_store_recoveries_total)" "$rec_before")
-      echo "disk_fault t=${t}s window=${pause}s limit=${limit}B health_samples=$samples http_503=$n503 first_503_after=${first503}s journal_failures=$jf recoveries=$rc recovery_s=$recovered" | tee -a "$FIG"
-      echo "$pause $n503 $jf $rc $recovered $samples $first503" >"$RUN_DIR/disk"
+      echo "disk_fault t=${t}s window=${pause}s limit=${limit}B health_samples=$samples http_503=$n503 writes_refused_503=$refused first_503_after=${first503}s journal_failures=$jf recoveries=$rc recovery_s=$recovered" | tee -a "$FIG"
+      echo "$pause $n503 $jf $rc $recovered $samples $first503 $refused" >"$RUN_DIR/disk"
       ;;
   esac
 done <"$RUN_DIR/schedule"
@@ -349,6 +353,7 @@ out = {
     "disk_fault_s": float(disk[0]) if disk else 0,
     "http_503_seen": int(disk[1]) if disk else 0,
     "health_samples": int(disk[5]) if disk else 0,
+    "writes_refused_503": int(disk[7]) if disk else 0,
     "first_503_s": (None if disk[6] == "null" else float(disk[6])) if disk else None,
     "journal_failures": int(disk[2]) if disk else 0,
     "recoveries": int(disk[3]) if disk else 0,
@@ -357,6 +362,8 @@ out = {
     "torn_tail_bytes": cuts,
     "acked_reports": acked_reports,
     "acked_scans": acked_scans,
+    "scans_applied": applied,
+    "scans_on_map": on_map,
     "pending_reports": pending,
     "lost": lost,
     "duplicated": duplicated,
