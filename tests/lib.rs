@@ -90,7 +90,7 @@ impl Core {
         model: &Path,
         extra: &[&str],
     ) -> Core {
-        Self::spawn(port, data, scenario, seed, model, None, extra)
+        Self::spawn(port, data, scenario, seed, model, None, false, extra)
     }
 
     /// As a mission runs: HTTPS with the kit's core certificate and its token file, so
@@ -104,9 +104,25 @@ impl Core {
         kit: &Kit,
         extra: &[&str],
     ) -> Core {
-        Self::spawn(port, data, scenario, seed, model, Some(kit), extra)
+        Self::spawn(port, data, scenario, seed, model, Some(kit), false, extra)
     }
 
+    /// [`Core::start_kit`] through `sh -c "trap '' XFSZ; exec ..."`: SIGXFSZ ignored (inherited
+    /// through exec, the child's pid is the core's), so a file-size limit set with `prlimit`
+    /// makes journal writes fail with EFBIG, as a full disk would, instead of killing it.
+    pub fn start_kit_xfsz(
+        port: u16,
+        data: &Path,
+        scenario: &Path,
+        seed: u64,
+        model: &Path,
+        kit: &Kit,
+        extra: &[&str],
+    ) -> Core {
+        Self::spawn(port, data, scenario, seed, model, Some(kit), true, extra)
+    }
+
+    #[allow(clippy::too_many_arguments)]
     fn spawn(
         port: u16,
         data: &Path,
@@ -114,6 +130,7 @@ impl Core {
         seed: u64,
         model: &Path,
         kit: Option<&Kit>,
+        xfsz: bool,
         extra: &[&str],
     ) -> Core {
         let mut cmd = Command::new(binary("xface-core", "xface-core"));
@@ -125,8 +142,7 @@ impl Core {
                 .arg("--token-file")
                 .arg(kit.token_file());
         }
-        let child = cmd
-            .args(["--bind", &format!("127.0.0.1:{port}")])
+        cmd.args(["--bind", &format!("127.0.0.1:{port}")])
             .arg("--data-dir")
             .arg(data)
             .arg("--scenario")
@@ -136,7 +152,16 @@ impl Core {
             .arg(model)
             .args(["--round-deadline-s", "2", "--agent-timeout-s", "10"])
             .args(["--rate-per-s", "0"])
-            .args(extra)
+            .args(extra);
+        if xfsz {
+            let mut sh = Command::new("sh");
+            sh.arg("-c")
+                .arg("trap '' XFSZ; exec \"$0\" \"$@\"")
+                .arg(cmd.get_program())
+                .args(cmd.get_args());
+            cmd = sh;
+        }
+        let child = cmd
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .spawn()
@@ -182,6 +207,24 @@ impl Core {
             return None;
         }
         resp.json().ok()
+    }
+
+    /// The HTTP status of `GET path`; `None` if nothing answers.
+    pub fn status(&self, path: &str) -> Option<u16> {
+        let resp = self.http.get(format!("{}{path}", self.url())).send().ok()?;
+        Some(resp.status().as_u16())
+    }
+
+    /// A counter or gauge of `/metrics`.
+    pub fn metric(&self, name: &str) -> Option<f64> {
+        let resp = self
+            .http
+            .get(format!("{}/metrics", self.url()))
+            .send()
+            .ok()?;
+        let text = resp.text().ok()?;
+        text.lines()
+            .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
     }
 
     pub fn kill(&mut self) {
@@ -236,4 +279,71 @@ impl Kit {
 pub fn summary(data: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(data.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary json")
+}
+
+/// Waits for every child to exit (killing them all and panicking after `limit`); their exit
+/// codes.
+pub fn wait_all(children: &mut [std::process::Child], limit: std::time::Duration) -> Vec<i32> {
+    let deadline = std::time::Instant::now() + limit;
+    let mut codes = vec![None; children.len()];
+    while codes.iter().any(Option::is_none) {
+        for (c, code) in children.iter_mut().zip(codes.iter_mut()) {
+            if code.is_none()
+                && let Ok(Some(s)) = c.try_wait()
+            {
+                *code = Some(s.code().unwrap_or(-1));
+            }
+        }
+        if std::time::Instant::now() > deadline {
+            for c in children.iter_mut() {
+                let _ = c.kill();
+            }
+            panic!("agents did not finish within {limit:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    codes.into_iter().map(|c| c.unwrap_or(-1)).collect()
+}
+
+/// The core's `/status` row of agent `id`.
+pub fn agent_row(status: &serde_json::Value, id: u32) -> serde_json::Value {
+    status["agents"]
+        .as_array()
+        .and_then(|a| a.iter().find(|r| r["id"] == id).cloned())
+        .unwrap_or_else(|| panic!("the core does not know agent {id}"))
+}
+
+/// Every report and scan an agent holds as acknowledged is in the core's state, exactly, and
+/// the scans the core applied are exactly the per-cell scan counts of its map.
+pub fn assert_acknowledged_match(
+    status: &serde_json::Value,
+    coverage: &serde_json::Value,
+    dirs: &[(u32, PathBuf)],
+) {
+    let (mut total, mut applied) = (0, 0);
+    for (id, dir) in dirs {
+        let s = summary(dir);
+        let row = agent_row(status, *id);
+        assert_eq!(s["pending_reports"], 0, "agent {id} left reports queued");
+        assert_eq!(s["acked_seq"], row["last_seq"], "agent {id}: last seq");
+        assert_eq!(
+            s["acked_reports"], row["reports"],
+            "agent {id}: report count"
+        );
+        assert_eq!(s["acked_scans"], row["scans"], "agent {id}: scan count");
+        assert!(row["scans_applied"].as_u64() <= row["scans"].as_u64());
+        total += s["acked_reports"].as_u64().unwrap_or(0);
+        applied += row["scans_applied"].as_u64().unwrap_or(0);
+    }
+    assert_eq!(Some(total), status["reports"].as_u64(), "core report total");
+    let on_map: u64 = coverage["scans"]
+        .as_array()
+        .expect("coverage scans")
+        .iter()
+        .filter_map(serde_json::Value::as_u64)
+        .sum();
+    assert_eq!(
+        applied, on_map,
+        "applied scans against the map's scan counts"
+    );
 }

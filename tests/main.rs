@@ -1,6 +1,7 @@
 //! X-FACE end-to-end tests: one binary, one module per area.
 
 mod browser;
+mod chaos;
 mod compat;
 mod eval_cli;
 mod mission;

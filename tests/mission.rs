@@ -3,14 +3,16 @@
 //! certificate, agents trusting its CA, writes authenticated by the kit's tokens.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use serde_json::Value;
 use xface_agent::learner::{Dqn, DqnConfig};
 use xface_agent::search::observation::ObsConfig;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::DuelingSpec;
-use xface_tests::{Core, Kit, free_port, start_agent, summary, trained_model, workspace_root};
+use xface_tests::{
+    Core, Kit, assert_acknowledged_match, free_port, start_agent, summary, trained_model, wait_all,
+    workspace_root,
+};
 
 fn scenario_a() -> PathBuf {
     workspace_root().join("scenarios/eval/A.toml")
@@ -30,66 +32,6 @@ fn random_model(dir: &Path) -> PathBuf {
     let path = dir.join("random.xfm");
     std::fs::write(&path, model.to_bytes().expect("bytes")).expect("write model");
     path
-}
-
-fn wait_all(children: &mut [std::process::Child], limit: Duration) -> Vec<i32> {
-    let deadline = Instant::now() + limit;
-    let mut codes = vec![None; children.len()];
-    while codes.iter().any(Option::is_none) {
-        for (c, code) in children.iter_mut().zip(codes.iter_mut()) {
-            if code.is_none()
-                && let Ok(Some(s)) = c.try_wait()
-            {
-                *code = Some(s.code().unwrap_or(-1));
-            }
-        }
-        if Instant::now() > deadline {
-            for c in children.iter_mut() {
-                let _ = c.kill();
-            }
-            panic!("agents did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    codes.into_iter().map(|c| c.unwrap_or(-1)).collect()
-}
-
-fn agent_row(status: &Value, id: u32) -> Value {
-    status["agents"]
-        .as_array()
-        .and_then(|a| a.iter().find(|r| r["id"] == id).cloned())
-        .unwrap_or_else(|| panic!("the core does not know agent {id}"))
-}
-
-/// Every report and scan an agent holds as acknowledged is in the core's state, exactly, and
-/// the scans the core applied are exactly the per-cell scan counts of its map.
-fn assert_acknowledged_match(status: &Value, coverage: &Value, dirs: &[(u32, PathBuf)]) {
-    let (mut total, mut applied) = (0, 0);
-    for (id, dir) in dirs {
-        let s = summary(dir);
-        let row = agent_row(status, *id);
-        assert_eq!(s["pending_reports"], 0, "agent {id} left reports queued");
-        assert_eq!(s["acked_seq"], row["last_seq"], "agent {id}: last seq");
-        assert_eq!(
-            s["acked_reports"], row["reports"],
-            "agent {id}: report count"
-        );
-        assert_eq!(s["acked_scans"], row["scans"], "agent {id}: scan count");
-        assert!(row["scans_applied"].as_u64() <= row["scans"].as_u64());
-        total += s["acked_reports"].as_u64().unwrap_or(0);
-        applied += row["scans_applied"].as_u64().unwrap_or(0);
-    }
-    assert_eq!(Some(total), status["reports"].as_u64(), "core report total");
-    let on_map: u64 = coverage["scans"]
-        .as_array()
-        .expect("coverage scans")
-        .iter()
-        .filter_map(Value::as_u64)
-        .sum();
-    assert_eq!(
-        applied, on_map,
-        "applied scans against the map's scan counts"
-    );
 }
 
 #[test]
