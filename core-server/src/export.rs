@@ -1617,6 +1617,7 @@ rotation_deg = 12.5
                 reports: 6,
                 scenario: "hand <&> \"made\"".to_owned(),
                 belief: None,
+                teams: Vec::new(),
             },
             coverage: CoverageResponse {
                 width: w,

@@ -517,7 +517,9 @@ async fn health(State(st): State<AppState>) -> (StatusCode, Json<HealthResponse>
 }
 
 async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
-    let body = crate::view::status(&st.shared.lock(), &st.scenario_name, now_ms());
+    let now = now_ms();
+    let mut body = crate::view::status(&st.shared.lock(), &st.scenario_name, now);
+    body.teams = st.shared.teams.statuses(now);
     Json(body)
 }
 

@@ -24,6 +24,7 @@
 //! - [`metrics`]: the Prometheus registry.
 //! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
 //! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
+//! - [`teams`]: several teams' cores sharing maps over NATS JetStream (`--team`, `--nats`).
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
 //! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and
@@ -46,6 +47,7 @@ pub mod provision;
 pub mod settings;
 pub mod state;
 pub mod store;
+pub mod teams;
 pub mod view;
 pub mod writer;
 
@@ -111,6 +113,8 @@ pub struct Application {
     cot: Option<cot::CotStream>,
     /// The tokens in force, reloaded on SIGHUP.
     tokens: Arc<TokenStore>,
+    /// Map sharing with other teams, with `--team`/`--nats`.
+    teams: Option<teams::TeamsConfig>,
     #[cfg(unix)]
     hangup: auth::HangupReloader,
 }
@@ -275,6 +279,7 @@ impl Application {
             scenario_name,
             cot,
             tokens,
+            teams: settings.teams.clone(),
             #[cfg(unix)]
             hangup,
         })
@@ -320,6 +325,9 @@ impl Application {
             )
             .run(),
         );
+        let sharing = self
+            .teams
+            .map(|cfg| teams::spawn(Arc::clone(&self.shared), cfg));
         #[cfg(unix)]
         let reloader = self.hangup.spawn();
         let hub = Arc::clone(&self.events);
@@ -332,6 +340,9 @@ impl Application {
             .await;
         ticker.abort();
         publisher.abort();
+        if let Some(s) = sharing {
+            s.abort();
+        }
         #[cfg(unix)]
         reloader.abort();
         drop(self.cot);

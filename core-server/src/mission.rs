@@ -51,7 +51,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
+use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
 use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
@@ -515,6 +515,43 @@ impl Mission {
             scans_applied: applied,
             confirmed,
         })
+    }
+
+    /// Folds what other teams share (`crate::teams`): per cell the other teams' total scans
+    /// and the cells they confirmed. Not journaled (the shared log holds it and it is folded
+    /// again after a restart); changed cells are logged at one new map version, so agents and
+    /// views receive them like scans, and the next sweep reallocates sectors around them.
+    /// Returns the number of cells that changed.
+    pub fn apply_remote(&mut self, scans: &[(Cell, CellCounts)], confirmed: &[Cell]) -> usize {
+        let st = &mut self.state;
+        let v = st.version + 1;
+        let mut changed = 0;
+        let log = |st: &mut MissionSnapshot, log: &mut Vec<(u64, u32)>, cell: Cell| {
+            let i = st.picture.dims.index(cell);
+            st.sent_heat[i] = st.picture.heat[i];
+            if st.changed_at[i] != v {
+                st.changed_at[i] = v;
+                log.push((v, i as u32));
+            }
+        };
+        for &cell in confirmed {
+            if st.belief.confirm_remote(&mut st.picture, cell) {
+                st.pending_agents
+                    .remove(&(st.picture.dims.index(cell) as u32));
+                log(st, &mut self.change_log, cell);
+                changed += 1;
+            }
+        }
+        for &(cell, total) in scans {
+            if st.belief.set_remote(&mut st.picture, cell, total) {
+                log(st, &mut self.change_log, cell);
+                changed += 1;
+            }
+        }
+        if changed > 0 {
+            st.version = v;
+        }
+        changed
     }
 
     /// The answer to agent `id`'s report: assignment and the cells changed after

@@ -134,7 +134,11 @@ pub fn document() -> Value {
                     "model_version": {"type": ["integer", "null"]}, "rounds": {"type": "integer"}, "sim_time_s": {"type": "number"},
                     "map_version": {"type": "integer"}, "reports": {"type": "integer", "description": "reports applied, all agents"},
                     "scenario": {"type": "string"},
-                    "belief": belief_ref("the current belief")}},
+                    "belief": belief_ref("the current belief"),
+                    "teams": {"type": "array", "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)", "items": {"$ref": "#/components/schemas/TeamStatus"}}}},
+                "TeamStatus": {"type": "object", "required": ["id", "last_heard_s", "cells_scanned", "confirmed"], "properties": {
+                    "id": {"type": "string"}, "last_heard_s": {"type": "number", "description": "seconds since anything of the team was received"},
+                    "cells_scanned": {"type": "integer"}, "confirmed": {"type": "integer"}}},
                 "AgentStatus": {"type": "object", "required": ["id", "kind", "position", "battery", "active", "last_seen_s"], "properties": {
                     "id": {"type": "integer"}, "kind": {"type": "string", "enum": ["responder", "drone", "robot"]}, "position": cell(),
                     "battery": {"type": "number"}, "active": {"type": "boolean", "description": "heard from within the timeout"},

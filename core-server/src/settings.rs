@@ -46,6 +46,8 @@ pub struct Settings {
     pub cot_url: Option<CotTarget>,
     /// Seconds between two looks at the picture for the CoT stream.
     pub cot_period_s: f64,
+    /// Share the map with other teams over NATS (`--team` with `--nats`).
+    pub teams: Option<crate::teams::TeamsConfig>,
 }
 
 impl Settings {
@@ -77,6 +79,7 @@ impl Settings {
             max_changes: crate::mission::DEFAULT_MAX_CHANGES,
             cot_url: None,
             cot_period_s: 2.0,
+            teams: None,
         }
     }
 
@@ -232,6 +235,12 @@ pub struct Cli {
     /// Seconds between CoT updates (default 2).
     #[arg(long, env = "XFACE_COT_PERIOD_S")]
     pub cot_period_s: Option<f64>,
+    /// This team's id (`[a-z0-9_-]{1,32}`, also its leaf's JetStream domain); with --nats.
+    #[arg(long, env = "XFACE_TEAM", requires = "nats")]
+    pub team: Option<String>,
+    /// The team's NATS leaf node (`nats://[user:pass@]host:port`); with --team.
+    #[arg(long, env = "XFACE_NATS", value_name = "URL", requires = "team")]
+    pub nats: Option<String>,
 }
 
 /// The TOML file: every key optional, unknown keys refused.
@@ -325,6 +334,15 @@ impl Cli {
         s.quorum = self.quorum.or(file.quorum);
         if let Some(url) = self.cot_url.or(file.cot_url) {
             s.cot_url = Some(CotTarget::parse(&url)?);
+        }
+        if let (Some(team), Some(url)) = (self.team, self.nats) {
+            if !crate::teams::wire::valid_team(&team) {
+                return Err(SettingsError::Invalid(
+                    "team",
+                    format!("{team:?} is not 1-32 of [a-z0-9_-]"),
+                ));
+            }
+            s.teams = Some(crate::teams::TeamsConfig::new(team, url));
         }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);

@@ -137,6 +137,8 @@ pub struct Shared {
     durable: AtomicU64,
     /// Woken when `durable` (or anything else worth publishing) moved.
     pub durable_notify: tokio::sync::Notify,
+    /// The other teams (`crate::teams`), as `/status` lists them; empty without `--nats`.
+    pub teams: crate::teams::Roster,
 }
 
 impl Shared {
@@ -147,6 +149,7 @@ impl Shared {
             poisoned: AtomicBool::new(false),
             durable: AtomicU64::new(0),
             durable_notify: tokio::sync::Notify::new(),
+            teams: crate::teams::Roster::default(),
         })
     }
 

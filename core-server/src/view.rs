@@ -143,5 +143,7 @@ pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
         reports: m.reports_total(),
         scenario: scenario_name.to_owned(),
         belief: Some(BeliefStatus::of(m.belief())),
+        // Filled in by the `/status` handler from `Shared::teams` (not mission state).
+        teams: Vec::new(),
     }
 }

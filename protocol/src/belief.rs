@@ -476,6 +476,48 @@ pub struct Belief {
     scanned: Vec<u32>,
     since_refit: u32,
     refits: u64,
+    /// Per cell, the scans other teams reported (summed over teams, each team's count its
+    /// largest running total): they enter the posterior but not the sensor refit, whose
+    /// estimates are this team's own. Empty until the first remote scan. Not serialised: it
+    /// is derived from the shared log (re-folded after a restart), and leaving it out keeps
+    /// the snapshot layout unchanged.
+    #[serde(skip)]
+    remote: Vec<CellCounts>,
+}
+
+/// One cell's scan counts by agent kind: what a team shares of its map.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CellCounts {
+    pub pos: [u32; 3],
+    pub neg: [u32; 3],
+}
+
+impl CellCounts {
+    /// All scans of the cell.
+    pub fn total(&self) -> u32 {
+        self.pos
+            .iter()
+            .chain(&self.neg)
+            .fold(0u32, |a, &b| a.saturating_add(b))
+    }
+
+    /// Element-wise maximum: merging two copies of one team's running totals.
+    pub fn max(self, other: Self) -> Self {
+        let m = |a: [u32; 3], b: [u32; 3]| std::array::from_fn(|k| a[k].max(b[k]));
+        Self {
+            pos: m(self.pos, other.pos),
+            neg: m(self.neg, other.neg),
+        }
+    }
+
+    /// Element-wise saturating sum: counts of different teams add up.
+    pub fn plus(self, other: Self) -> Self {
+        let s = |a: [u32; 3], b: [u32; 3]| std::array::from_fn(|k| a[k].saturating_add(b[k]));
+        Self {
+            pos: s(self.pos, other.pos),
+            neg: s(self.neg, other.neg),
+        }
+    }
 }
 
 fn kind_index(kind: AgentKind) -> usize {
@@ -572,6 +614,7 @@ impl Belief {
             scanned: Vec::new(),
             since_refit: 0,
             refits: 0,
+            remote: Vec::new(),
         }
     }
 
@@ -668,8 +711,11 @@ impl Belief {
             return 0.0;
         }
         let mut llr = 0.0;
+        let remote = self.remote.get(i).copied().unwrap_or_default();
         for k in 0..3 {
-            let (pos, neg) = (self.pos[i][k], self.neg[i][k]);
+            // Adding zero remote counts leaves a single team's arithmetic exactly as it was.
+            let pos = self.pos[i][k].saturating_add(remote.pos[k]);
+            let neg = self.neg[i][k].saturating_add(remote.neg[k]);
             if pos > 0 {
                 llr += f64::from(pos) * hit(k);
             }
@@ -714,6 +760,63 @@ impl Belief {
         }
         self.since_refit += 1;
         effect
+    }
+
+    /// This team's own scan counts of cell `i` (row-major), what it shares with other teams.
+    pub fn local_counts(&self, i: usize) -> CellCounts {
+        CellCounts {
+            pos: self.pos.get(i).copied().unwrap_or_default(),
+            neg: self.neg.get(i).copied().unwrap_or_default(),
+        }
+    }
+
+    /// The other teams' scans of cell `i` as last set by [`Belief::set_remote`].
+    pub fn remote_counts(&self, i: usize) -> CellCounts {
+        self.remote.get(i).copied().unwrap_or_default()
+    }
+
+    /// Sets the other teams' total scans of `cell` (replacing the previous total, so it is
+    /// idempotent) and rewrites the cell in `pic`: its scan count becomes own plus remote scans
+    /// and its heat the posterior over both. Returns whether anything changed; off-grid cells
+    /// and obstacles are ignored. Confirmation stays each team's own rule
+    /// ([`Belief::confirm_remote`] takes another team's confirmations).
+    pub fn set_remote(&mut self, pic: &mut Picture, cell: Cell, total: CellCounts) -> bool {
+        if !self.dims.contains(cell) {
+            return false;
+        }
+        let i = self.dims.index(cell);
+        if !self.free[i] || self.remote_counts(i) == total {
+            return false;
+        }
+        if self.remote.is_empty() {
+            self.remote = vec![CellCounts::default(); self.free.len()];
+        }
+        self.remote[i] = total;
+        let scans = self.local_counts(i).total().saturating_add(total.total());
+        let heat = if pic.confirmed[i] {
+            0.0
+        } else {
+            self.posterior_of(i)
+        };
+        pic.set_cell(cell, scans, pic.positives[i], heat, pic.confirmed[i]);
+        true
+    }
+
+    /// Marks `cell` confirmed because another team confirmed it (a union of confirmations).
+    /// Returns whether it was new.
+    pub fn confirm_remote(&mut self, pic: &mut Picture, cell: Cell) -> bool {
+        if !self.dims.contains(cell) {
+            return false;
+        }
+        let i = self.dims.index(cell);
+        if !self.free[i] || pic.confirmed[i] {
+            return false;
+        }
+        pic.set_cell(cell, pic.scans[i], 0, 0.0, true);
+        if self.mode == Mode::Adaptive {
+            self.add_near_confirmed(cell);
+        }
+        true
     }
 
     fn add_near_confirmed(&mut self, cell: Cell) {
@@ -907,6 +1010,68 @@ mod tests {
         let b = Belief::adaptive(&s, &map, &PriorModel::default(), BeliefConfig::default());
         let pic = b.picture(&map, s.scan_requirement);
         (s, map, b, pic)
+    }
+
+    #[test]
+    fn remote_scans_weigh_like_own_scans_and_fold_idempotently() {
+        let (_, map, mut own, mut own_pic) = setup(0.02);
+        let (_, _, mut shared, mut shared_pic) = setup(0.02);
+        let c = map.free_cells().nth(40).unwrap();
+        let i = map.dims.index(c);
+        for d in [false, false, true, false] {
+            own.apply(&mut own_pic, c, AgentKind::Drone, d);
+        }
+        let total = own.local_counts(i);
+        assert_eq!(total.total(), 4);
+        assert!(shared.set_remote(&mut shared_pic, c, total));
+        assert!(
+            !shared.set_remote(&mut shared_pic, c, total),
+            "same total: no change"
+        );
+        assert!((shared_pic.heat[i] - own_pic.heat[i]).abs() < 1e-12);
+        assert_eq!(shared_pic.scans[i], 4);
+        assert_eq!(shared.local_counts(i), CellCounts::default());
+        // An own scan adds on top; a refit keeps the remote evidence in the heat.
+        shared.apply(&mut shared_pic, c, AgentKind::Drone, false);
+        own.apply(&mut own_pic, c, AgentKind::Drone, false);
+        assert_eq!(shared_pic.scans[i], 5);
+        assert!((shared_pic.heat[i] - own_pic.heat[i]).abs() < 1e-12);
+        shared.refit(&mut shared_pic);
+        let before = shared_pic.heat[i];
+        assert!(
+            before < shared.prior()[i],
+            "remote negatives still lower the heat"
+        );
+        // Another team's confirmation is taken once and zeroes the heat.
+        assert!(shared.confirm_remote(&mut shared_pic, c));
+        assert!(!shared.confirm_remote(&mut shared_pic, c));
+        assert_eq!(shared_pic.heat[i], 0.0);
+        assert_eq!(shared_pic.confirmed_count(), 1);
+        // Off-grid cells are refused, never applied.
+        let off = Cell::new(map.dims.width, 0);
+        assert!(!shared.set_remote(&mut shared_pic, off, total));
+        assert!(!shared.confirm_remote(&mut shared_pic, off));
+    }
+
+    #[test]
+    fn counts_merge_by_max_within_a_team_and_sum_across_teams() {
+        let a = CellCounts {
+            pos: [1, 0, 2],
+            neg: [3, 0, 0],
+        };
+        let b = CellCounts {
+            pos: [0, 1, 2],
+            neg: [4, 0, 0],
+        };
+        assert_eq!(
+            a.max(b),
+            CellCounts {
+                pos: [1, 1, 2],
+                neg: [4, 0, 0]
+            }
+        );
+        assert_eq!(a.plus(b).total(), 13);
+        assert_eq!(a.max(a), a);
     }
 
     #[test]

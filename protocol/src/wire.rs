@@ -290,6 +290,21 @@ pub struct StatusResponse {
     /// The current belief: sensor estimates and the prior model's version.
     #[serde(default)]
     pub belief: Option<BeliefStatus>,
+    /// Other teams whose shared maps this core folds in (`--team`/`--nats`; empty without).
+    #[serde(default)]
+    pub teams: Vec<TeamStatus>,
+}
+
+/// Another team as `/status` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TeamStatus {
+    pub id: String,
+    /// Seconds since anything of that team was last received.
+    pub last_heard_s: f64,
+    /// Cells the team scanned, as far as this core has heard.
+    pub cells_scanned: usize,
+    /// Cells the team confirmed.
+    pub confirmed: usize,
 }
 
 /// One confirmed survivor.

@@ -1,0 +1,509 @@
+//! Many teams, one picture: cores share their maps over NATS JetStream (`--team`, `--nats`).
+//!
+//! Each core talks to its own JetStream leaf node (a domain named after the team), which keeps
+//! working when the radio link to the hub is down:
+//!
+//! - **Publishing.** Every [`TeamsConfig::publish_every`] the task copies, under the state lock,
+//!   the own scan counts of the cells changed since its last look (only up to the map version
+//!   the journal has synced) and the new confirmations, then publishes them outside the lock
+//!   into `MAP_<team>` ([`wire`] for subjects and payloads). Only cells whose totals changed
+//!   go out; a failed publish stays pending and is retried. The journal stays the copy of
+//!   record of the team's own data: NATS is never its only copy.
+//! - **Topology.** The hub's `REGION` stream sources every `MAP_<team>` (each core adds its own
+//!   source, and re-adds it if missing); `VIEW_<team>` on the leaf sources `REGION` back.
+//!   Sources resume by sequence number when a link returns; all three streams keep one message
+//!   per subject, so a stream holds the latest totals per (team, cell), not the history.
+//! - **Folding.** An ordered consumer reads `VIEW_<team>` from its start on every connection
+//!   (after a restart that rebuilds the other teams' state), folds each message into
+//!   [`fold::Remote`] (max per (team, cell), union of confirmations; a malformed message is
+//!   counted and dropped), and every [`FOLD_EVERY`] hands the changed cells to
+//!   [`crate::mission::Mission::apply_remote`] in one short critical section. The heatmap,
+//!   sectors and targets then see the other teams' ground like the team's own scans.
+//! - **Watchdog.** Every [`WATCH_EVERY`] the task checks `VIEW_<team>`'s source of `REGION`: a
+//!   source inactive for [`LAG_LIMIT`] while it still has lag is removed and added back
+//!   (an upstream defect can leave a source silently stalled), at most once a minute.
+//!
+//! The report path never waits for any of this: the task takes the same std lock as a read
+//! handler, for copies only, and all network IO happens outside it.
+
+pub mod fold;
+pub mod wire;
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use async_nats::jetstream::{self, consumer, stream};
+use tokio_stream::StreamExt;
+use xface_protocol::belief::CellCounts;
+use xface_protocol::wire::TeamStatus;
+
+use crate::state::{Shared, now_ms};
+use fold::Remote;
+
+/// How often remote changes are folded into the mission.
+pub const FOLD_EVERY: Duration = Duration::from_millis(200);
+/// How often the watchdog and the hub's `REGION` source are checked.
+pub const WATCH_EVERY: Duration = Duration::from_secs(5);
+/// A source inactive this long with lag is re-created.
+pub const LAG_LIMIT: Duration = Duration::from_secs(30);
+/// Heartbeat period.
+pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
+/// Most messages published per tick (the rest wait for the next).
+pub const MAX_PUBLISH_PER_TICK: usize = 2048;
+/// The hub's region stream.
+pub const REGION: &str = "REGION";
+
+/// Where and as whom this core shares.
+#[derive(Clone, Debug)]
+pub struct TeamsConfig {
+    /// This team's id (`[a-z0-9_-]{1,32}`), also its leaf's JetStream domain.
+    pub team: String,
+    /// The leaf node's URL (credentials may be in it: `nats://user:pass@host:port`).
+    pub url: String,
+    /// The hub's JetStream domain.
+    pub hub_domain: String,
+    pub publish_every: Duration,
+}
+
+impl TeamsConfig {
+    pub fn new(team: impl Into<String>, url: impl Into<String>) -> Self {
+        Self {
+            team: team.into(),
+            url: url.into(),
+            hub_domain: "hub".into(),
+            publish_every: Duration::from_secs(1),
+        }
+    }
+}
+
+/// Why a NATS session ended (the task logs it and starts another).
+#[derive(Debug, thiserror::Error)]
+pub enum TeamsError {
+    #[error("--nats URL: {0}")]
+    Url(String),
+    #[error("connect: {0}")]
+    Connect(#[from] async_nats::ConnectError),
+    #[error("stream {0}: {1}")]
+    Stream(&'static str, String),
+    #[error("consumer: {0}")]
+    Consumer(String),
+}
+
+/// One other team as last folded.
+#[derive(Clone, Debug)]
+struct Row {
+    id: String,
+    last_heard_ms: u64,
+    cells_scanned: usize,
+    confirmed: usize,
+}
+
+/// What `/status` shows of the other teams, plus counters; updated by the task.
+#[derive(Debug, Default)]
+pub struct Roster {
+    rows: Mutex<Vec<Row>>,
+    /// Messages folded (accepted).
+    pub folded: AtomicU64,
+    /// Messages refused (malformed, own echo, too many teams).
+    pub rejected: AtomicU64,
+    /// Messages published (acknowledged by the leaf).
+    pub published: AtomicU64,
+    /// Payload plus subject bytes of those.
+    pub published_bytes: AtomicU64,
+    /// Sources re-created by the watchdog.
+    pub sources_recreated: AtomicU64,
+}
+
+impl Roster {
+    pub fn statuses(&self, now_ms: u64) -> Vec<TeamStatus> {
+        let rows = self.rows.lock().unwrap_or_else(|e| e.into_inner());
+        rows.iter()
+            .map(|r| TeamStatus {
+                id: r.id.clone(),
+                last_heard_s: now_ms.saturating_sub(r.last_heard_ms) as f64 / 1000.0,
+                cells_scanned: r.cells_scanned,
+                confirmed: r.confirmed,
+            })
+            .collect()
+    }
+
+    fn set(&self, remote: &Remote) {
+        let rows = remote
+            .rows()
+            .map(|(id, last_heard_ms, cells_scanned, confirmed)| Row {
+                id: id.to_owned(),
+                last_heard_ms,
+                cells_scanned,
+                confirmed,
+            })
+            .collect();
+        *self.rows.lock().unwrap_or_else(|e| e.into_inner()) = rows;
+    }
+}
+
+/// What the publisher has sent and still owes; kept across sessions.
+#[derive(Debug, Default)]
+struct Outbox {
+    /// The map version looked at so far.
+    through: u64,
+    sent: HashMap<u32, CellCounts>,
+    pending: BTreeMap<u32, CellCounts>,
+    confirmations_seen: usize,
+    pending_confirmed: BTreeSet<u32>,
+    last_heartbeat: Option<Instant>,
+}
+
+impl Outbox {
+    /// Copies what changed since the last look, under the lock, up to the durable version.
+    fn collect(&mut self, shared: &Shared) {
+        let core = shared.lock();
+        let m = &core.mission;
+        let upto = shared.durable_version().min(m.version());
+        if upto > self.through {
+            for i in m.cells_changed(self.through, upto) {
+                let c = m.belief().local_counts(i);
+                let i = i as u32;
+                if c.total() > 0 && self.sent.get(&i) != Some(&c) {
+                    self.pending.insert(i, c);
+                }
+            }
+            self.through = upto;
+        }
+        let dims = m.picture().dims;
+        for c in m.confirmations().iter().skip(self.confirmations_seen) {
+            if dims.contains(c.cell) {
+                self.pending_confirmed.insert(dims.index(c.cell) as u32);
+            }
+        }
+        self.confirmations_seen = m.confirmations().len();
+    }
+}
+
+/// Starts the sharing task; it runs (reconnecting as needed) until aborted.
+pub fn spawn(shared: Arc<Shared>, config: TeamsConfig) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let cells = shared.lock().mission.picture().dims.cells();
+        let mut remote = Remote::new(&config.team);
+        let mut outbox = Outbox::default();
+        loop {
+            match session(&shared, &config, cells, &mut remote, &mut outbox).await {
+                Ok(()) => tracing::info!("NATS session ended; reconnecting"),
+                Err(e) => tracing::warn!(error = %e, "NATS session failed; retrying in 1 s"),
+            }
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
+    })
+}
+
+fn map_stream(team: &str) -> String {
+    format!("MAP_{team}")
+}
+
+fn view_stream(team: &str) -> String {
+    format!("VIEW_{team}")
+}
+
+/// A source of stream `name` in JetStream domain `domain` (through `external`, not the
+/// `domain` field: nats-server 2.15.1 refuses the field as async-nats 0.53 sends it).
+fn source_in(name: &str, domain: &str) -> stream::Source {
+    stream::Source {
+        name: name.to_owned(),
+        external: Some(stream::External {
+            api_prefix: format!("$JS.{domain}.API"),
+            delivery_prefix: None,
+        }),
+        ..Default::default()
+    }
+}
+
+/// Latest-value streams: one message per subject, on disk, bounded.
+fn latest_only(
+    name: String,
+    subjects: Vec<String>,
+    sources: Option<Vec<stream::Source>>,
+) -> stream::Config {
+    stream::Config {
+        name,
+        subjects,
+        sources,
+        max_messages_per_subject: 1,
+        max_bytes: 256 << 20,
+        storage: stream::StorageType::File,
+        duplicate_window: Duration::from_secs(120),
+        ..Default::default()
+    }
+}
+
+async fn session(
+    shared: &Arc<Shared>,
+    cfg: &TeamsConfig,
+    cells: usize,
+    remote: &mut Remote,
+    outbox: &mut Outbox,
+) -> Result<(), TeamsError> {
+    let addr: async_nats::ServerAddr = cfg
+        .url
+        .parse()
+        .map_err(|e: std::io::Error| TeamsError::Url(e.to_string()))?;
+    let mut options = async_nats::ConnectOptions::new();
+    // The client does not send credentials written in the URL by itself.
+    if let (Some(user), Some(pass)) = (addr.username(), addr.password()) {
+        options = options.user_and_password(user.to_owned(), pass.to_owned());
+    }
+    let client = options
+        .name(format!("xface-core {}", cfg.team))
+        // A radio link that died should be noticed in seconds, not minutes.
+        .ping_interval(Duration::from_secs(10))
+        .connection_timeout(Duration::from_secs(5))
+        .connect(addr)
+        .await?;
+    let js = jetstream::new(client.clone());
+    let hub = jetstream::with_domain(client.clone(), &cfg.hub_domain);
+    let team = &cfg.team;
+    js.create_or_update_stream(latest_only(
+        map_stream(team),
+        vec![format!("{}.{team}.>", wire::ROOT)],
+        None,
+    ))
+    .await
+    .map_err(|e| TeamsError::Stream("MAP", e.to_string()))?;
+    js.create_or_update_stream(latest_only(
+        view_stream(team),
+        Vec::new(),
+        Some(vec![source_in(REGION, &cfg.hub_domain)]),
+    ))
+    .await
+    .map_err(|e| TeamsError::Stream("VIEW", e.to_string()))?;
+    let view = js
+        .get_stream(view_stream(team))
+        .await
+        .map_err(|e| TeamsError::Stream("VIEW", e.to_string()))?;
+    let mut messages = view
+        .create_consumer(consumer::pull::OrderedConfig {
+            deliver_policy: consumer::DeliverPolicy::All,
+            ..Default::default()
+        })
+        .await
+        .map_err(|e| TeamsError::Consumer(e.to_string()))?
+        .messages()
+        .await
+        .map_err(|e| TeamsError::Consumer(e.to_string()))?;
+    tracing::info!(team = %team, "sharing the map over NATS");
+    // A new session re-reads VIEW from its start; whatever the mission was rebuilt from, the
+    // next fold re-applies every known remote cell (idempotent).
+    remote.mark_all();
+    let roster = &shared.teams;
+    let mut fold_tick = tokio::time::interval(FOLD_EVERY);
+    let mut publish_tick = tokio::time::interval(cfg.publish_every);
+    let mut watch_tick = tokio::time::interval(WATCH_EVERY);
+    for t in [&mut fold_tick, &mut publish_tick, &mut watch_tick] {
+        t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    }
+    let mut watchdog = Watchdog::default();
+    loop {
+        tokio::select! {
+            msg = messages.next() => {
+                let Some(msg) = msg else { return Ok(()) };
+                let msg = msg.map_err(|e| TeamsError::Consumer(e.to_string()))?;
+                let heard = msg
+                    .info()
+                    .map(|i| (i.published.unix_timestamp_nanos() / 1_000_000).max(0) as u64)
+                    .unwrap_or_else(|_| now_ms());
+                let accepted = match wire::decode(msg.subject.as_str(), &msg.payload, cells) {
+                    Ok((from, shared_msg)) => remote.fold(from, &shared_msg, heard),
+                    Err(e) => {
+                        tracing::debug!(error = %e, "dropped a shared message");
+                        false
+                    }
+                };
+                // Own echoes come back through REGION; they are expected, not errors.
+                let own = msg.subject.as_str().split('.').nth(1) == Some(team.as_str());
+                if accepted {
+                    roster.folded.fetch_add(1, Ordering::Relaxed);
+                } else if !own {
+                    roster.rejected.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            _ = fold_tick.tick() => flush(shared, remote),
+            _ = publish_tick.tick() => {
+                outbox.collect(shared);
+                publish(&js, team, outbox, roster).await;
+            }
+            _ = watch_tick.tick() => {
+                ensure_region(&hub, team).await;
+                watchdog.check(&js, team, roster).await;
+            }
+        }
+    }
+}
+
+/// Hands the changed remote cells to the mission in one critical section.
+fn flush(shared: &Shared, remote: &mut Remote) {
+    let (scans, confirmed) = remote.take_changes();
+    if scans.is_empty() && confirmed.is_empty() {
+        return;
+    }
+    let mut core = shared.lock();
+    let dims = core.mission.picture().dims;
+    // `decode` bounded every index by the cell count, so these are on the grid.
+    let scans: Vec<_> = scans
+        .into_iter()
+        .map(|(i, c)| (dims.cell(i as usize), c))
+        .collect();
+    let confirmed: Vec<_> = confirmed
+        .into_iter()
+        .map(|i| dims.cell(i as usize))
+        .collect();
+    let before = core.mission.version();
+    // All local versions up to `before` are synced: the new one holds remote cells only,
+    // which NATS keeps, so the live views may show it at once. Otherwise the next group
+    // commit publishes it.
+    let caught_up = shared.durable_version() >= before;
+    let changed = core.mission.apply_remote(&scans, &confirmed);
+    let after = core.mission.version();
+    drop(core);
+    shared.teams.set(remote);
+    if changed > 0 && caught_up {
+        shared.mark_durable(after);
+    }
+}
+
+/// Publishes what the outbox holds; what fails stays pending.
+async fn publish(js: &jetstream::Context, team: &str, outbox: &mut Outbox, roster: &Roster) {
+    let mut acks = Vec::new();
+    for &cell in outbox.pending_confirmed.iter().take(MAX_PUBLISH_PER_TICK) {
+        let subject = wire::conf_subject(team, cell as usize);
+        let mut headers = async_nats::HeaderMap::new();
+        headers.insert("Nats-Msg-Id", subject.as_str());
+        let len = subject.len();
+        let ack = js
+            .publish_with_headers(subject, headers, Vec::new().into())
+            .await;
+        acks.push((Item::Confirmed(cell), len, ack));
+    }
+    let room = MAX_PUBLISH_PER_TICK.saturating_sub(acks.len());
+    for (&cell, counts) in outbox.pending.iter().take(room) {
+        let subject = wire::scan_subject(team, cell as usize);
+        let payload = wire::encode_counts(counts);
+        let len = subject.len() + payload.len();
+        let ack = js.publish(subject, payload.into()).await;
+        acks.push((Item::Scan(cell, *counts), len, ack));
+    }
+    if outbox
+        .last_heartbeat
+        .is_none_or(|t| t.elapsed() >= HEARTBEAT_EVERY)
+    {
+        let subject = wire::heartbeat_subject(team);
+        let payload = now_ms().to_string().into_bytes();
+        let len = subject.len() + payload.len();
+        let ack = js.publish(subject, payload.into()).await;
+        acks.push((Item::Heartbeat, len, ack));
+    }
+    for (item, len, ack) in acks {
+        let ok = match ack {
+            Ok(fut) => tokio::time::timeout(Duration::from_secs(5), fut)
+                .await
+                .is_ok_and(|r| r.is_ok()),
+            Err(_) => false,
+        };
+        if !ok {
+            continue;
+        }
+        roster.published.fetch_add(1, Ordering::Relaxed);
+        roster
+            .published_bytes
+            .fetch_add(len as u64, Ordering::Relaxed);
+        match item {
+            Item::Confirmed(cell) => {
+                outbox.pending_confirmed.remove(&cell);
+            }
+            Item::Scan(cell, counts) => {
+                // A newer total may have been queued meanwhile: only retire what was sent.
+                if outbox.pending.get(&cell) == Some(&counts) {
+                    outbox.pending.remove(&cell);
+                }
+                outbox.sent.insert(cell, counts);
+            }
+            Item::Heartbeat => outbox.last_heartbeat = Some(Instant::now()),
+        }
+    }
+}
+
+enum Item {
+    Confirmed(u32),
+    Scan(u32, CellCounts),
+    Heartbeat,
+}
+
+/// Makes sure the hub's `REGION` stream sources this team's `MAP` (creating `REGION` if no
+/// core has yet). Fails quietly while the hub is unreachable: the next check retries.
+async fn ensure_region(hub: &jetstream::Context, team: &str) {
+    let ours = source_in(&map_stream(team), team);
+    match hub.get_stream(REGION).await {
+        Ok(mut s) => {
+            let Ok(info) = s.info().await else { return };
+            let mut config = info.config.clone();
+            let sources = config.sources.get_or_insert_with(Vec::new);
+            if sources.iter().any(|s| s.name == ours.name) {
+                return;
+            }
+            sources.push(ours);
+            if let Err(e) = hub.update_stream(config).await {
+                tracing::debug!(error = %e, "cannot add our source to REGION yet");
+            }
+        }
+        Err(e)
+            if matches!(
+                e.kind(),
+                jetstream::context::GetStreamErrorKind::JetStream(_)
+            ) =>
+        {
+            // Not found (or refused): try to create it with our source.
+            let config = latest_only(REGION.into(), Vec::new(), Some(vec![ours]));
+            if let Err(e) = hub.create_stream(config).await {
+                tracing::debug!(error = %e, "cannot create REGION yet");
+            }
+        }
+        Err(e) => tracing::debug!(error = %e, "hub unreachable"),
+    }
+}
+
+/// Re-creates `VIEW`'s source when it has lag but has been silent too long.
+#[derive(Debug, Default)]
+struct Watchdog {
+    last_recreate: Option<Instant>,
+}
+
+impl Watchdog {
+    async fn check(&mut self, js: &jetstream::Context, team: &str, roster: &Roster) {
+        let Ok(mut view) = js.get_stream(view_stream(team)).await else {
+            return;
+        };
+        let Ok(info) = view.info().await else { return };
+        let stalled = info
+            .sources
+            .iter()
+            .any(|s| s.lag > 0 && s.active.is_some_and(|a| a >= LAG_LIMIT));
+        if !stalled
+            || self
+                .last_recreate
+                .is_some_and(|t| t.elapsed() < Duration::from_secs(60))
+        {
+            return;
+        }
+        tracing::warn!(stream = %info.config.name, "a source has lag but is silent; re-creating it");
+        self.last_recreate = Some(Instant::now());
+        let mut without = info.config.clone();
+        let sources = without.sources.take();
+        without.sources = Some(Vec::new());
+        if js.update_stream(without.clone()).await.is_ok() {
+            without.sources = sources;
+            if js.update_stream(without).await.is_ok() {
+                roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
