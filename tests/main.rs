@@ -4,4 +4,5 @@ mod browser;
 mod eval_cli;
 mod mission;
 mod tak;
+mod teams;
 mod truth;

@@ -343,6 +343,8 @@ async fn session(
 /// Hands the changed remote cells to the mission in one critical section.
 fn flush(shared: &Shared, remote: &mut Remote) {
     let (scans, confirmed) = remote.take_changes();
+    // Heartbeats move `last_heard` without changing cells: the roster follows every tick.
+    shared.teams.set(remote);
     if scans.is_empty() && confirmed.is_empty() {
         return;
     }
@@ -365,7 +367,6 @@ fn flush(shared: &Shared, remote: &mut Remote) {
     let changed = core.mission.apply_remote(&scans, &confirmed);
     let after = core.mission.version();
     drop(core);
-    shared.teams.set(remote);
     if changed > 0 && caught_up {
         shared.mark_durable(after);
     }
