@@ -75,6 +75,10 @@ struct Args {
     /// Live viewers for `--only viewers`.
     #[arg(long, default_value_t = 50)]
     viewers: u32,
+    /// Share the measured core's map over this NATS leaf (as team `load`): the report path's
+    /// cost with sharing on (issue 13).
+    #[arg(long, value_name = "URL")]
+    nats: Option<String>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
@@ -405,7 +409,11 @@ async fn main() {
         known: a.known,
     };
     let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
-    let settings = setup(tmp.path());
+    let mut settings = setup(tmp.path());
+    settings.teams = a
+        .nats
+        .clone()
+        .map(|url| xface_core::teams::TeamsConfig::new("load", url));
     let client = reqwest::Client::builder()
         .pool_max_idle_per_host(256)
         .build()

@@ -861,6 +861,47 @@ responder = 2
     }
 
     #[test]
+    fn remote_ground_reaches_answers_targets_and_confirmations_once() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let r = report(&mut m, 1, 1, Cell::new(0, 0), &[(Cell::new(0, 0), false)]);
+        let target = r.assignment.next_target.unwrap();
+        // Another team searched everything around the agent's target thoroughly.
+        let searched = CellCounts {
+            pos: [0; 3],
+            neg: [6, 0, 0],
+        };
+        let around: Vec<(Cell, CellCounts)> = footprint(&m, target)
+            .into_iter()
+            .map(|(c, _)| (c, searched))
+            .collect();
+        let v = m.version();
+        let confirmed = [Cell::new(9, 9)];
+        let n = m.apply_remote(&around, &confirmed);
+        assert_eq!(n, around.len() + 1);
+        assert_eq!(m.version(), v + 1, "one version for the batch");
+        assert_eq!(m.apply_remote(&around, &confirmed), 0, "idempotent");
+        assert_eq!(m.version(), v + 1);
+        // Agents are sent the remote cells; a confirmed cell shows once, in the picture only.
+        let (changes, _) = m.changes_since(v);
+        assert_eq!(changes.len(), n);
+        assert_eq!(m.picture().confirmed_count(), 1);
+        assert!(
+            m.confirmations().is_empty(),
+            "the own list stays the team's own"
+        );
+        let i = m.map.dims.index(target);
+        assert_eq!(m.picture().scans[i], 6);
+        // The next target avoids the ground searched by the other team.
+        let r = report(&mut m, 1, 2, Cell::new(0, 0), &[(Cell::new(0, 1), false)]);
+        let next = r.assignment.next_target.unwrap();
+        assert!(
+            !around.iter().any(|&(c, _)| c == next),
+            "{next:?} lies on ground another team searched around {target:?}"
+        );
+    }
+
+    #[test]
     fn a_sector_the_agent_holds_is_left_out_until_it_changes() {
         let mut m = mission(MissionConfig::default());
         join(&mut m, 1, 0);
