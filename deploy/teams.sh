@@ -3,7 +3,9 @@
 # (deploy/teams-a.toml, deploy/teams-b.toml), each with its own xface-core and four
 # xface-agent processes, in three configurations on loopback:
 #   shared    each core on its own NATS leaf (deploy/nats templates), the leaves on a hub;
-#             the hub is stopped from CUT_FROM to CUT_TO of the mission (the link is cut)
+#             from CUT_FROM to CUT_TO of the mission team B's link is cut (CUT=proxy: a relay
+#             between B's leaf and the hub drops every connection, deploy/nats/linkproxy.py)
+#             or the hub is stopped (CUT=hub)
 #   isolated  the same two teams, no sharing
 #   single    one core with all eight agents (the ceiling sharing is measured against)
 # audc_2h is computed from the union of the cores' confirmations (earliest per cell; no false
@@ -12,13 +14,14 @@
 # bytes_per_hour: the larger of the two leaf links' bytes (in + out, from the hub's /leafz)
 # per mission hour. The last line is one JSON object.
 #
-# Environment: SEED (3), TICK_MS (100), CUT_FROM (0.3), CUT_TO (0.6), XFACE_NATS_SERVER
+# Environment: SEED (3), TICK_MS (100), CUT (proxy), CUT_FROM (0.3), CUT_TO (0.6), XFACE_NATS_SERVER
 # (default: nats-server on PATH), MODEL (agent-client/models/default.xfm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 SEED="${SEED:-3}"
 TICK_MS="${TICK_MS:-100}"
+CUT="${CUT:-proxy}"
 CUT_FROM="${CUT_FROM:-0.3}"
 CUT_TO="${CUT_TO:-0.6}"
 MODEL="${MODEL:-agent-client/models/default.xfm}"
@@ -133,13 +136,20 @@ run_shared() {
     HTTP_PORT="$HUB_HTTP" LEAF_PORT="$hub_leaf" STORE="$DIR/hub-store" \
     LEAF_USERS="      { user: a, password: leaf-a }\n      { user: b, password: leaf-b }"
   start_hub shared
+  local proxy_port; proxy_port=$(port)
+  python3 deploy/nats/linkproxy.py "$proxy_port" "$hub_leaf" &
+  local proxy_pid=$!
+  PIDS+=("$proxy_pid")
+  wait_port "$proxy_port"
   local -A leaf_port
   for t in a b; do
     leaf_port[$t]=$(port)
+    local via=$hub_leaf
+    [[ "$CUT" == proxy && "$t" == b ]] && via=$proxy_port
     render deploy/nats/leaf.conf.template "$DIR/leaf-$t.conf" HOST=127.0.0.1 TEAM="$t" \
       CLIENT_PORT="${leaf_port[$t]}" HTTP_PORT="$(port)" STORE="$DIR/leaf-$t-store" \
       CORE_PASSWORD="core-$t" HUB_DOMAIN=hub LEAF_PASSWORD="leaf-$t" HUB_HOST=127.0.0.1 \
-      HUB_LEAF_PORT="$hub_leaf"
+      HUB_LEAF_PORT="$via"
     "$NATS" -c "$DIR/leaf-$t.conf" >"$DIR/leaf-$t.log" 2>&1 &
     PIDS+=("$!")
     wait_port "${leaf_port[$t]}"
@@ -154,10 +164,16 @@ run_shared() {
   local wall_ms=$((TICKS * TICK_MS))
   sleep "$(python3 -c "print($wall_ms * $CUT_FROM / 1000)")"
   BYTES_BEFORE="$(leaf_bytes)"
-  kill "$HUB_PID"; wait "$HUB_PID" 2>/dev/null || true
-  echo "link cut (hub stopped) at $(curl -sf "127.0.0.1:$pa/status" | python3 -c 'import json,sys; print(json.load(sys.stdin)["sim_time_s"])') s of mission time" >&2
+  if [[ "$CUT" == hub ]]; then
+    kill "$HUB_PID"; wait "$HUB_PID" 2>/dev/null || true
+  else
+    # A's connection lives on (the hub keeps counting); B's is replaced after the cut.
+    BYTES_BEFORE="$(tr ' ' '\n' <<<"$BYTES_BEFORE" | grep '^b:' || true)"
+    kill -USR1 "$proxy_pid"
+  fi
+  echo "link cut ($CUT) at $(curl -sf "127.0.0.1:$pa/status" | python3 -c 'import json,sys; print(json.load(sys.stdin)["sim_time_s"])') s of mission time" >&2
   sleep "$(python3 -c "print($wall_ms * ($CUT_TO - $CUT_FROM) / 1000)")"
-  start_hub shared
+  if [[ "$CUT" == hub ]]; then start_hub shared; else kill -USR2 "$proxy_pid"; fi
   CONVERGED=$(python3 - "$pa" "$pb" <<'EOF'
 import json, sys, time, urllib.request
 def get(p, path): return json.load(urllib.request.urlopen(f"http://127.0.0.1:{p}{path}"))
@@ -203,4 +219,4 @@ print(json.dumps({'teams': 2, 'map': '50x50', 'agents_per_team': 4, 'seed': $SEE
   'audc_2h_shared': $SHARED, 'audc_2h_isolated': $ISOLATED, 'audc_2h_single_core': $SINGLE,
   'shared_vs_single': round($SHARED / $SINGLE, 4) if $SINGLE else None,
   'converged_s': $CONVERGED, 'bytes_per_hour': $BPH,
-  'cut': [$CUT_FROM, $CUT_TO], 'tick_ms': $TICK_MS}))"
+  'cut': '$CUT', 'cut_from_to': [$CUT_FROM, $CUT_TO], 'tick_ms': $TICK_MS}))"
