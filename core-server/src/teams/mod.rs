@@ -403,9 +403,12 @@ async fn publish(js: &jetstream::Context, team: &str, outbox: &mut Outbox, roste
         let ack = js.publish(subject, payload.into()).await;
         acks.push((Item::Heartbeat, len, ack));
     }
+    // One deadline for the whole tick: a leaf that stopped answering costs 5 s, not 5 s per
+    // message; whatever was not acknowledged stays pending for the next tick.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
     for (item, len, ack) in acks {
         let ok = match ack {
-            Ok(fut) => tokio::time::timeout(Duration::from_secs(5), fut)
+            Ok(fut) => tokio::time::timeout_at(deadline, fut)
                 .await
                 .is_ok_and(|r| r.is_ok()),
             Err(_) => false,
