@@ -19,9 +19,10 @@
 //!   counted and dropped), and every [`FOLD_EVERY`] hands the changed cells to
 //!   [`crate::mission::Mission::apply_remote`] in one short critical section. The heatmap,
 //!   sectors and targets then see the other teams' ground like the team's own scans.
-//! - **Watchdog.** Every [`WATCH_EVERY`] the task checks `VIEW_<team>`'s source of `REGION`: a
-//!   source inactive for [`LAG_LIMIT`] while it still has lag is removed and added back
-//!   (an upstream defect can leave a source silently stalled), at most once a minute.
+//! - **Watchdog.** Every [`WATCH_EVERY`] while the hub answers, the task checks
+//!   `VIEW_<team>`'s source of `REGION`: a source inactive for [`LAG_LIMIT`] while it still has
+//!   lag is removed and added back (an upstream defect can leave a source silently stalled),
+//!   at most once a minute.
 //!
 //! The report path never waits for any of this: the task takes the same std lock as a read
 //! handler, for copies only, and all network IO happens outside it.
@@ -333,8 +334,11 @@ async fn session(
                 publish(&js, team, outbox, roster).await;
             }
             _ = watch_tick.tick() => {
-                ensure_region(&hub, team).await;
-                watchdog.check(&js, team, roster).await;
+                // A source is silent during a cut by nature: judge it only while the hub
+                // answers.
+                if ensure_region(&hub, team).await {
+                    watchdog.check(&js, team, roster).await;
+                }
             }
         }
     }
@@ -443,21 +447,25 @@ enum Item {
 }
 
 /// Makes sure the hub's `REGION` stream sources this team's `MAP` (creating `REGION` if no
-/// core has yet). Fails quietly while the hub is unreachable: the next check retries.
-async fn ensure_region(hub: &jetstream::Context, team: &str) {
+/// core has yet). Fails quietly while the hub is unreachable (the next check retries);
+/// returns whether the hub answered.
+async fn ensure_region(hub: &jetstream::Context, team: &str) -> bool {
     let ours = source_in(&map_stream(team), team);
     match hub.get_stream(REGION).await {
         Ok(mut s) => {
-            let Ok(info) = s.info().await else { return };
+            let Ok(info) = s.info().await else {
+                return false;
+            };
             let mut config = info.config.clone();
             let sources = config.sources.get_or_insert_with(Vec::new);
             if sources.iter().any(|s| s.name == ours.name) {
-                return;
+                return true;
             }
             sources.push(ours);
             if let Err(e) = hub.update_stream(config).await {
                 tracing::debug!(error = %e, "cannot add our source to REGION yet");
             }
+            true
         }
         Err(e)
             if matches!(
@@ -467,11 +475,18 @@ async fn ensure_region(hub: &jetstream::Context, team: &str) {
         {
             // Not found (or refused): try to create it with our source.
             let config = latest_only(REGION.into(), Vec::new(), Some(vec![ours]));
-            if let Err(e) = hub.create_stream(config).await {
-                tracing::debug!(error = %e, "cannot create REGION yet");
+            match hub.create_stream(config).await {
+                Ok(_) => true,
+                Err(e) => {
+                    tracing::debug!(error = %e, "cannot create REGION yet");
+                    false
+                }
             }
         }
-        Err(e) => tracing::debug!(error = %e, "hub unreachable"),
+        Err(e) => {
+            tracing::debug!(error = %e, "hub unreachable");
+            false
+        }
     }
 }
 
