@@ -6,5 +6,6 @@ mod compat;
 mod eval_cli;
 mod mission;
 mod tak;
+mod teams;
 mod tls;
 mod truth;

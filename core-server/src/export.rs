@@ -1618,6 +1618,7 @@ rotation_deg = 12.5
                 reports: 6,
                 scenario: "hand <&> \"made\"".to_owned(),
                 belief: None,
+                teams: Vec::new(),
             },
             coverage: CoverageResponse {
                 width: w,

@@ -25,6 +25,7 @@
 //! - [`metrics`]: the Prometheus registry.
 //! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
 //! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
+//! - [`teams`]: several teams' cores sharing maps over NATS JetStream (`--team`, `--nats`).
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
 //! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and
@@ -47,6 +48,7 @@ pub mod provision;
 pub mod settings;
 pub mod state;
 pub mod store;
+pub mod teams;
 pub mod tls;
 pub mod view;
 pub mod writer;
@@ -117,6 +119,8 @@ pub struct Application {
     cot: Option<cot::CotStream>,
     /// The tokens in force, reloaded on SIGHUP.
     tokens: Arc<TokenStore>,
+    /// Map sharing with other teams, with `--team`/`--nats`.
+    teams: Option<teams::TeamsConfig>,
     #[cfg(unix)]
     hangup: auth::HangupReloader,
 }
@@ -294,6 +298,7 @@ impl Application {
             scenario_name,
             cot,
             tokens,
+            teams: settings.teams.clone(),
             #[cfg(unix)]
             hangup,
         })
@@ -344,6 +349,9 @@ impl Application {
             )
             .run(),
         );
+        let sharing = self
+            .teams
+            .map(|cfg| teams::spawn(Arc::clone(&self.shared), cfg));
         #[cfg(unix)]
         let reloader = self.hangup.spawn();
         let hub = Arc::clone(&self.events);
@@ -369,6 +377,9 @@ impl Application {
         };
         ticker.abort();
         publisher.abort();
+        if let Some(s) = sharing {
+            s.abort();
+        }
         #[cfg(unix)]
         reloader.abort();
         drop(self.cot);

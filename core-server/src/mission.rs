@@ -51,7 +51,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
+use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
 use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
@@ -517,6 +517,43 @@ impl Mission {
         })
     }
 
+    /// Folds what other teams share (`crate::teams`): per cell the other teams' total scans
+    /// and the cells they confirmed. Not journaled (the shared log holds it and it is folded
+    /// again after a restart); changed cells are logged at one new map version, so agents and
+    /// views receive them like scans, and the next sweep reallocates sectors around them.
+    /// Returns the number of cells that changed.
+    pub fn apply_remote(&mut self, scans: &[(Cell, CellCounts)], confirmed: &[Cell]) -> usize {
+        let st = &mut self.state;
+        let v = st.version + 1;
+        let mut changed = 0;
+        let log = |st: &mut MissionSnapshot, log: &mut Vec<(u64, u32)>, cell: Cell| {
+            let i = st.picture.dims.index(cell);
+            st.sent_heat[i] = st.picture.heat[i];
+            if st.changed_at[i] != v {
+                st.changed_at[i] = v;
+                log.push((v, i as u32));
+            }
+        };
+        for &cell in confirmed {
+            if st.belief.confirm_remote(&mut st.picture, cell) {
+                st.pending_agents
+                    .remove(&(st.picture.dims.index(cell) as u32));
+                log(st, &mut self.change_log, cell);
+                changed += 1;
+            }
+        }
+        for &(cell, total) in scans {
+            if st.belief.set_remote(&mut st.picture, cell, total) {
+                log(st, &mut self.change_log, cell);
+                changed += 1;
+            }
+        }
+        if changed > 0 {
+            st.version = v;
+        }
+        changed
+    }
+
     /// The answer to agent `id`'s report: assignment and the cells changed after
     /// `known_version` (default: how far the core's last answer to this agent got), at most
     /// about [`MissionConfig::max_changes`] of them.
@@ -822,6 +859,47 @@ responder = 2
             .cells(m.map.dims, c)
             .map(|f| (f, false))
             .collect()
+    }
+
+    #[test]
+    fn remote_ground_reaches_answers_targets_and_confirmations_once() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let r = report(&mut m, 1, 1, Cell::new(0, 0), &[(Cell::new(0, 0), false)]);
+        let target = r.assignment.next_target.unwrap();
+        // Another team searched everything around the agent's target thoroughly.
+        let searched = CellCounts {
+            pos: [0; 3],
+            neg: [6, 0, 0],
+        };
+        let around: Vec<(Cell, CellCounts)> = footprint(&m, target)
+            .into_iter()
+            .map(|(c, _)| (c, searched))
+            .collect();
+        let v = m.version();
+        let confirmed = [Cell::new(9, 9)];
+        let n = m.apply_remote(&around, &confirmed);
+        assert_eq!(n, around.len() + 1);
+        assert_eq!(m.version(), v + 1, "one version for the batch");
+        assert_eq!(m.apply_remote(&around, &confirmed), 0, "idempotent");
+        assert_eq!(m.version(), v + 1);
+        // Agents are sent the remote cells; a confirmed cell shows once, in the picture only.
+        let (changes, _) = m.changes_since(v);
+        assert_eq!(changes.len(), n);
+        assert_eq!(m.picture().confirmed_count(), 1);
+        assert!(
+            m.confirmations().is_empty(),
+            "the own list stays the team's own"
+        );
+        let i = m.map.dims.index(target);
+        assert_eq!(m.picture().scans[i], 6);
+        // The next target avoids the ground searched by the other team.
+        let r = report(&mut m, 1, 2, Cell::new(0, 0), &[(Cell::new(0, 1), false)]);
+        let next = r.assignment.next_target.unwrap();
+        assert!(
+            !around.iter().any(|&(c, _)| c == next),
+            "{next:?} lies on ground another team searched around {target:?}"
+        );
     }
 
     #[test]

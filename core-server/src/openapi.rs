@@ -243,7 +243,21 @@ fn status_schema() -> Value {
             "map_version": count("the shared map's version"),
             "reports": count("reports applied, all agents"),
             "scenario": {"type": "string"},
-            "belief": described(schema_ref("BeliefStatus"), "the current belief")
+            "belief": described(schema_ref("BeliefStatus"), "the current belief"),
+            "teams": {"type": "array", "items": schema_ref("TeamStatus"),
+                      "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)"}
+        }),
+    )
+}
+
+fn team_status() -> Value {
+    answer(
+        "another team, as far as this core has heard",
+        json!({
+            "id": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
+            "last_heard_s": seconds("seconds since anything of the team was received"),
+            "cells_scanned": count("cells the team scanned"),
+            "confirmed": count("cells the team confirmed")
         }),
     )
 }
@@ -372,6 +386,7 @@ fn schemas(cfg: &DocConfig) -> Map<String, Value> {
     s.insert("ReportResponse".into(), report_response(d));
     s.insert("Status".into(), status_schema());
     s.insert("AgentStatus".into(), agent_status(d));
+    s.insert("TeamStatus".into(), team_status());
     s.insert("Coverage".into(), coverage(d));
     s
 }

@@ -51,6 +51,8 @@ pub struct Settings {
     pub tls_key: Option<PathBuf>,
     /// Allow plain HTTP on a non-loopback address (`--insecure-http`).
     pub insecure_http: bool,
+    /// Share the map with other teams over NATS (`--team` with `--nats`).
+    pub teams: Option<crate::teams::TeamsConfig>,
 }
 
 impl Settings {
@@ -85,6 +87,7 @@ impl Settings {
             tls_cert: None,
             tls_key: None,
             insecure_http: false,
+            teams: None,
         }
     }
 
@@ -275,6 +278,12 @@ pub struct Cli {
     /// Allow plain HTTP on a non-loopback --bind (tokens and scans then travel in clear).
     #[arg(long, env = "XFACE_INSECURE_HTTP")]
     pub insecure_http: bool,
+    /// This team's id (`[a-z0-9_-]{1,32}`, also its leaf's JetStream domain); with --nats.
+    #[arg(long, env = "XFACE_TEAM", requires = "nats")]
+    pub team: Option<String>,
+    /// The team's NATS leaf node (`nats://[user:pass@]host:port`); with --team.
+    #[arg(long, env = "XFACE_NATS", value_name = "URL", requires = "team")]
+    pub nats: Option<String>,
 }
 
 /// The TOML file: every key optional, unknown keys refused.
@@ -371,6 +380,15 @@ impl Cli {
         s.quorum = self.quorum.or(file.quorum);
         if let Some(url) = self.cot_url.or(file.cot_url) {
             s.cot_url = Some(CotTarget::parse(&url)?);
+        }
+        if let (Some(team), Some(url)) = (self.team, self.nats) {
+            if !crate::teams::wire::valid_team(&team) {
+                return Err(SettingsError::Invalid(
+                    "team",
+                    format!("{team:?} is not 1-32 of [a-z0-9_-]"),
+                ));
+            }
+            s.teams = Some(crate::teams::TeamsConfig::new(team, url));
         }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);

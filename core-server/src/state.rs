@@ -138,6 +138,11 @@ pub struct Shared {
     durable: AtomicU64,
     /// Woken when `durable` (or anything else worth publishing) moved.
     pub durable_notify: tokio::sync::Notify,
+    /// The other teams (`crate::teams`), as `/status` lists them; empty without `--nats`.
+    pub teams: crate::teams::Roster,
+    /// How many times the state was rebuilt from the journal in process: what is not
+    /// journaled (other teams' cells) must then be applied again.
+    rebuilds: AtomicU64,
 }
 
 impl Shared {
@@ -148,6 +153,8 @@ impl Shared {
             poisoned: AtomicBool::new(false),
             durable: AtomicU64::new(0),
             durable_notify: tokio::sync::Notify::new(),
+            teams: crate::teams::Roster::default(),
+            rebuilds: AtomicU64::new(0),
         })
     }
 
@@ -174,8 +181,14 @@ impl Shared {
         let version = core.mission.version();
         *self.lock() = core;
         self.durable.store(version, Ordering::Release);
+        self.rebuilds.fetch_add(1, Ordering::AcqRel);
         self.poisoned.store(false, Ordering::Release);
         self.durable_notify.notify_one();
+    }
+
+    /// Counts in-process rebuilds of the state ([`Shared::recovered`]).
+    pub fn rebuilds(&self) -> u64 {
+        self.rebuilds.load(Ordering::Acquire)
     }
 
     pub fn is_poisoned(&self) -> bool {
