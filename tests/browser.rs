@@ -14,7 +14,7 @@ use headless_chrome::protocol::cdp::Network;
 use headless_chrome::protocol::cdp::Page::CaptureScreenshotFormatOption;
 use headless_chrome::protocol::cdp::types::Event;
 use headless_chrome::{Browser, LaunchOptions};
-use xface_tests::{Core, free_port, start_agent, trained_model, workspace_root};
+use xface_tests::{Core, free_port, missing_external, start_agent, trained_model, workspace_root};
 
 /// The browser to drive, or why there is none.
 pub fn chromium() -> Option<PathBuf> {
@@ -24,12 +24,7 @@ pub fn chromium() -> Option<PathBuf> {
     if path.exists() {
         return Some(path);
     }
-    let msg = format!("no Chromium at {} (set CHROME)", path.display());
-    assert!(
-        std::env::var("XFACE_EXTERNAL").as_deref() != Ok("require"),
-        "{msg}, and XFACE_EXTERNAL=require"
-    );
-    eprintln!("skipped: {msg}");
+    missing_external(&format!("no Chromium at {} (set CHROME)", path.display()));
     None
 }
 
@@ -238,12 +233,10 @@ fn check_geojson_independently(core: &Core, scenario: &std::path::Path, dir: &st
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_libs {
-        let msg = "python3 with the geojson and pyproj packages is not installed";
-        assert!(
-            std::env::var("XFACE_EXTERNAL").as_deref() != Ok("require"),
-            "{msg}, and XFACE_EXTERNAL=require"
+        missing_external(
+            "python3 with the geojson and pyproj packages is not installed \
+             (the independent GeoJSON check)",
         );
-        eprintln!("skipped the independent GeoJSON check: {msg}");
         return;
     }
     let out = std::process::Command::new("python3")

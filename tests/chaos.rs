@@ -10,12 +10,12 @@
 //! `XFACE_EXTERNAL=require`, which makes it a failure.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use xface_tests::disk_fault::{journal_bytes, limit_file_size};
 use xface_tests::{
-    Core, Kit, assert_acknowledged_match, free_port, start_agent, summary, trained_model, wait_all,
-    workspace_root,
+    Core, Kit, assert_acknowledged_match, external_program, free_port, missing_external,
+    start_agent, summary, trained_model, wait_all, workspace_root,
 };
 
 const AGENTS: u32 = 4;
@@ -23,67 +23,22 @@ const AGENTS: u32 = 4;
 /// Scenario D, four responders and four mission hours (720 ticks).
 fn short_d(dir: &Path) -> PathBuf {
     let d = std::fs::read_to_string(workspace_root().join("scenarios/eval/D.toml")).expect("D");
+    assert!(
+        d.contains("hours = 24.0") && d.contains("responder = 8"),
+        "D.toml no longer has the lines this test shortens"
+    );
     let short = d
         .replace("hours = 24.0", "hours = 4.0")
         .replace("responder = 8", &format!("responder = {AGENTS}"));
-    assert_ne!(
-        short, d,
-        "D.toml no longer has the lines this test shortens"
-    );
     let path = dir.join("D-short.toml");
     std::fs::write(&path, short).expect("write the scenario");
     path
 }
 
-fn prlimit_works() -> Result<(), String> {
-    match Command::new("prlimit")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-    {
-        Ok(s) if s.success() => Ok(()),
-        Ok(s) => Err(format!("`prlimit --version` failed ({s})")),
-        Err(e) => Err(format!("`prlimit` cannot run: {e}")),
-    }
-}
-
-/// The soft file-size limit of process `pid` (`None`: unlimited).
-fn limit_file_size(pid: u32, bytes: Option<u64>) {
-    let soft = bytes.map_or("unlimited".to_string(), |b| b.to_string());
-    let status = Command::new("prlimit")
-        .arg(format!("--pid={pid}"))
-        .arg(format!("--fsize={soft}:unlimited"))
-        .status()
-        .expect("prlimit runs");
-    assert!(status.success(), "prlimit --fsize={soft}");
-}
-
-/// Size of the newest journal segment.
-fn journal_bytes(data: &Path) -> u64 {
-    let mut segments: Vec<PathBuf> = std::fs::read_dir(data)
-        .expect("the core's data dir")
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("journal-"))
-        })
-        .collect();
-    segments.sort();
-    let last = segments.last().expect("a journal segment");
-    std::fs::metadata(last).expect("segment metadata").len()
-}
-
 #[test]
 fn chaos_core_and_agent_kills_and_a_failing_disk_lose_no_acknowledged_scan() {
-    if let Err(why) = prlimit_works() {
-        let required = std::env::var("XFACE_EXTERNAL").is_ok_and(|v| v == "require");
-        assert!(
-            !required,
-            "XFACE_EXTERNAL=require but prlimit is missing: {why}"
-        );
-        eprintln!("skipped: {why} (install util-linux)");
+    if let Err(why) = external_program(None, "prlimit") {
+        missing_external(&format!("prlimit is missing ({why}; install util-linux)"));
         return;
     }
     let Some(model) = trained_model() else {

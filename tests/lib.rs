@@ -10,6 +10,49 @@ pub mod kit;
 
 pub use kit::Kit;
 
+/// A journal disk that fails for a while (`prlimit` on a core ignoring SIGXFSZ).
+#[path = "../core-server/tests/disk_fault.rs"]
+pub mod disk_fault;
+
+/// An outside program a test drives: the path in the environment variable `var` if given
+/// and set, else `name` on PATH; it must answer `--version`. The error says why not.
+pub fn external_program(var: Option<&str>, name: &str) -> Result<PathBuf, String> {
+    let exe = var
+        .and_then(std::env::var_os)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(name));
+    match Command::new(&exe)
+        .arg("--version")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+    {
+        Ok(s) if s.success() => Ok(exe),
+        Ok(s) => Err(format!("`{} --version` failed ({s})", exe.display())),
+        Err(e) => Err(format!("`{}` cannot run: {e}", exe.display())),
+    }
+}
+
+/// What a test does when an outside program is missing: says it skips, or fails with
+/// `XFACE_EXTERNAL=require` (as `.ci/run` sets after installing everything).
+pub fn missing_external(why: &str) {
+    assert!(
+        std::env::var("XFACE_EXTERNAL").as_deref() != Ok("require"),
+        "XFACE_EXTERNAL=require but {why}"
+    );
+    eprintln!("skipped: {why}");
+}
+
+/// A child process killed (and reaped) on drop.
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -154,12 +197,7 @@ impl Core {
             .args(["--rate-per-s", "0"])
             .args(extra);
         if xfsz {
-            let mut sh = Command::new("sh");
-            sh.arg("-c")
-                .arg("trap '' XFSZ; exec \"$0\" \"$@\"")
-                .arg(cmd.get_program())
-                .args(cmd.get_args());
-            cmd = sh;
+            cmd = disk_fault::ignoring_xfsz(&cmd);
         }
         let child = cmd
             .stdout(std::process::Stdio::null())

@@ -11,14 +11,16 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use quick_xml::events::{BytesStart, Event};
 use xface_core::geo::GeoFrame;
 use xface_protocol::grid::Dims;
 use xface_protocol::scenario::Geo;
-use xface_tests::{Core, free_port, start_agent, trained_model};
+use xface_tests::{
+    Core, KillOnDrop, external_program, free_port, missing_external, start_agent, trained_model,
+};
 
 const ORIGIN: [f64; 2] = [38.2682, 140.8694];
 const ROTATION_DEG: f64 = 15.0;
@@ -53,33 +55,6 @@ rotation_deg = {ROTATION_DEG:.1}
 "#,
         ORIGIN[0], ORIGIN[1]
     )
-}
-
-/// The `taky` to run: `XFACE_TAKY`, else `taky` on PATH, if it answers `--version`.
-fn find_taky() -> Result<PathBuf, String> {
-    let exe = std::env::var_os("XFACE_TAKY")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("taky"));
-    match Command::new(&exe)
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-    {
-        Ok(s) if s.success() => Ok(exe),
-        Ok(s) => Err(format!("`{} --version` failed ({s})", exe.display())),
-        Err(e) => Err(format!("`{}` cannot run: {e}", exe.display())),
-    }
-}
-
-/// A child process killed on drop.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// taky's INI config: loopback only, plain TCP, state in `dir`.
@@ -277,15 +252,12 @@ impl Seen {
 
 #[test]
 fn a_tak_server_relays_agents_and_sectors_to_its_clients() {
-    let taky = match find_taky() {
+    let taky = match external_program(Some("XFACE_TAKY"), "taky") {
         Ok(t) => t,
         Err(why) => {
-            let required = std::env::var("XFACE_EXTERNAL").is_ok_and(|v| v == "require");
-            assert!(
-                !required,
-                "XFACE_EXTERNAL=require but taky is missing: {why}"
-            );
-            println!("skipped: no TAK server to test against ({why}; pip install taky==0.10)");
+            missing_external(&format!(
+                "taky is missing, no TAK server to test against ({why}; pip install taky==0.10)"
+            ));
             return;
         }
     };
@@ -295,7 +267,7 @@ fn a_tak_server_relays_agents_and_sectors_to_its_clients() {
     let dir = tempfile::tempdir().expect("tempdir");
     let tak_port = free_port();
     let log = std::fs::File::create(dir.path().join("taky.log")).expect("taky log");
-    let _taky = Guard(
+    let _taky = KillOnDrop(
         Command::new(&taky)
             .arg("-c")
             .arg(taky_config(dir.path(), tak_port))
@@ -323,9 +295,9 @@ fn a_tak_server_relays_agents_and_sectors_to_its_clients() {
         &model,
         &["--cot-url", &cot_url, "--cot-period-s", "0.5"],
     );
-    let _agents: Vec<Guard> = (1..=2)
+    let _agents: Vec<KillOnDrop> = (1..=2)
         .map(|id| {
-            Guard(start_agent(
+            KillOnDrop(start_agent(
                 &core.url(),
                 id,
                 &scenario,

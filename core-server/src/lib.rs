@@ -182,15 +182,6 @@ impl Application {
             max_staleness: settings.max_staleness,
             keep_models: settings.keep_models,
         };
-        // Checked here for the error naming the file; each recovery makes its own.
-        Federation::new(fed_config.clone(), initial.clone()).map_err(|e| CoreError::Model {
-            path: settings
-                .model
-                .as_ref()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default(),
-            reason: e.to_string(),
-        })?;
         let mission_config = MissionConfig {
             agent_timeout_ms: (settings.agent_timeout_s * 1000.0) as u64,
             exhausted_ratio: settings.exhausted_ratio,
@@ -215,6 +206,11 @@ impl Application {
             mission_config,
             fed_config,
             initial,
+            model_path: settings
+                .model
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
         };
         let (journal, core, restored) = blank.recover(&settings.data_dir)?;
         tracing::info!(
@@ -410,6 +406,8 @@ struct Blank {
     mission_config: MissionConfig,
     fed_config: FedConfig,
     initial: Option<Vec<u8>>,
+    /// `--model`, for the error naming it.
+    model_path: String,
 }
 
 impl Blank {
@@ -418,7 +416,7 @@ impl Blank {
     fn recover(&self, dir: &std::path::Path) -> Result<(Journal, Core, usize), CoreError> {
         let fed = Federation::new(self.fed_config.clone(), self.initial.clone()).map_err(|e| {
             CoreError::Model {
-                path: "--model".into(),
+                path: self.model_path.clone(),
                 reason: e.to_string(),
             }
         })?;

@@ -5,6 +5,8 @@
 #![allow(clippy::unwrap_used)]
 
 mod api;
+#[path = "../disk_fault.rs"]
+mod disk_fault;
 mod federation;
 mod geo_reference;
 mod harness;

@@ -6,6 +6,7 @@ use std::time::Duration;
 use serde_json::{Value, json};
 use xface_protocol::belief::PriorModel;
 
+use crate::disk_fault::{ignoring_xfsz, journal_bytes, limit_file_size};
 use crate::federation::{envelope, global, model_bytes, params, upload};
 use crate::harness::{Fixture, TestApp, free_cells};
 
@@ -276,18 +277,6 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
     app.stop().await;
 }
 
-/// The running core's file-size limit, set from outside as an operator's `prlimit` would:
-/// `None` lifts it.
-fn limit_file_size(pid: u32, bytes: Option<u64>) {
-    let soft = bytes.map_or("unlimited".to_string(), |b| b.to_string());
-    let status = Command::new("prlimit")
-        .arg(format!("--pid={pid}"))
-        .arg(format!("--fsize={soft}:unlimited"))
-        .status()
-        .expect("prlimit (util-linux) runs");
-    assert!(status.success(), "prlimit --fsize={soft}");
-}
-
 async fn counter(app: &TestApp, name: &str) -> f64 {
     let text = app
         .http
@@ -303,16 +292,6 @@ async fn counter(app: &TestApp, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("{name} not in /metrics:\n{text}"))
 }
 
-fn journal_bytes(fx: &Fixture) -> u64 {
-    std::fs::read_dir(fx.path("data"))
-        .unwrap()
-        .filter_map(Result::ok)
-        .filter(|e| e.file_name().to_string_lossy().starts_with("journal-"))
-        .map(|e| e.metadata().unwrap().len())
-        .max()
-        .unwrap_or(0)
-}
-
 /// A disk that refuses writes for a while (a file-size limit, as a full or failing disk
 /// would): writes are answered 503 and nothing is applied, then the core recovers in process
 /// from its journal, and every acknowledged scan is there exactly once, also after a SIGKILL.
@@ -321,14 +300,7 @@ async fn a_failing_disk_answers_503_then_the_core_recovers_by_itself() {
     let fx = Fixture::new();
     std::fs::write(fx.path("init.xfm"), model_bytes(&params(1.0), 0)).unwrap();
     let port = free_port();
-    // SIGXFSZ ignored (inherited through exec): a write past the limit fails with EFBIG
-    // instead of killing the process, as a full disk fails with ENOSPC.
-    let core = core_command(&fx, port, &[]);
-    let mut child = Command::new("sh")
-        .arg("-c")
-        .arg("trap '' XFSZ; exec \"$0\" \"$@\"")
-        .arg(core.get_program())
-        .args(core.get_args())
+    let mut child = ignoring_xfsz(&core_command(&fx, port, &[]))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -360,7 +332,7 @@ async fn a_failing_disk_answers_503_then_the_core_recovers_by_itself() {
         acked += 1;
     }
 
-    limit_file_size(child.id(), Some(journal_bytes(&fx)));
+    limit_file_size(child.id(), Some(journal_bytes(&fx.path("data"))));
     seq += 1;
     let refused_seq = seq;
     let refused = json!([{"cell": free[seq as usize], "detected": false}]);
