@@ -12,13 +12,24 @@
 # alarms in this map, so every confirmation is a survivor). converged_s: after the hub is back,
 # the time until each core holds every scan the other team had when the link returned.
 # bytes_per_hour: the larger of the two leaf links' bytes (in + out, from the hub's /leafz)
-# per mission hour. The last line is one JSON object.
+# per mission hour. Sharing cores also share where their agents are, so each draws its sectors
+# over both teams' agents (core-server/src/teams).
 #
-# Environment: SEED (3), TICK_MS (100), CUT (proxy), CUT_FROM (0.3), CUT_TO (0.6), XFACE_NATS_SERVER
-# (default: nats-server on PATH), MODEL (agent-client/models/default.xfm).
+# RUNS missions are run per configuration (seeds SEED, SEED+1, ...; the three configurations
+# interleaved, so that a change in machine load hits all alike). Live missions are not
+# deterministic (agents are separate processes timed by the wall clock), so compare means with
+# their 95 % confidence intervals. The time constants that are seconds in the field are scaled
+# to the tick here: sectors are redrawn at most every 2 ticks (5 s in the field: a quarter
+# tick) and each core publishes once a tick (every second in the field: each change is sent
+# once a tick either way, so bytes per mission hour compare).
+# The last line is one JSON object: the means, their CIs, and one row per run.
+#
+# Environment: RUNS (10), SEED (3), TICK_MS (100), CUT (proxy), CUT_FROM (0.3), CUT_TO (0.6),
+# XFACE_NATS_SERVER (default: nats-server on PATH), MODEL (agent-client/models/default.xfm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+RUNS="${RUNS:-10}"
 SEED="${SEED:-3}"
 TICK_MS="${TICK_MS:-100}"
 CUT="${CUT:-proxy}"
@@ -34,12 +45,19 @@ SB=deploy/teams-b.toml
 TICKS=360 # 2 h of 20 s ticks
 
 PIDS=()
-cleanup() {
+stop_all() {
   for pid in "${PIDS[@]}"; do kill "$pid" 2>/dev/null || true; done
   wait 2>/dev/null || true
+  PIDS=()
+}
+cleanup() {
+  stop_all
   echo "logs and data in $RUN" >&2
 }
 trap cleanup EXIT
+# Seconds that scale with the tick (see above).
+CONF="$RUN/core.toml"
+python3 -c "t = $TICK_MS / 1000; print(f'sector_period_s = {2 * t}\nshare_every_s = {t}')" >"$CONF"
 
 echo "building (release)..." >&2
 cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent
@@ -74,7 +92,7 @@ start_hub() {
 core() {
   local name="$1" sc="$2"; shift 2
   CORE_PORT=$(port)
-  "$B/xface-core" --bind "127.0.0.1:$CORE_PORT" --data-dir "$DIR/$name" --scenario "$sc" \
+  "$B/xface-core" --config "$CONF" --bind "127.0.0.1:$CORE_PORT" --data-dir "$DIR/$name" --scenario "$sc" \
     --seed "$SEED" --model "$MODEL" --round-deadline-s 2 --agent-timeout-s 10 --rate-per-s 0 \
     "$@" >"$DIR/$name.log" 2>&1 &
   PIDS+=("$!")
@@ -111,7 +129,7 @@ print(' '.join(f\"{l['name']}:{l['in_bytes'] + l['out_bytes']}\" for l in json.l
 }
 
 run_single() {
-  DIR="$RUN/single"; mkdir -p "$DIR"; AGENT_PIDS=()
+  DIR="$RUN/single/$SEED"; mkdir -p "$DIR"; AGENT_PIDS=()
   core core "$SA"; local p=$CORE_PORT
   agents "$p" "$SA" 1 4; agents "$p" "$SB" 5 8
   wait "${AGENT_PIDS[@]}" || true
@@ -120,7 +138,7 @@ run_single() {
 }
 
 run_isolated() {
-  DIR="$RUN/isolated"; mkdir -p "$DIR"; AGENT_PIDS=()
+  DIR="$RUN/isolated/$SEED"; mkdir -p "$DIR"; AGENT_PIDS=()
   core a "$SA"; local pa=$CORE_PORT
   core b "$SB"; local pb=$CORE_PORT
   agents "$pa" "$SA" 1 4; agents "$pb" "$SB" 5 8
@@ -130,12 +148,12 @@ run_isolated() {
 }
 
 run_shared() {
-  DIR="$RUN/shared"; mkdir -p "$DIR"; AGENT_PIDS=()
+  DIR="$RUN/shared/$SEED"; mkdir -p "$DIR"; AGENT_PIDS=()
   HUB_CLIENT=$(port); HUB_HTTP=$(port); local hub_leaf; hub_leaf=$(port)
   render deploy/nats/hub.conf.template "$DIR/hub.conf" HOST=127.0.0.1 CLIENT_PORT="$HUB_CLIENT" \
     HTTP_PORT="$HUB_HTTP" LEAF_PORT="$hub_leaf" STORE="$DIR/hub-store" \
     LEAF_USERS="      { user: a, password: leaf-a }\n      { user: b, password: leaf-b }"
-  start_hub shared
+  start_hub shared/$SEED
   local proxy_port; proxy_port=$(port)
   python3 deploy/nats/linkproxy.py "$proxy_port" "$hub_leaf" &
   local proxy_pid=$!
@@ -173,7 +191,7 @@ run_shared() {
   fi
   echo "link cut ($CUT) at $(curl -sf "127.0.0.1:$pa/status" | python3 -c 'import json,sys; print(json.load(sys.stdin)["sim_time_s"])') s of mission time" >&2
   sleep "$(python3 -c "print($wall_ms * ($CUT_TO - $CUT_FROM) / 1000)")"
-  if [[ "$CUT" == hub ]]; then start_hub shared; else kill -USR2 "$proxy_pid"; fi
+  if [[ "$CUT" == hub ]]; then start_hub "shared/$SEED"; else kill -USR2 "$proxy_pid"; fi
   CONVERGED=$(python3 - "$pa" "$pb" <<'EOF'
 import json, sys, time, urllib.request
 def get(p, path): return json.load(urllib.request.urlopen(f"http://127.0.0.1:{p}{path}"))
@@ -205,18 +223,43 @@ print("scans held per core:", tot, "own scans:", own, "sum of own:", sum(own.val
 EOF
 }
 
-run_shared
-run_isolated
-run_single
-
-BPH=$(python3 -c "
+ROWS="$RUN/runs.jsonl"
+FIRST_SEED=$SEED
+for SEED in $(seq "$FIRST_SEED" $((FIRST_SEED + RUNS - 1))); do
+  echo "== run $((SEED - FIRST_SEED + 1))/$RUNS (seed $SEED)" >&2
+  run_shared; stop_all
+  run_isolated; stop_all
+  run_single; stop_all
+  BPH=$(python3 -c "
 before = dict(kv.split(':') for kv in '$BYTES_BEFORE'.split())
 after = dict(kv.split(':') for kv in '$BYTES_AFTER'.split())
 print(max(int(before.get(t, 0)) + int(after.get(t, 0)) for t in ('a', 'b')) / 2.0)")
-python3 -c "
-import json
-print(json.dumps({'teams': 2, 'map': '50x50', 'agents_per_team': 4, 'seed': $SEED,
-  'audc_2h_shared': $SHARED, 'audc_2h_isolated': $ISOLATED, 'audc_2h_single_core': $SINGLE,
-  'shared_vs_single': round($SHARED / $SINGLE, 4) if $SINGLE else None,
-  'converged_s': $CONVERGED, 'bytes_per_hour': $BPH,
-  'cut': '$CUT', 'cut_from_to': [$CUT_FROM, $CUT_TO], 'tick_ms': $TICK_MS}))"
+  echo "{\"seed\": $SEED, \"shared\": $SHARED, \"isolated\": $ISOLATED, \"single_core\": $SINGLE, \"found\": [$SHARED_FOUND, $ISOLATED_FOUND, $SINGLE_FOUND], \"converged_s\": $CONVERGED, \"bytes_per_hour\": $BPH}" | tee -a "$ROWS" >&2
+done
+
+python3 - "$ROWS" "$RUNS" "$FIRST_SEED" "$CUT" "$CUT_FROM" "$CUT_TO" "$TICK_MS" <<'EOF'
+import json, math, statistics, sys
+rows = [json.loads(l) for l in open(sys.argv[1])]
+runs, seed, cut, cut_from, cut_to, tick_ms = sys.argv[2:]
+# Two-sided 95 % Student t quantiles by degrees of freedom 1-30 (30's beyond).
+T = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+     2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+     2.052, 2.048, 2.045, 2.042]
+def ci(xs):
+    if len(xs) < 2: return 0.0
+    return round(T[min(len(xs) - 2, len(T) - 1)] * statistics.stdev(xs) / math.sqrt(len(xs)), 4)
+def col(k): return [r[k] for r in rows]
+def mean(xs): return round(statistics.fmean(xs), 4)
+conv = [r["converged_s"] for r in rows if r["converged_s"] is not None]
+out = {"teams": 2, "map": "50x50", "agents_per_team": 4, "runs": len(rows), "seed": int(seed),
+       "audc_2h_shared": mean(col("shared")), "audc_2h_shared_ci95": ci(col("shared")),
+       "audc_2h_isolated": mean(col("isolated")), "audc_2h_isolated_ci95": ci(col("isolated")),
+       "audc_2h_single_core": mean(col("single_core")),
+       "audc_2h_single_core_ci95": ci(col("single_core")),
+       "shared_vs_single": round(statistics.fmean(col("shared")) / statistics.fmean(col("single_core")), 4),
+       "converged_s": max(conv) if len(conv) == len(rows) else None,
+       "bytes_per_hour": max(col("bytes_per_hour")),
+       "cut": cut, "cut_from_to": [float(cut_from), float(cut_to)], "tick_ms": int(tick_ms),
+       "per_run": rows}
+print(json.dumps(out))
+EOF

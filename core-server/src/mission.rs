@@ -244,7 +244,19 @@ pub struct Mission {
     sector_version: u64,
     sectors_at_ms: u64,
     sectors_at_version: u64,
+    /// Other teams' agents (`crate::teams`), seated in the allocation under ids from
+    /// [`REMOTE_SEAT_BASE`] so that this team's sectors leave them their share of the ground.
+    remote_seats: Vec<Seat>,
+    /// Whether the set of remote seats changed since the last allocation.
+    remote_seats_changed: bool,
+    /// The assigner's owners with remote seats shown as `-1` (what `/coverage` and the views
+    /// publish: this team's sectors only).
+    public_owner: Vec<i64>,
 }
+
+/// Remote seats take ids from here up (agent ids of a core are far below: it holds at most
+/// [`crate::teams`]' limit of agents, and ids come from its scenario).
+pub const REMOTE_SEAT_BASE: u32 = 1 << 31;
 
 impl Mission {
     /// A fresh mission whose belief starts from the survivor prior `prior`
@@ -280,6 +292,9 @@ impl Mission {
             sector_version: 0,
             sectors_at_ms: 0,
             sectors_at_version: 0,
+            remote_seats: Vec::new(),
+            remote_seats_changed: false,
+            public_owner: vec![-1; n],
         }
     }
 
@@ -315,6 +330,7 @@ impl Mission {
             self.state = snap;
             self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
             self.sectors.clear();
+            self.public_owner = vec![-1; n];
             self.needs_target.clear();
             let mut log: Vec<(u64, u32)> = (0..n)
                 .filter(|&i| self.state.changed_at[i] > 0)
@@ -700,7 +716,7 @@ impl Mission {
             }
         }
         let stale = now_ms.saturating_sub(self.sectors_at_ms) >= self.config.sector_period_ms
-            && self.sectors_at_version != self.state.version;
+            && (self.sectors_at_version != self.state.version || self.remote_seats_changed);
         if !lost.is_empty() || stale {
             self.reallocate(now_ms);
         }
@@ -710,22 +726,32 @@ impl Mission {
     /// Recomputes every sector over the active agents (releasing the targets of inactive
     /// ones).
     pub fn reallocate(&mut self, now_ms: u64) {
-        let seats: Vec<Seat> = self
+        let mut seats: Vec<Seat> = self
             .state
             .agents
             .values()
             .filter(|a| a.active)
             .map(|a| self.seat(a))
             .collect();
+        // Without an agent of its own a team plans nothing, whoever else is around.
+        if !seats.is_empty() {
+            seats.extend_from_slice(&self.remote_seats);
+        }
         self.assigner
             .allocate(&self.map, &self.state.picture, &seats);
         let mut cells: BTreeMap<u32, Vec<Cell>> = BTreeMap::new();
         let dims = self.map.dims;
+        self.public_owner.clear();
         for (i, &o) in self.assigner.owner().iter().enumerate() {
-            if let Ok(id) = u32::try_from(o) {
-                cells.entry(id).or_default().push(dims.cell(i));
+            match u32::try_from(o) {
+                Ok(id) if id < REMOTE_SEAT_BASE => {
+                    cells.entry(id).or_default().push(dims.cell(i));
+                    self.public_owner.push(o);
+                }
+                _ => self.public_owner.push(-1),
             }
         }
+        self.remote_seats_changed = false;
         self.sectors = cells
             .into_iter()
             .map(|(id, cells)| {
@@ -738,9 +764,34 @@ impl Mission {
         self.sectors_at_version = self.state.version;
     }
 
-    /// Owner agent id per cell, `-1` for none.
+    /// Owner agent id per cell, `-1` for none (and for ground left to other teams' agents).
     pub fn sectors(&self) -> &[i64] {
-        self.assigner.owner()
+        &self.public_owner
+    }
+
+    /// Replaces the other teams' agents seated in the allocation (`crate::teams`; `flying`,
+    /// `position`, `perf` and `pd` as they reported, ids ignored). A change in how many there
+    /// are reallocates at the next sweep; moves only are picked up by the periodic one.
+    pub fn set_remote_seats(&mut self, seats: &[Seat]) {
+        let seats: Vec<Seat> = seats
+            .iter()
+            .zip(REMOTE_SEAT_BASE..)
+            .map(|(s, id)| Seat { id, ..*s })
+            .collect();
+        if seats.len() != self.remote_seats.len() {
+            self.remote_seats_changed = true;
+        }
+        self.remote_seats = seats;
+    }
+
+    /// Own active agents as the allocation seats them (what `crate::teams` shares).
+    pub fn own_seats(&self) -> Vec<Seat> {
+        self.state
+            .agents
+            .values()
+            .filter(|a| a.active)
+            .map(|a| self.seat(a))
+            .collect()
     }
 
     /// Agent `id`'s current target, if it holds one.
@@ -781,7 +832,7 @@ impl Mission {
             obstacles: pic.obstacles.clone(),
             scans: pic.scans.clone(),
             heatmap: pic.heat.clone(),
-            sectors: self.assigner.owner().to_vec(),
+            sectors: self.public_owner.clone(),
             confirmed: pic.confirmed.clone(),
             confirmations: self.state.confirmations.clone(),
             map_version: self.state.version,
@@ -900,6 +951,43 @@ responder = 2
             !around.iter().any(|&(c, _)| c == next),
             "{next:?} lies on ground another team searched around {target:?}"
         );
+    }
+
+    #[test]
+    fn other_teams_agents_keep_their_share_of_the_ground() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let dims = m.map.dims;
+        let far = Cell::new(dims.width - 1, dims.height - 1);
+        let own = |m: &Mission| m.sectors().iter().filter(|&&o| o == 1).count();
+        let alone = own(&m);
+        assert_eq!(alone, m.sectors.get(&1).map_or(0, |s| s.cells.len()));
+        let remote = Seat {
+            id: 77,
+            position: far,
+            flying: false,
+            perf: 1.0,
+            pd: 0.85,
+        };
+        m.set_remote_seats(&[remote]);
+        assert!(m.sweep(1).is_empty());
+        assert_eq!(own(&m), alone, "a new seat waits for the sector period");
+        assert!(m.sweep(m.config.sector_period_ms).is_empty());
+        let shared = own(&m);
+        assert!(
+            shared * 10 < alone * 7,
+            "with a second team's agent the own sector shrinks: {shared} of {alone} cells"
+        );
+        // The ground near the other team's agent is not this team's, and the views show the
+        // team's own sectors only.
+        assert_eq!(m.sectors()[dims.index(far)], -1);
+        assert!(m.sectors().iter().all(|&o| o == 1 || o == -1));
+        assert!(m.coverage().sectors.iter().all(|&o| o == 1 || o == -1));
+        assert_eq!(m.sectors[&1].cells.len(), shared);
+        // A team that is planned around no more gives the ground back.
+        m.set_remote_seats(&[]);
+        assert!(m.sweep(2 * m.config.sector_period_ms).is_empty());
+        assert_eq!(own(&m), alone);
     }
 
     #[test]

@@ -53,6 +53,8 @@ pub struct Settings {
     pub insecure_http: bool,
     /// Share the map with other teams over NATS (`--team` with `--nats`).
     pub teams: Option<crate::teams::TeamsConfig>,
+    /// Seconds between two publishes to the other teams (with `--team`).
+    pub share_every_s: f64,
 }
 
 impl Settings {
@@ -88,6 +90,7 @@ impl Settings {
             tls_key: None,
             insecure_http: false,
             teams: None,
+            share_every_s: 1.0,
         }
     }
 
@@ -107,6 +110,7 @@ impl Settings {
         pos("round_deadline_s", self.round_deadline_s)?;
         pos("request_timeout_s", self.request_timeout_s)?;
         pos("sector_period_s", self.sector_period_s)?;
+        pos("share_every_s", self.share_every_s)?;
         pos("rate_burst", self.rate_burst)?;
         pos("cot_period_s", self.cot_period_s)?;
         if self.cot_period_s > 3600.0 {
@@ -319,6 +323,7 @@ pub struct FileSettings {
     pub tls_cert: Option<PathBuf>,
     pub tls_key: Option<PathBuf>,
     pub insecure_http: Option<bool>,
+    pub share_every_s: Option<f64>,
 }
 
 impl FileSettings {
@@ -370,7 +375,8 @@ impl Cli {
             request_timeout_s,
             sector_period_s,
             exhausted_ratio,
-            max_changes
+            max_changes,
+            share_every_s
         );
         s.token_file = self.token_file.or(file.token_file);
         s.model = self.model.or(file.model);
@@ -388,7 +394,17 @@ impl Cli {
                     format!("{team:?} is not 1-32 of [a-z0-9_-]"),
                 ));
             }
-            s.teams = Some(crate::teams::TeamsConfig::new(team, url));
+            let mut teams = crate::teams::TeamsConfig::new(team, url);
+            teams.publish_every = std::time::Duration::try_from_secs_f64(s.share_every_s)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| {
+                    SettingsError::Invalid(
+                        "share_every_s",
+                        format!("{} must be a positive number", s.share_every_s),
+                    )
+                })?;
+            s.teams = Some(teams);
         }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);
         s.protect_reads = self.protect_reads || file.protect_reads.unwrap_or(false);

@@ -1,5 +1,6 @@
 //! What the other teams shared, folded: per (team, cell) the largest running totals seen,
-//! per team the union of its confirmations. Pure state, no IO.
+//! per team the union of its confirmations, and per (team, agent) the latest seat. Pure state,
+//! no IO.
 //!
 //! `max` per (team, cell) makes the fold idempotent and order-free: the same message arriving
 //! through two paths, twice after a reconnect, or out of order leaves the same state, so no
@@ -10,16 +11,22 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use xface_protocol::belief::CellCounts;
 use xface_protocol::wire::TeamStatus;
 
-use super::wire::Shared;
+use super::wire::{SeatMsg, Shared};
 
 /// Most other teams one core tracks; messages of further teams are refused (a bound on memory
 /// whatever arrives).
 pub const MAX_TEAMS: usize = 64;
 
+/// Most agents one other team may seat here (a core holds at most 64; the rest is slack).
+pub const MAX_SEATS_PER_TEAM: usize = 256;
+
 #[derive(Debug, Default)]
 struct Team {
     counts: HashMap<u32, CellCounts>,
     confirmed: BTreeSet<u32>,
+    /// The latest seat per agent id. Positions have no order of their own, so "latest" is the
+    /// order of the stream (one path: REGION into VIEW), which is also the order of a replay.
+    seats: BTreeMap<u32, SeatMsg>,
     last_heard_ms: u64,
 }
 
@@ -68,9 +75,31 @@ impl Remote {
                     self.dirty_confirmed.insert(cell);
                 }
             }
+            Shared::Position { agent, seat } => match seat {
+                Some(seat) => {
+                    if t.seats.len() >= MAX_SEATS_PER_TEAM && !t.seats.contains_key(&agent) {
+                        return false;
+                    }
+                    t.seats.insert(agent, seat);
+                }
+                None => {
+                    t.seats.remove(&agent);
+                }
+            },
             Shared::Heartbeat => {}
         }
         true
+    }
+
+    /// The seats of the teams heard from at most `ttl_ms` before `now_ms`, by team id then
+    /// agent id. A team silent for longer (a long cut, or gone) is planned around no more: its
+    /// ground is then this team's to search again.
+    pub fn seats(&self, now_ms: u64, ttl_ms: u64) -> Vec<SeatMsg> {
+        self.teams
+            .values()
+            .filter(|t| now_ms.saturating_sub(t.last_heard_ms) <= ttl_ms)
+            .flat_map(|t| t.seats.values().copied())
+            .collect()
     }
 
     /// The other teams' scans of `cell`, summed over teams.
@@ -175,6 +204,34 @@ mod tests {
         assert!((rows[0].last_heard_s - 1.0).abs() < 1e-9);
         a.mark_all();
         assert_eq!(a.take_changes().0, vec![(5, a.total(5))]);
+    }
+
+    #[test]
+    fn seats_follow_the_latest_message_and_go_stale_with_their_team() {
+        let at = |cell| SeatMsg::new(cell, false, 1.0, 0.85);
+        let pos = |agent, cell: Option<u32>| Shared::Position {
+            agent,
+            seat: cell.map(at),
+        };
+        let mut r = Remote::new("t1");
+        assert!(r.fold("t3", &pos(1, Some(10)), 1_000));
+        assert!(r.fold("t2", &pos(2, Some(20)), 1_000));
+        assert!(r.fold("t2", &pos(1, Some(5)), 1_000));
+        assert!(r.fold("t2", &pos(1, Some(6)), 2_000));
+        let cells = |v: Vec<SeatMsg>| v.into_iter().map(|s| s.cell).collect::<Vec<_>>();
+        assert_eq!(cells(r.seats(2_000, 10_000)), vec![6, 20, 10], "by team, then agent");
+        assert!(r.fold("t2", &pos(2, None), 3_000));
+        assert_eq!(cells(r.seats(3_000, 10_000)), vec![6, 10]);
+        // t3 last heard at 1 000, t2 at 3 000.
+        assert_eq!(cells(r.seats(12_000, 10_000)), vec![6]);
+        assert!(r.fold("t3", &Shared::Heartbeat, 12_000));
+        assert_eq!(cells(r.seats(12_000, 10_000)), vec![6, 10], "heard again");
+        assert!(!r.fold("t1", &pos(9, Some(1)), 12_000), "own echo");
+        for a in 0..MAX_SEATS_PER_TEAM as u32 {
+            assert!(r.fold("t4", &pos(100 + a, Some(1)), 12_000));
+        }
+        assert!(!r.fold("t4", &pos(99, Some(1)), 12_000), "one seat too many");
+        assert!(r.fold("t4", &pos(100, Some(2)), 12_000), "a known agent moves");
     }
 
     #[test]

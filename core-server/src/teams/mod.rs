@@ -19,6 +19,12 @@
 //!   counted and dropped), and every [`FOLD_EVERY`] hands the changed cells to
 //!   [`crate::mission::Mission::apply_remote`] in one short critical section. The heatmap,
 //!   sectors and targets then see the other teams' ground like the team's own scans.
+//! - **Seats.** Each publish also sends where the team's active agents are (`wire::SeatMsg`,
+//!   only when one moved or changed), and every fold hands the other teams' latest seats to
+//!   [`crate::mission::Mission::set_remote_seats`]: sectors are drawn over every team's
+//!   agents, so this team's agents take the ground nearest them and leave the rest to the
+//!   others, as one core with all the agents would. A team unheard for [`REMOTE_SEAT_TTL`] is
+//!   planned around no more.
 //! - **Watchdog.** Every [`WATCH_EVERY`] while the hub answers, the task checks
 //!   `VIEW_<team>`'s source of `REGION`: a source inactive for [`LAG_LIMIT`] while it still has
 //!   lag is removed and added back (an upstream defect can leave a source silently stalled),
@@ -38,11 +44,13 @@ use std::time::{Duration, Instant};
 
 use async_nats::jetstream::{self, consumer, stream};
 use tokio_stream::StreamExt;
+use xface_protocol::assign::Seat;
 use xface_protocol::belief::CellCounts;
 use xface_protocol::wire::TeamStatus;
 
 use crate::state::{Shared, now_ms};
 use fold::Remote;
+use wire::SeatMsg;
 
 /// How often remote changes are folded into the mission.
 pub const FOLD_EVERY: Duration = Duration::from_millis(200);
@@ -54,6 +62,10 @@ pub const LAG_LIMIT: Duration = Duration::from_secs(30);
 pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
 /// Most messages published per tick (the rest wait for the next).
 pub const MAX_PUBLISH_PER_TICK: usize = 2048;
+/// How long another team's agents keep their seats in this core's sectors after the team
+/// was last heard from: through a radio gap of a couple of minutes the plan holds; after a
+/// longer silence this team searches that ground again.
+pub const REMOTE_SEAT_TTL: Duration = Duration::from_secs(120);
 /// The hub's region stream.
 pub const REGION: &str = "REGION";
 
@@ -154,6 +166,9 @@ struct Outbox {
     pending: BTreeMap<u32, CellCounts>,
     confirmations_seen: usize,
     pending_confirmed: BTreeSet<u32>,
+    sent_seats: BTreeMap<u32, SeatMsg>,
+    /// `None`: the agent left.
+    pending_seats: BTreeMap<u32, Option<SeatMsg>>,
     last_heartbeat: Option<Instant>,
 }
 
@@ -174,12 +189,34 @@ impl Outbox {
             self.through = upto;
         }
         let dims = m.picture().dims;
+        let seats: BTreeMap<u32, SeatMsg> = m
+            .own_seats()
+            .iter()
+            .filter(|s| dims.contains(s.position))
+            .map(|s| {
+                let cell = dims.index(s.position) as u32;
+                (s.id, SeatMsg::new(cell, s.flying, s.perf, s.pd))
+            })
+            .collect();
         for c in m.confirmations().iter().skip(self.confirmations_seen) {
             if dims.contains(c.cell) {
                 self.pending_confirmed.insert(dims.index(c.cell) as u32);
             }
         }
         self.confirmations_seen = m.confirmations().len();
+        drop(core);
+        for (&id, seat) in &seats {
+            if self.sent_seats.get(&id) == Some(seat) {
+                self.pending_seats.remove(&id);
+            } else {
+                self.pending_seats.insert(id, Some(*seat));
+            }
+        }
+        for &id in self.sent_seats.keys() {
+            if !seats.contains_key(&id) {
+                self.pending_seats.insert(id, None);
+            }
+        }
     }
 }
 
@@ -297,6 +334,7 @@ async fn session(
     // next fold re-applies every known remote cell (idempotent).
     remote.mark_all();
     let mut rebuilds_seen = shared.rebuilds();
+    let mut seats_given = Vec::new();
     let roster = &shared.teams;
     let mut fold_tick = tokio::time::interval(FOLD_EVERY);
     let mut publish_tick = tokio::time::interval(cfg.publish_every);
@@ -329,7 +367,7 @@ async fn session(
                     roster.rejected.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            _ = fold_tick.tick() => flush(shared, remote, &mut rebuilds_seen),
+            _ = fold_tick.tick() => flush(shared, remote, &mut rebuilds_seen, &mut seats_given),
             _ = publish_tick.tick() => {
                 outbox.collect(shared);
                 publish(&js, team, outbox, roster).await;
@@ -346,22 +384,42 @@ async fn session(
 }
 
 /// Hands the changed remote cells to the mission in one critical section.
-fn flush(shared: &Shared, remote: &mut Remote, rebuilds_seen: &mut u64) {
+fn flush(shared: &Shared, remote: &mut Remote, rebuilds_seen: &mut u64, given: &mut Vec<SeatMsg>) {
     // A state rebuilt from the journal after a disk failure holds no remote cells (they are
-    // not journaled): apply them all again.
+    // not journaled) and no remote seats: apply them all again.
     let rebuilds = shared.rebuilds();
     if rebuilds != *rebuilds_seen {
         *rebuilds_seen = rebuilds;
         remote.mark_all();
+        given.clear();
     }
     let (scans, confirmed) = remote.take_changes();
     // Heartbeats move `last_heard` without changing cells: the roster follows every tick.
     shared.teams.set(remote);
-    if scans.is_empty() && confirmed.is_empty() {
+    let seats = remote.seats(now_ms(), REMOTE_SEAT_TTL.as_millis() as u64);
+    let seats_changed = seats != *given;
+    if scans.is_empty() && confirmed.is_empty() && !seats_changed {
         return;
     }
     let mut core = shared.lock();
     let dims = core.mission.picture().dims;
+    if seats_changed {
+        let seated: Vec<Seat> = seats
+            .iter()
+            .map(|s| Seat {
+                id: 0,
+                position: dims.cell(s.cell as usize),
+                flying: s.flying,
+                perf: s.perf(),
+                pd: s.pd(),
+            })
+            .collect();
+        core.mission.set_remote_seats(&seated);
+        *given = seats;
+    }
+    if scans.is_empty() && confirmed.is_empty() {
+        return;
+    }
     // `decode` bounded every index by the cell count, so these are on the grid.
     let scans: Vec<_> = scans
         .into_iter()
@@ -405,6 +463,14 @@ async fn publish(js: &jetstream::Context, team: &str, outbox: &mut Outbox, roste
         let ack = js.publish(subject, payload.into()).await;
         acks.push((Item::Scan(cell, *counts), len, ack));
     }
+    let room = MAX_PUBLISH_PER_TICK.saturating_sub(acks.len());
+    for (&agent, seat) in outbox.pending_seats.iter().take(room) {
+        let subject = wire::pos_subject(team, agent);
+        let payload = wire::encode_seat(seat.as_ref());
+        let len = subject.len() + payload.len();
+        let ack = js.publish(subject, payload.into()).await;
+        acks.push((Item::Seat(agent, *seat), len, ack));
+    }
     if outbox
         .last_heartbeat
         .is_none_or(|t| t.elapsed() >= HEARTBEAT_EVERY)
@@ -443,6 +509,15 @@ async fn publish(js: &jetstream::Context, team: &str, outbox: &mut Outbox, roste
                 }
                 outbox.sent.insert(cell, counts);
             }
+            Item::Seat(agent, seat) => {
+                if outbox.pending_seats.get(&agent) == Some(&seat) {
+                    outbox.pending_seats.remove(&agent);
+                }
+                match seat {
+                    Some(seat) => outbox.sent_seats.insert(agent, seat),
+                    None => outbox.sent_seats.remove(&agent),
+                };
+            }
             Item::Heartbeat => outbox.last_heartbeat = Some(Instant::now()),
         }
     }
@@ -451,6 +526,7 @@ async fn publish(js: &jetstream::Context, team: &str, outbox: &mut Outbox, roste
 enum Item {
     Confirmed(u32),
     Scan(u32, CellCounts),
+    Seat(u32, Option<SeatMsg>),
     Heartbeat,
 }
 

@@ -8,6 +8,10 @@
 //!   and copies arriving twice or out of order fold to the same state with `max`.
 //! - `sar.<team>.conf.<cell>`: the team confirmed the cell; payload the mission time (s).
 //!   Sent with `Nats-Msg-Id: <team>.conf.<cell>`, so a retry is stored once.
+//! - `sar.<team>.pos.<agent>`: where one of the team's active agents is and what it can do,
+//!   as `cell,flying,perf,pd` (`flying` 0 or 1, `perf` and `pd` in `[0, 1]` with 3 decimals),
+//!   so other cores leave it its share of the ground when they draw sectors; an empty payload
+//!   says the agent left (lost or done). Latest value per subject, like the scan totals.
 //! - `sar.<team>.hb`: a heartbeat (payload the sender's Unix ms), so a quiet team is still
 //!   heard from.
 //!
@@ -36,7 +40,43 @@ pub fn valid_team(id: &str) -> bool {
 pub enum Shared {
     Scan { cell: u32, counts: CellCounts },
     Confirmed { cell: u32 },
+    /// `seat: None`: the agent left.
+    Position { agent: u32, seat: Option<SeatMsg> },
     Heartbeat,
+}
+
+/// One agent's seat as shared: enough for another core's sector allocation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SeatMsg {
+    /// Row-major cell index.
+    pub cell: u32,
+    pub flying: bool,
+    /// Battery times communication success, in thousandths (rounded, so that a battery
+    /// draining by a hair is not a new message every tick).
+    pub perf_milli: u16,
+    /// Calibrated detection probability, in thousandths.
+    pub pd_milli: u16,
+}
+
+impl SeatMsg {
+    /// Rounds `perf` and `pd` to thousandths (clamped to `[0, 1]`; NaN counts as 0).
+    pub fn new(cell: u32, flying: bool, perf: f64, pd: f64) -> Self {
+        let milli = |v: f64| (v.clamp(0.0, 1.0) * 1000.0).round() as u16;
+        Self {
+            cell,
+            flying,
+            perf_milli: milli(if perf.is_nan() { 0.0 } else { perf }),
+            pd_milli: milli(if pd.is_nan() { 0.0 } else { pd }),
+        }
+    }
+
+    pub fn perf(&self) -> f64 {
+        f64::from(self.perf_milli) / 1000.0
+    }
+
+    pub fn pd(&self) -> f64 {
+        f64::from(self.pd_milli) / 1000.0
+    }
 }
 
 /// Why a received message was dropped (counted, never applied).
@@ -58,6 +98,51 @@ pub fn scan_subject(team: &str, cell: usize) -> String {
 
 pub fn conf_subject(team: &str, cell: usize) -> String {
     format!("{ROOT}.{team}.conf.{cell}")
+}
+
+pub fn pos_subject(team: &str, agent: u32) -> String {
+    format!("{ROOT}.{team}.pos.{agent}")
+}
+
+/// `cell,flying,perf,pd`; `None` (the agent left) is the empty payload.
+pub fn encode_seat(seat: Option<&SeatMsg>) -> Vec<u8> {
+    seat.map_or_else(Vec::new, |s| {
+        format!(
+            "{},{},{}.{:03},{}.{:03}",
+            s.cell,
+            u8::from(s.flying),
+            s.perf_milli / 1000,
+            s.perf_milli % 1000,
+            s.pd_milli / 1000,
+            s.pd_milli % 1000
+        )
+        .into_bytes()
+    })
+}
+
+/// The inverse of [`encode_seat`]; the outer `None` means malformed.
+fn decode_seat(payload: &[u8], cells: usize) -> Option<Option<SeatMsg>> {
+    if payload.is_empty() {
+        return Some(None);
+    }
+    let text = std::str::from_utf8(payload).ok()?;
+    let mut parts = text.split(',');
+    let cell: u32 = parts.next()?.parse().ok()?;
+    let flying = match parts.next()? {
+        "0" => false,
+        "1" => true,
+        _ => return None,
+    };
+    let unit = |p: Option<&str>| -> Option<f64> {
+        let v: f64 = p?.parse().ok()?;
+        (0.0..=1.0).contains(&v).then_some(v)
+    };
+    let perf = unit(parts.next())?;
+    let pd = unit(parts.next())?;
+    if parts.next().is_some() || cell as usize >= cells {
+        return None;
+    }
+    Some(Some(SeatMsg::new(cell, flying, perf, pd)))
 }
 
 pub fn heartbeat_subject(team: &str) -> String {
@@ -124,6 +209,10 @@ pub fn decode<'a>(
         ("conf", true) => Shared::Confirmed {
             cell: cell_index()?,
         },
+        ("pos", true) => Shared::Position {
+            agent: cell.and_then(|a| a.parse().ok()).ok_or_else(bad)?,
+            seat: decode_seat(payload, cells).ok_or_else(payload_err)?,
+        },
         ("hb", false) => Shared::Heartbeat,
         _ => return Err(bad()),
     };
@@ -160,6 +249,42 @@ mod tests {
             decode(&heartbeat_subject("t1"), b"1", 1).unwrap().1,
             Shared::Heartbeat
         );
+        let seat = SeatMsg::new(42, true, 0.8125, 0.85);
+        assert_eq!((seat.perf_milli, seat.pd_milli), (813, 850));
+        for s in [Some(seat), None] {
+            let payload = encode_seat(s.as_ref());
+            assert_eq!(
+                decode(&pos_subject("t2", 7), &payload, 100).unwrap(),
+                ("t2", Shared::Position { agent: 7, seat: s })
+            );
+        }
+        assert_eq!(
+            encode_seat(Some(&SeatMsg::new(3, false, 1.0, 0.05))),
+            b"3,0,1.000,0.050"
+        );
+    }
+
+    #[test]
+    fn malformed_positions_are_refused() {
+        for payload in [
+            &b"100,0,0.5,0.5"[..],
+            b"1,2,0.5,0.5",
+            b"1,0,1.5,0.5",
+            b"1,0,0.5,NaN",
+            b"1,0,0.5",
+            b"1,0,0.5,0.5,9",
+            b"-1,0,0.5,0.5",
+        ] {
+            assert!(
+                matches!(
+                    decode("sar.t2.pos.1", payload, 100),
+                    Err(WireError::Payload(_))
+                ),
+                "{payload:?}"
+            );
+        }
+        assert!(decode("sar.t2.pos.x", b"", 100).is_err());
+        assert!(decode("sar.t2.pos", b"", 100).is_err());
     }
 
     #[test]
