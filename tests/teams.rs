@@ -374,6 +374,13 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     wait_for(limit, "both cores hold both teams' first scans", || {
         total(phase1)(&core1) && total(phase1)(&core2)
     });
+    // Each core seats the other team's agent in its sectors.
+    let seated = |core: &Core, other: &str| team_row(core, other).is_some_and(|t| t["agents"] == 1);
+    wait_for(
+        limit,
+        "each core makes room for the other team's agent",
+        || seated(&core1, "t2") && seated(&core2, "t1"),
+    );
 
     // Cut team 2's link. Both cores keep serving; each scans on.
     proxy.cut();

@@ -257,7 +257,8 @@ fn team_status() -> Value {
             "id": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
             "last_heard_s": seconds("seconds since anything of the team was received"),
             "cells_scanned": count("cells the team scanned"),
-            "confirmed": count("cells the team confirmed")
+            "confirmed": count("cells the team confirmed"),
+            "agents": count("the team's agents this core's sectors make room for (0 once the team has been silent longer than seats are kept)")
         }),
     )
 }

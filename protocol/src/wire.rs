@@ -382,6 +382,10 @@ pub struct TeamStatus {
     pub cells_scanned: usize,
     /// Cells the team confirmed.
     pub confirmed: usize,
+    /// The team's agents this core's sectors make room for (0 once the team went silent for
+    /// longer than the seats are kept).
+    #[serde(default)]
+    pub agents: usize,
 }
 
 /// One confirmed survivor.

@@ -9,7 +9,6 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use xface_protocol::belief::CellCounts;
-use xface_protocol::wire::TeamStatus;
 
 use super::wire::{SeatMsg, Shared};
 
@@ -130,29 +129,18 @@ impl Remote {
         }
     }
 
-    /// Per other team: id, last heard (Unix ms), cells scanned, cells confirmed.
-    pub fn rows(&self) -> impl Iterator<Item = (&str, u64, usize, usize)> + '_ {
+    /// Per other team: id, last heard (Unix ms), cells scanned, cells confirmed, agents
+    /// seated.
+    pub fn rows(&self) -> impl Iterator<Item = (&str, u64, usize, usize, usize)> + '_ {
         self.teams.iter().map(|(id, t)| {
             (
                 id.as_str(),
                 t.last_heard_ms,
                 t.counts.values().filter(|c| c.total() > 0).count(),
                 t.confirmed.len(),
+                t.seats.len(),
             )
         })
-    }
-
-    /// One row per other team for `/status`.
-    pub fn statuses(&self, now_ms: u64) -> Vec<TeamStatus> {
-        self.teams
-            .iter()
-            .map(|(id, t)| TeamStatus {
-                id: id.clone(),
-                last_heard_s: now_ms.saturating_sub(t.last_heard_ms) as f64 / 1000.0,
-                cells_scanned: t.counts.values().filter(|c| c.total() > 0).count(),
-                confirmed: t.confirmed.len(),
-            })
-            .collect()
     }
 }
 
@@ -197,11 +185,9 @@ mod tests {
         );
         assert_eq!(a.take_changes(), b.take_changes());
         assert_eq!(a.take_changes(), (vec![], vec![]), "taken once");
-        let rows = a.statuses(1010);
+        let rows: Vec<_> = a.rows().collect();
         assert_eq!(rows.len(), 2);
-        assert_eq!(rows[0].id, "t2");
-        assert_eq!((rows[0].cells_scanned, rows[0].confirmed), (1, 1));
-        assert!((rows[0].last_heard_s - 1.0).abs() < 1e-9);
+        assert_eq!(rows[0], ("t2", 10, 1, 1, 0));
         a.mark_all();
         assert_eq!(a.take_changes().0, vec![(5, a.total(5))]);
     }
@@ -219,7 +205,11 @@ mod tests {
         assert!(r.fold("t2", &pos(1, Some(5)), 1_000));
         assert!(r.fold("t2", &pos(1, Some(6)), 2_000));
         let cells = |v: Vec<SeatMsg>| v.into_iter().map(|s| s.cell).collect::<Vec<_>>();
-        assert_eq!(cells(r.seats(2_000, 10_000)), vec![6, 20, 10], "by team, then agent");
+        assert_eq!(
+            cells(r.seats(2_000, 10_000)),
+            vec![6, 20, 10],
+            "by team, then agent"
+        );
         assert!(r.fold("t2", &pos(2, None), 3_000));
         assert_eq!(cells(r.seats(3_000, 10_000)), vec![6, 10]);
         // t3 last heard at 1 000, t2 at 3 000.
@@ -230,8 +220,14 @@ mod tests {
         for a in 0..MAX_SEATS_PER_TEAM as u32 {
             assert!(r.fold("t4", &pos(100 + a, Some(1)), 12_000));
         }
-        assert!(!r.fold("t4", &pos(99, Some(1)), 12_000), "one seat too many");
-        assert!(r.fold("t4", &pos(100, Some(2)), 12_000), "a known agent moves");
+        assert!(
+            !r.fold("t4", &pos(99, Some(1)), 12_000),
+            "one seat too many"
+        );
+        assert!(
+            r.fold("t4", &pos(100, Some(2)), 12_000),
+            "a known agent moves"
+        );
     }
 
     #[test]

@@ -56,6 +56,8 @@ use wire::SeatMsg;
 pub const FOLD_EVERY: Duration = Duration::from_millis(200);
 /// How often the watchdog and the hub's `REGION` source are checked.
 pub const WATCH_EVERY: Duration = Duration::from_secs(5);
+/// How often the hub is looked for while it does not answer.
+pub const HUB_PROBE_EVERY: Duration = Duration::from_secs(1);
 /// A source inactive this long with lag is re-created.
 pub const LAG_LIMIT: Duration = Duration::from_secs(30);
 /// Heartbeat period.
@@ -112,6 +114,7 @@ struct Row {
     last_heard_ms: u64,
     cells_scanned: usize,
     confirmed: usize,
+    agents: usize,
 }
 
 /// What `/status` shows of the other teams, plus counters; updated by the task.
@@ -139,6 +142,14 @@ impl Roster {
                 last_heard_s: now_ms.saturating_sub(r.last_heard_ms) as f64 / 1000.0,
                 cells_scanned: r.cells_scanned,
                 confirmed: r.confirmed,
+                // As `Remote::seats` counts them.
+                agents: if now_ms.saturating_sub(r.last_heard_ms)
+                    <= REMOTE_SEAT_TTL.as_millis() as u64
+                {
+                    r.agents
+                } else {
+                    0
+                },
             })
             .collect()
     }
@@ -146,12 +157,15 @@ impl Roster {
     fn set(&self, remote: &Remote) {
         let rows = remote
             .rows()
-            .map(|(id, last_heard_ms, cells_scanned, confirmed)| Row {
-                id: id.to_owned(),
-                last_heard_ms,
-                cells_scanned,
-                confirmed,
-            })
+            .map(
+                |(id, last_heard_ms, cells_scanned, confirmed, agents)| Row {
+                    id: id.to_owned(),
+                    last_heard_ms,
+                    cells_scanned,
+                    confirmed,
+                    agents,
+                },
+            )
             .collect();
         *self.rows.lock().unwrap_or_else(|e| e.into_inner()) = rows;
     }
@@ -338,7 +352,10 @@ async fn session(
     let roster = &shared.teams;
     let mut fold_tick = tokio::time::interval(FOLD_EVERY);
     let mut publish_tick = tokio::time::interval(cfg.publish_every);
-    let mut watch_tick = tokio::time::interval(WATCH_EVERY);
+    let mut watch_tick = tokio::time::interval(HUB_PROBE_EVERY);
+    // The first tick checks at once.
+    let mut since_check = WATCH_EVERY;
+    let mut hub_away = false;
     for t in [&mut fold_tick, &mut publish_tick, &mut watch_tick] {
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     }
@@ -373,11 +390,25 @@ async fn session(
                 publish(&js, team, outbox, roster).await;
             }
             _ = watch_tick.tick() => {
-                // A source is silent during a cut by nature: judge it only while the hub
-                // answers.
-                if ensure_region(&hub, team).await {
+                // While the hub is away, look for it every HUB_PROBE_EVERY (the request then
+                // ends at the own leaf); while it answers, every WATCH_EVERY.
+                since_check += HUB_PROBE_EVERY;
+                if !hub_away && since_check < WATCH_EVERY {
+                    continue;
+                }
+                since_check = Duration::ZERO;
+                let hub_up = ensure_region(&hub, team).await;
+                if hub_up && hub_away {
+                    // Sources through a hub that came back resume only after their retry
+                    // back-off (tens of seconds): restart ours now.
+                    tracing::info!("the hub answers again; restarting the sources");
+                    watchdog.restart_sources(&js, &hub, team, roster).await;
+                } else if hub_up {
+                    // A source is silent during a cut by nature: judge it only while the hub
+                    // answers.
                     watchdog.check(&js, team, roster).await;
                 }
+                hub_away = !hub_up;
             }
         }
     }
@@ -536,11 +567,9 @@ enum Item {
 async fn ensure_region(hub: &jetstream::Context, team: &str) -> bool {
     let ours = source_in(&map_stream(team), team);
     match hub.get_stream(REGION).await {
-        Ok(mut s) => {
-            let Ok(info) = s.info().await else {
-                return false;
-            };
-            let mut config = info.config.clone();
+        Ok(s) => {
+            // `get_stream` fetched the info already: one request per check on a radio link.
+            let mut config = s.cached_info().config.clone();
             let sources = config.sources.get_or_insert_with(Vec::new);
             if sources.iter().any(|s| s.name == ours.name) {
                 return true;
@@ -581,11 +610,39 @@ struct Watchdog {
 }
 
 impl Watchdog {
+    /// Re-creates this team's source in the hub's `REGION` and `VIEW`'s source of `REGION`
+    /// (after the hub came back). Re-created sources resume where the streams stand, and the
+    /// fold is idempotent, so a message arriving again is harmless.
+    async fn restart_sources(
+        &mut self,
+        js: &jetstream::Context,
+        hub: &jetstream::Context,
+        team: &str,
+        roster: &Roster,
+    ) {
+        let ours = map_stream(team);
+        if let Ok(region) = hub.get_stream(REGION).await {
+            let mut config = region.cached_info().config.clone();
+            let all = config.sources.take().unwrap_or_default();
+            config.sources = Some(all.iter().filter(|s| s.name != ours).cloned().collect());
+            if hub.update_stream(config.clone()).await.is_ok() {
+                config.sources = Some(all);
+                if hub.update_stream(config).await.is_ok() {
+                    roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        if let Ok(view) = js.get_stream(view_stream(team)).await {
+            let info = view.cached_info().clone();
+            self.recreate(js, info, roster).await;
+        }
+    }
+
     async fn check(&mut self, js: &jetstream::Context, team: &str, roster: &Roster) {
-        let Ok(mut view) = js.get_stream(view_stream(team)).await else {
+        let Ok(view) = js.get_stream(view_stream(team)).await else {
             return;
         };
-        let Ok(info) = view.info().await else { return };
+        let info = view.cached_info().clone();
         let stalled = info
             .sources
             .iter()
@@ -598,6 +655,11 @@ impl Watchdog {
             return;
         }
         tracing::warn!(stream = %info.config.name, "a source has lag but is silent; re-creating it");
+        self.recreate(js, info, roster).await;
+    }
+
+    /// Removes the stream's sources and adds them back.
+    async fn recreate(&mut self, js: &jetstream::Context, info: stream::Info, roster: &Roster) {
         self.last_recreate = Some(Instant::now());
         let mut without = info.config.clone();
         let sources = without.sources.take();

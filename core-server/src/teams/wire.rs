@@ -38,10 +38,18 @@ pub fn valid_team(id: &str) -> bool {
 /// One decoded message from another team.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shared {
-    Scan { cell: u32, counts: CellCounts },
-    Confirmed { cell: u32 },
+    Scan {
+        cell: u32,
+        counts: CellCounts,
+    },
+    Confirmed {
+        cell: u32,
+    },
     /// `seat: None`: the agent left.
-    Position { agent: u32, seat: Option<SeatMsg> },
+    Position {
+        agent: u32,
+        seat: Option<SeatMsg>,
+    },
     Heartbeat,
 }
 
