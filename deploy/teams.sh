@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 13's demonstration: two teams enter one 50x50 field from opposite corners
+# Issue 13's demonstration: two teams enter one 50x50 field from its two northern corners
 # (deploy/teams-a.toml, deploy/teams-b.toml), each with its own xface-core and four
 # xface-agent processes, in three configurations on loopback:
 #   shared    each core on its own NATS leaf (deploy/nats templates), the leaves on a hub;

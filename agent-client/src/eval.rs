@@ -18,7 +18,8 @@ use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
 use xface_scenarios::metrics::Metrics;
 use xface_scenarios::mission;
-use xface_scenarios::policy::{self, Greedy, Policy};
+use xface_scenarios::policy::teams::{self, Sharing};
+use xface_scenarios::policy::{self, Greedy, Policy, Teams};
 use xface_scenarios::truth::WorldFile;
 
 use crate::search::policy::{DdqnPolicy, ModelLoadError};
@@ -67,6 +68,8 @@ pub enum LoadedPolicy {
     Baseline(String),
     /// The shipped belief with greedy planning in the core's sectors, on this prior.
     Adaptive(Arc<PriorModel>, BeliefConfig),
+    /// Two teams' cores (`teams-*`) on the shipped belief with this prior.
+    Teams(Sharing, Arc<PriorModel>, BeliefConfig),
     Ddqn(Box<DdqnPolicy>),
 }
 
@@ -79,6 +82,9 @@ impl LoadedPolicy {
             LoadedPolicy::Adaptive(prior, config) => {
                 Box::new(Greedy::adaptive(prior.clone(), *config))
             }
+            LoadedPolicy::Teams(sharing, prior, config) => {
+                Box::new(Teams::new(*sharing, prior.clone(), *config))
+            }
             LoadedPolicy::Ddqn(p) => Box::new((**p).clone()),
         }
     }
@@ -87,6 +93,7 @@ impl LoadedPolicy {
         match self {
             LoadedPolicy::Baseline(n) => n.clone(),
             LoadedPolicy::Adaptive(..) => "adaptive".into(),
+            LoadedPolicy::Teams(sharing, ..) => sharing.name().into(),
             LoadedPolicy::Ddqn(p) => p.name(),
         }
     }
@@ -123,6 +130,9 @@ impl PolicySpec {
                 Ok(LoadedPolicy::Adaptive(prior.clone(), belief))
             }
             PolicySpec::Baseline(n) => {
+                if let Some(sharing) = teams::sharing_of(n) {
+                    return Ok(LoadedPolicy::Teams(sharing, prior.clone(), belief));
+                }
                 policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
                 Ok(LoadedPolicy::Baseline(n.clone()))
             }

@@ -477,8 +477,12 @@ pub struct Belief {
     since_refit: u32,
     refits: u64,
     /// Per cell, the scans other teams reported (summed over teams, each team's count its
-    /// largest running total): they enter the posterior but not the sensor refit, whose
-    /// estimates are this team's own. Empty until the first remote scan. Not serialised: it
+    /// largest running total): their negatives enter the posterior but not the sensor refit,
+    /// whose estimates are this team's own. Their positives do not: a cell another team
+    /// detected and has not confirmed yet is that team's to confirm (it comes back for it), and
+    /// counting its positive here sent this team's agents across the map to the same cell
+    /// (in process, `teams-shared` on `deploy/teams-a.toml`: 0.425 with remote positives,
+    /// 0.440 without; see RESULTS.md). Its confirmation arrives by `confirm_remote`. Empty until the first remote scan. Not serialised: it
     /// is derived from the shared log (re-folded after a restart), and leaving it out keeps
     /// the snapshot layout unchanged.
     #[serde(skip)]
@@ -714,7 +718,8 @@ impl Belief {
         let remote = self.remote.get(i).copied().unwrap_or_default();
         for k in 0..3 {
             // Adding zero remote counts leaves a single team's arithmetic exactly as it was.
-            let pos = self.pos[i][k].saturating_add(remote.pos[k]);
+            // Remote positives stay the other team's (see `remote`).
+            let pos = self.pos[i][k];
             let neg = self.neg[i][k].saturating_add(remote.neg[k]);
             if pos > 0 {
                 llr += f64::from(pos) * hit(k);
@@ -1013,7 +1018,7 @@ mod tests {
     }
 
     #[test]
-    fn remote_scans_weigh_like_own_scans_and_fold_idempotently() {
+    fn remote_negatives_weigh_like_own_and_remote_positives_stay_theirs() {
         let (_, map, mut own, mut own_pic) = setup(0.02);
         let (_, _, mut shared, mut shared_pic) = setup(0.02);
         let c = map.free_cells().nth(40).unwrap();
@@ -1023,6 +1028,26 @@ mod tests {
         }
         let total = own.local_counts(i);
         assert_eq!(total.total(), 4);
+        // Another team's pending find does not draw this team: only its negatives count.
+        let (_, _, mut negatives, mut negatives_pic) = setup(0.02);
+        for _ in 0..3 {
+            negatives.apply(&mut negatives_pic, c, AgentKind::Drone, false);
+        }
+        let (_, _, mut theirs, mut theirs_pic) = setup(0.02);
+        assert!(theirs.set_remote(&mut theirs_pic, c, total));
+        assert!((theirs_pic.heat[i] - negatives_pic.heat[i]).abs() < 1e-12);
+        assert!(theirs_pic.heat[i] < own_pic.heat[i]);
+        assert_eq!(theirs_pic.scans[i], 4);
+        assert_eq!(
+            theirs_pic.positives[i], 0,
+            "positives shown are the team's own"
+        );
+        // Without positives, remote scans weigh exactly like own ones.
+        let (_, _, mut own, mut own_pic) = setup(0.02);
+        for _ in 0..4 {
+            own.apply(&mut own_pic, c, AgentKind::Drone, false);
+        }
+        let total = own.local_counts(i);
         assert!(shared.set_remote(&mut shared_pic, c, total));
         assert!(
             !shared.set_remote(&mut shared_pic, c, total),

@@ -51,6 +51,9 @@ pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
 /// Like [`run`], reusing a world (it is reset with `seed`).
 pub fn run_in(world: &mut World, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
     world.reset(seed)?;
+    if let Some(starts) = policy.starts(world.scenario(), world.map()) {
+        world.place_agents(&starts);
+    }
     play(world, seed, policy, u32::MAX);
     Ok(metrics_of(world))
 }

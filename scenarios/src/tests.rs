@@ -203,3 +203,47 @@ fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
     assert!(m.false_confirmations > 0);
     assert!(m.survivors_found <= 2);
 }
+
+/// Two teams in process: an isolated pair knows exactly its own scans; a sharing pair knows
+/// (nearly) everything while the link is up and drifts apart while it is cut.
+#[test]
+fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
+    use crate::policy::teams::{CUT, SHARE_DELAY_TICKS, Sharing};
+    use crate::policy::{Policy, Teams};
+    // Few survivors and a high scan requirement: almost no confirmations, whose rules differ
+    // between the world's union and each team.
+    let s = scenario(16, 4, 0, 0, 1, 0.8, 0.0, 4, 1, 0.0, 2.0);
+    let run = |sharing, share: f64| {
+        let mut world = World::new(s.clone(), 5).unwrap();
+        world.reset(5).unwrap();
+        let mut teams = Teams::new(sharing, Default::default(), Default::default());
+        let starts = teams.starts(&s, world.map()).unwrap();
+        assert_eq!(starts[0], world.map().base);
+        assert_eq!(
+            starts[3],
+            Cell::new(15, world.map().base.y),
+            "mirrored across the width"
+        );
+        world.place_agents(&starts);
+        let until = (f64::from(world.mission_ticks()) * share) as u32;
+        let all = mission::play(&mut world, 5, &mut teams, until);
+        let total: u64 = all.picture.scans.iter().map(|&n| u64::from(n)).sum();
+        (total, teams.known_scans(0), teams.known_scans(1))
+    };
+    let (total, a, b) = run(Sharing::Isolated, 0.25);
+    assert!(total > 50);
+    assert_eq!(a + b, total, "each isolated team knows its own scans only");
+    let (total, a, b) = run(Sharing::Shared, CUT.0 - 0.05);
+    let in_flight = 4 * u64::from(SHARE_DELAY_TICKS + 1);
+    for known in [a, b] {
+        assert!(
+            known <= total && known + in_flight >= total,
+            "{known} of {total}"
+        );
+    }
+    let (total, a, b) = run(Sharing::Shared, (CUT.0 + CUT.1) / 2.0);
+    assert!(
+        a + 10 < total && b + 10 < total,
+        "the cut holds: {a}, {b} of {total}"
+    );
+}

@@ -193,6 +193,19 @@ impl World {
         }
     }
 
+    /// Moves agent `i` to `starts[i]` before the mission starts (two teams entering from two
+    /// bases); cells off the map or blocked are ignored, as are moves after the first tick.
+    pub fn place_agents(&mut self, starts: &[Cell]) {
+        if self.tick > 0 {
+            return;
+        }
+        for (a, &c) in self.agents.iter_mut().zip(starts) {
+            if self.map.dims.contains(c) && !self.map.obstacles[self.map.dims.index(c)] {
+                a.pos = c;
+            }
+        }
+    }
+
     /// Advances one tick. `actions[i]` is agent i's decision; it is ignored for agents that are
     /// busy scanning or out of battery ([`AgentState::needs_action`]). Missing entries count
     /// as `Scan`.

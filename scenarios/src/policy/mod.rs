@@ -5,6 +5,7 @@
 //! - [`Greedy`]: Bayesian search on the shared heatmap (`greedy`), or within the core's
 //!   sectors (`assigned`); on the shipped belief (`adaptive`, what the core assigns); on the
 //!   truth (`greedy-truth`, the evaluation ceiling).
+//! - [`Teams`]: two teams' cores in one world, single, sharing or isolated (`teams-*`).
 //!
 //! Policies see an [`Observation`] (the team's knowledge and the agents' own states), never the
 //! world's ground truth.
@@ -12,12 +13,14 @@
 pub mod greedy;
 mod random_walk;
 mod sweep;
+pub mod teams;
 
 pub use greedy::Greedy;
 pub use random_walk::RandomWalk;
 pub use sweep::Sweep;
+pub use teams::Teams;
 
-use xface_protocol::grid::Action;
+use xface_protocol::grid::{Action, Cell};
 use xface_protocol::map::Map;
 use xface_protocol::scenario::Scenario;
 
@@ -48,16 +51,23 @@ pub trait Policy: Send {
     fn knowledge(&self) -> Knowledge {
         Knowledge::Nominal
     }
+    /// Where each agent starts, when not all at the base (default: at the base).
+    fn starts(&self, _scenario: &Scenario, _map: &Map) -> Option<Vec<Cell>> {
+        None
+    }
 }
 
 /// The baseline names `by_name` knows.
-pub const BASELINES: [&str; 6] = [
+pub const BASELINES: [&str; 9] = [
     "random-walk",
     "sweep",
     "greedy",
     "assigned",
     "adaptive",
     "greedy-truth",
+    "teams-single",
+    "teams-shared",
+    "teams-isolated",
 ];
 
 /// A fresh baseline by name.
@@ -73,6 +83,11 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
             Default::default(),
         ))),
         "greedy-truth" => Some(Box::new(Greedy::on_truth())),
+        "teams-single" | "teams-shared" | "teams-isolated" => Some(Box::new(Teams::new(
+            teams::sharing_of(name)?,
+            Default::default(),
+            Default::default(),
+        ))),
         _ => None,
     }
 }

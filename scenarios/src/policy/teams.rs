@@ -1,0 +1,378 @@
+//! Two teams in one world, in process: what sharing between cores buys, without the noise of
+//! live processes (`xface-eval --policy teams-single,teams-shared,teams-isolated`).
+//!
+//! The scenario's agents are split in two halves: team 0 starts at the base, team 1 at the
+//! base mirrored across the map's width (on `deploy/teams-a.toml`, the north-west and the
+//! north-east corners, as `deploy/teams.sh` flies them). Each team plans as its own core does (`adaptive`: the shipped
+//! belief and the core's sectors and targets) on a picture folded from its own agents' scans:
+//!
+//! - `teams-single`: one core with every agent (the ceiling, as `deploy/teams.sh`'s `single`);
+//! - `teams-shared`: two cores sharing as `core-server/src/teams` does: each team's running
+//!   per-cell totals, confirmations and agent seats reach the other after
+//!   [`SHARE_DELAY_TICKS`] (publish, stream, fold), stored and forwarded through a cut link
+//!   (from [`CUT`]`.0` to `.1` of the mission nothing arrives, then everything does); the other
+//!   team's seats take part in the sector allocation for [`SEAT_TTL_TICKS`] after it was
+//!   last heard from;
+//! - `teams-isolated`: two cores that know nothing of each other.
+//!
+//! The world still confirms a survivor when the scan requirement is met by any agents, so an
+//! isolated pair is credited with confirmations that needed both teams' positives: a slight
+//! advantage to `teams-isolated`, never to sharing.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use xface_protocol::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
+use xface_protocol::grid::{Action, Cell, Direction};
+use xface_protocol::map::Map;
+use xface_protocol::picture::{Picture, ScanEffect};
+use xface_protocol::scenario::{AgentKind, Scenario};
+
+use super::greedy::SECTOR_PERIOD;
+use super::{MissionStart, Policy};
+use crate::knowledge::Observation;
+use crate::path::PathFinder;
+use crate::world::Event;
+
+/// Ticks from a scan at one core to its fold at the other: one publish period plus the fold
+/// (about 1.2 s in the field, well under the 20 s tick) rounded up to a tick.
+pub const SHARE_DELAY_TICKS: u32 = 1;
+/// The link between the teams is cut over this share of the mission (as `deploy/teams.sh`).
+pub const CUT: (f64, f64) = (0.3, 0.6);
+/// `core-server`'s `REMOTE_SEAT_TTL` (120 s) in 20 s ticks.
+pub const SEAT_TTL_TICKS: u32 = 6;
+/// Seat ids of the other team's agents start here (as the core's `REMOTE_SEAT_BASE`).
+const REMOTE_SEAT_BASE: u32 = 1 << 31;
+
+/// How the two teams are organised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sharing {
+    Single,
+    Shared,
+    Isolated,
+}
+
+impl Sharing {
+    pub fn name(self) -> &'static str {
+        match self {
+            Sharing::Single => "teams-single",
+            Sharing::Shared => "teams-shared",
+            Sharing::Isolated => "teams-isolated",
+        }
+    }
+}
+
+/// The sharing of a `teams-*` policy name.
+pub fn sharing_of(name: &str) -> Option<Sharing> {
+    match name {
+        "teams-single" => Some(Sharing::Single),
+        "teams-shared" => Some(Sharing::Shared),
+        "teams-isolated" => Some(Sharing::Isolated),
+        _ => None,
+    }
+}
+
+/// What one team's core sends the other.
+#[derive(Clone, Debug)]
+enum Message {
+    Counts(Cell, CellCounts),
+    Confirmed(Cell),
+    Seats(Vec<Seat>),
+}
+
+/// One core: its belief and picture, its assigner and its agents' plans.
+#[derive(Clone, Debug)]
+struct Core {
+    members: Vec<usize>,
+    belief: Belief,
+    picture: Picture,
+    assigner: Assigner,
+    remote_seats: Vec<Seat>,
+    remote_heard: Option<u32>,
+    last_sectors: Option<u32>,
+    /// Messages for this core, with the tick they arrive.
+    inbox: VecDeque<(u32, Message)>,
+}
+
+/// See the module docs.
+#[derive(Clone, Debug)]
+pub struct Teams {
+    sharing: Sharing,
+    prior: Arc<PriorModel>,
+    config: BeliefConfig,
+    cores: Vec<Core>,
+    team_of: Vec<usize>,
+    kinds: Vec<AgentKind>,
+    paths: Vec<Vec<Direction>>,
+    heading: Vec<bool>,
+    finder: PathFinder,
+    tick: u32,
+    mission_ticks: u32,
+}
+
+impl Teams {
+    pub fn new(sharing: Sharing, prior: Arc<PriorModel>, config: BeliefConfig) -> Self {
+        Self {
+            sharing,
+            prior,
+            config,
+            cores: Vec::new(),
+            team_of: Vec::new(),
+            kinds: Vec::new(),
+            paths: Vec::new(),
+            heading: Vec::new(),
+            finder: PathFinder::default(),
+            tick: 0,
+            mission_ticks: 0,
+        }
+    }
+
+    /// Team 1's base: the scenario's base mirrored across the map's width (the nearest free
+    /// cell to it), as `deploy/teams-b.toml` is to `teams-a.toml`.
+    pub fn second_base(map: &Map) -> Cell {
+        let d = map.dims;
+        let far = Cell::new(d.width - 1 - map.base.x, map.base.y);
+        (0..d.cells())
+            .filter(|&i| !map.obstacles[i])
+            .map(|i| d.cell(i))
+            .min_by_key(|c| (c.manhattan(far), d.index(*c)))
+            .unwrap_or(map.base)
+    }
+
+    fn link_up(&self, tick: u32) -> bool {
+        let t = f64::from(tick) / f64::from(self.mission_ticks.max(1));
+        !(CUT.0..CUT.1).contains(&t)
+    }
+
+    /// Sends `msg` from team `from` to every other team (nothing when not sharing).
+    fn send(&mut self, from: usize, msg: Message) {
+        if self.sharing != Sharing::Shared {
+            return;
+        }
+
+        let at = self.tick + SHARE_DELAY_TICKS;
+        for (t, core) in self.cores.iter_mut().enumerate() {
+            if t != from {
+                core.inbox.push_back((at, msg.clone()));
+            }
+        }
+    }
+
+    /// Folds what has arrived at each core by now (everything queued, once the link is up).
+    fn deliver(&mut self) {
+        if !self.link_up(self.tick) {
+            return;
+        }
+        let now = self.tick;
+        for core in &mut self.cores {
+            while core.inbox.front().is_some_and(|(at, _)| *at <= now) {
+                let Some((_, msg)) = core.inbox.pop_front() else {
+                    break;
+                };
+                match msg {
+                    Message::Counts(cell, counts) => {
+                        core.belief.set_remote(&mut core.picture, cell, counts);
+                    }
+                    Message::Confirmed(cell) => {
+                        core.belief.confirm_remote(&mut core.picture, cell);
+                    }
+                    Message::Seats(seats) => {
+                        if seats.len() != core.remote_seats.len() {
+                            // A change in who is there reallocates at the next sweep.
+                            core.last_sectors = None;
+                        }
+                        core.remote_seats = seats;
+                        core.remote_heard = Some(now);
+                    }
+                }
+            }
+        }
+    }
+
+    fn seat(obs: &Observation<'_>, core: &Core, i: usize) -> Seat {
+        let a = &obs.agents[i];
+        Seat {
+            id: i as u32,
+            position: a.pos,
+            flying: a.flying(),
+            perf: a.battery.max(0.05),
+            pd: core.belief.pd(a.kind),
+        }
+    }
+}
+
+impl Teams {
+    /// Scans team `t`'s core has folded, own and shared (for tests and reports).
+    pub fn known_scans(&self, t: usize) -> u64 {
+        self.cores
+            .get(t)
+            .map_or(0, |c| c.picture.scans.iter().map(|&s| u64::from(s)).sum())
+    }
+}
+
+impl Policy for Teams {
+    fn name(&self) -> String {
+        self.sharing.name().into()
+    }
+
+    fn starts(&self, scenario: &Scenario, map: &Map) -> Option<Vec<Cell>> {
+        let n = scenario.agents.len();
+        let second = Self::second_base(map);
+        Some(
+            (0..n)
+                .map(|i| if i < n / 2 { map.base } else { second })
+                .collect(),
+        )
+    }
+
+    fn start(&mut self, m: &MissionStart<'_>) {
+        let n = m.scenario.agents.len();
+        let teams = if self.sharing == Sharing::Single {
+            1
+        } else {
+            2
+        };
+        self.team_of = (0..n)
+            .map(|i| if i < n / 2 { 0 } else { teams - 1 })
+            .collect();
+        let core = |members: Vec<usize>| {
+            let belief = Belief::adaptive(m.scenario, m.map, &self.prior, self.config);
+            Core {
+                members,
+                picture: belief.picture(m.map, m.scenario.scan_requirement),
+                belief,
+                assigner: Assigner::new(
+                    m.map,
+                    m.scenario.prior(),
+                    m.scenario.scan_range,
+                    m.scenario.scan_ticks(),
+                    AssignConfig::default(),
+                ),
+                remote_seats: Vec::new(),
+                remote_heard: None,
+                last_sectors: None,
+                inbox: VecDeque::new(),
+            }
+        };
+        self.cores = (0..teams)
+            .map(|t| core((0..n).filter(|&i| self.team_of[i] == t).collect()))
+            .collect();
+        self.kinds = m.scenario.agents.clone();
+        self.paths = vec![Vec::new(); n];
+        self.heading = vec![false; n];
+        self.tick = 0;
+        self.mission_ticks = m.scenario.mission_ticks();
+    }
+
+    fn decide(&mut self, obs: &Observation<'_>, actions: &mut [Action]) {
+        self.tick = obs.tick;
+        self.mission_ticks = obs.mission_ticks;
+        self.deliver();
+        for t in 0..self.cores.len() {
+            let own: Vec<Seat> = self.cores[t]
+                .members
+                .iter()
+                .filter(|&&i| obs.agents[i].active)
+                .map(|&i| Self::seat(obs, &self.cores[t], i))
+                .collect();
+            if self.sharing == Sharing::Shared {
+                self.send(t, Message::Seats(own.clone()));
+            }
+            let core = &mut self.cores[t];
+            let fresh = core
+                .remote_heard
+                .is_some_and(|h| obs.tick.saturating_sub(h) <= SEAT_TTL_TICKS);
+            let due = core
+                .last_sectors
+                .is_none_or(|s| obs.tick >= s + SECTOR_PERIOD);
+            if due && !own.is_empty() {
+                let mut seats = own;
+                if fresh {
+                    seats.extend(
+                        core.remote_seats
+                            .iter()
+                            .zip(REMOTE_SEAT_BASE..)
+                            .map(|(s, id)| Seat { id, ..*s }),
+                    );
+                }
+                core.assigner.allocate(obs.map, &core.picture, &seats);
+                core.last_sectors = Some(obs.tick);
+            }
+            for k in 0..self.cores[t].members.len() {
+                let i = self.cores[t].members[k];
+                let agent = &obs.agents[i];
+                if i >= actions.len() || !agent.needs_action() {
+                    continue;
+                }
+                if self.heading[i] {
+                    if let Some(d) = self.paths[i].pop() {
+                        actions[i] = Action::Move(d);
+                        continue;
+                    }
+                    self.heading[i] = false;
+                    actions[i] = Action::Scan;
+                    continue;
+                }
+                let seat = Self::seat(obs, &self.cores[t], i);
+                let core = &mut self.cores[t];
+                actions[i] = match core.assigner.next_target(obs.map, &core.picture, &seat) {
+                    Some(target) if target != agent.pos => {
+                        self.finder.search(obs.map, agent.pos, agent.flying());
+                        self.finder.path_to(obs.map, target, &mut self.paths[i]);
+                        match self.paths[i].pop() {
+                            Some(d) => {
+                                self.heading[i] = true;
+                                Action::Move(d)
+                            }
+                            None => Action::Scan,
+                        }
+                    }
+                    _ => Action::Scan,
+                };
+            }
+        }
+    }
+
+    fn absorb(&mut self, events: &[Event]) {
+        let mut changed: Vec<Vec<Cell>> = vec![Vec::new(); self.cores.len()];
+        let mut confirmed: Vec<Vec<Cell>> = vec![Vec::new(); self.cores.len()];
+        for e in events {
+            if let Event::Scan {
+                agent,
+                cell,
+                detected,
+            } = *e
+            {
+                let (Some(&t), Some(&kind)) = (self.team_of.get(agent), self.kinds.get(agent))
+                else {
+                    continue;
+                };
+                let core = &mut self.cores[t];
+                match core.belief.apply(&mut core.picture, cell, kind, detected) {
+                    ScanEffect::Ignored => {}
+                    ScanEffect::Confirmed => {
+                        changed[t].push(cell);
+                        confirmed[t].push(cell);
+                    }
+                    _ => changed[t].push(cell),
+                }
+            }
+        }
+        for t in 0..self.cores.len() {
+            let core = &mut self.cores[t];
+            core.belief.maybe_refit(&mut core.picture);
+            let dims = core.picture.dims;
+            let counts: Vec<(Cell, CellCounts)> = changed[t]
+                .iter()
+                .map(|&c| (c, core.belief.local_counts(dims.index(c))))
+                .collect();
+            for (cell, c) in counts {
+                self.send(t, Message::Counts(cell, c));
+            }
+            for &cell in &confirmed[t] {
+                self.send(t, Message::Confirmed(cell));
+            }
+        }
+    }
+}
