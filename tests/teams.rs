@@ -8,6 +8,11 @@
 //! confirmations exactly once; both keep serving during the cut; a core restarted during the
 //! cut loses nothing; and a team cannot publish another team's subjects.
 //!
+//! Models (hierarchical federation): each team closes rounds from uploads the test posts
+//! (known parameters), and each core must end on the Eq. 3 merge of both teams' models,
+//! weighted by samples x reliability; the cut team keeps closing its own rounds, a restart
+//! during the cut replays the same model, and after the link returns both merge the newest.
+//!
 //! Without `nats-server` (`XFACE_NATS_SERVER=/path`, else on PATH) the test says why and
 //! passes, unless `XFACE_EXTERNAL=require`, which makes a missing server a failure.
 
@@ -20,6 +25,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
+use xface_protocol::aggregate::ReliabilityInputs;
+use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
+use xface_protocol::params::ParamSet;
 use xface_tests::{
     Core, KillOnDrop, external_program, free_port, missing_external, trained_model, workspace_root,
 };
@@ -252,6 +261,101 @@ fn raw_publish(port: u16, user: &str, pass: &str, subject: &str) -> String {
     out
 }
 
+/// `params` with `delta` added to every value.
+fn shifted(params: &ParamSet, delta: f32) -> ParamSet {
+    let mut p = params.clone();
+    p.values.iter_mut().flatten().for_each(|v| *v += delta);
+    p
+}
+
+/// Uploads `params` as agent 1 of the core on `port` (round and base: its current version,
+/// the agent's battery `battery`, so the teams' Eq. 3 weights differ); the answer.
+fn upload(core: &Core, port: u16, params: &ParamSet, battery: f32) -> Value {
+    let version = core.get("/status").expect("status")["model_version"]
+        .as_u64()
+        .expect("a global model");
+    let model = QuantModel::f32(
+        params,
+        ModelMeta {
+            model_version: version,
+            ..ModelMeta::default()
+        },
+    )
+    .expect("quantize")
+    .to_bytes()
+    .expect("encode");
+    let body = UploadEnvelope {
+        agent_id: 1,
+        round: version,
+        base_model_version: version,
+        steps_since_sync: 1000,
+        reliability: ReliabilityInputs {
+            comm_success_rate: 1.0,
+            battery,
+            recent_return: 0.5,
+        },
+        idempotency_key: idempotency_key(1, version, version),
+        model,
+    }
+    .to_bytes()
+    .expect("envelope");
+    let r = reqwest::blocking::Client::new()
+        .post(format!("http://127.0.0.1:{port}/v1/model"))
+        .header("content-type", "application/octet-stream")
+        .body(body)
+        .send()
+        .expect("upload answered");
+    assert_eq!(r.status().as_u16(), 200, "upload");
+    r.json().expect("upload answer")
+}
+
+/// The core's global model, decoded.
+fn global(port: u16) -> Option<ParamSet> {
+    let r = reqwest::blocking::get(format!("http://127.0.0.1:{port}/v1/model")).ok()?;
+    decode_params(&r.bytes().ok()?, None).ok()
+}
+
+/// Whether the core on `port` serves the Eq. 3 merge of team 1's `p1` (its model version
+/// `v1`) and team 2's `p2` (`v2`), each weighing samples x reliability as `/status` says.
+fn serves_merge(
+    core: &Core,
+    port: u16,
+    (v1, p1): (u64, &ParamSet),
+    (v2, p2): (u64, &ParamSet),
+) -> bool {
+    let Some(status) = core.get("/status") else {
+        return false;
+    };
+    let teams = status["region_model"]["teams"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let of = |id: &str| teams.iter().find(|t| t["id"] == id).cloned();
+    let (Some(t1), Some(t2)) = (of("t1"), of("t2")) else {
+        return false;
+    };
+    if teams.len() != 2 || t1["version"] != v1 || t2["version"] != v2 {
+        return false;
+    }
+    let w =
+        |t: &Value| t["samples"].as_f64().unwrap_or(0.0) * t["reliability"].as_f64().unwrap_or(0.0);
+    let (w1, w2) = (w(&t1), w(&t2));
+    if status["region_model"]["version"] != status["model_version"] {
+        return false;
+    }
+    let Some(got) = global(port) else {
+        return false;
+    };
+    got.flat().zip(p1.flat().zip(p2.flat())).all(|(g, (a, b))| {
+        let want = (w1 * f64::from(a) + w2 * f64::from(b)) / (w1 + w2);
+        (f64::from(g) - want).abs() < 1e-5
+    })
+}
+
+fn team_model_version(core: &Core) -> Option<u64> {
+    core.get("/status")?["region_model"]["team_model_version"].as_u64()
+}
+
 struct Teams {
     dir: tempfile::TempDir,
     scenario: PathBuf,
@@ -361,6 +465,16 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         answer.contains("Permissions Violation"),
         "team 1 published as team 2: {answer}"
     );
+    let answer = raw_publish(
+        teams.leaves[0].client,
+        "core",
+        "core1",
+        "$O.models_t2.M.team-model",
+    );
+    assert!(
+        answer.contains("Permissions Violation"),
+        "team 1 wrote team 2's model bucket: {answer}"
+    );
 
     // Link up: team 1 scans row 0 and confirms (3, 5); team 2 scans row 19, confirms (15, 10).
     let mut a1 = Reporter::join(port1, 1);
@@ -374,6 +488,33 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     wait_for(limit, "both cores hold both teams' first scans", || {
         total(phase1)(&core1) && total(phase1)(&core2)
     });
+
+    // Models: each team closes a round (one agent, so one upload is the quorum); its team
+    // model is its upload. Both cores end on the same Eq. 3 merge of the two.
+    let base = decode_params(&std::fs::read(&teams.model).expect("model"), None).expect("model");
+    let (p1, p2) = (shifted(&base, 0.01), shifted(&base, -0.02));
+    assert_eq!(upload(&core1, port1, &p1, 1.0)["round_closed"], true);
+    assert_eq!(upload(&core2, port2, &p2, 0.0)["round_closed"], true);
+    let v1 = team_model_version(&core1).expect("team 1's model");
+    let v2 = team_model_version(&core2).expect("team 2's model");
+    let merged = wait_for(limit, "both cores serve the region merge", || {
+        serves_merge(&core1, port1, (v1, &p1), (v2, &p2))
+            && serves_merge(&core2, port2, (v1, &p1), (v2, &p2))
+    });
+    let rel: Vec<f64> = core1.get("/status").expect("status")["region_model"]["teams"]
+        .as_array()
+        .expect("teams")
+        .iter()
+        .map(|t| t["reliability"].as_f64().expect("reliability"))
+        .collect();
+    assert!(
+        rel[0] > rel[1],
+        "team 2's lower battery weighs less: {rel:?}"
+    );
+    println!(
+        "region merge on both cores {:.2} s after the second round",
+        merged.as_secs_f64()
+    );
 
     // Cut team 2's link. Both cores keep serving; each scans on.
     proxy.cut();
@@ -389,11 +530,30 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         "each core folds its own scans during the cut",
         || total(phase1 + extra1)(&core1) && total(phase1 + extra2)(&core2),
     );
+    // Both keep closing their own rounds during the cut; each serves its own new model.
+    let (p3, p4) = (shifted(&base, -0.03), shifted(&base, 0.02));
+    assert_eq!(upload(&core2, port2, &p3, 0.0)["round_closed"], true);
+    assert_eq!(upload(&core1, port1, &p4, 1.0)["round_closed"], true);
+    let v3 = team_model_version(&core2).expect("team 2's model");
+    let v4 = team_model_version(&core1).expect("team 1's model");
+    assert!(v3 > v2 && v4 > v1, "new team models during the cut");
+    let close = |got: Option<ParamSet>, want: &ParamSet| {
+        got.is_some_and(|g| g.flat().zip(want.flat()).all(|(a, b)| (a - b).abs() < 1e-6))
+    };
+    assert!(
+        close(global(port2), &p3),
+        "team 2 serves its own round's model"
+    );
     std::thread::sleep(Duration::from_millis(1500));
     assert!(
         total(phase1 + extra1)(&core1),
         "team 2's scans reached team 1 through a cut link"
     );
+    assert!(
+        serves_merge(&core1, port1, (v1, &p1), (v2, &p2)) || close(global(port1), &p4),
+        "team 1 got team 2's model through a cut link"
+    );
+    let region2 = core2.get("/status").expect("status")["region_model"].clone();
 
     // Restart core 2 during the cut: its own scans (journal) and team 1's first ones (its
     // leaf's VIEW stream) are all back.
@@ -404,6 +564,12 @@ fn two_teams_share_one_picture_across_a_cut_link() {
             s == phase1 + extra2 && own == 2 && c.iter().filter(|&&c| c).count() == 3
         })
     });
+    assert_eq!(
+        core2.get("/status").expect("status")["region_model"],
+        region2,
+        "the region merge and team model survive a restart"
+    );
+    assert!(close(global(port2), &p3), "replay serves the same model");
     let mut a2 = Reporter {
         seq: a2.seq,
         ..Reporter::join(port2, 1)
@@ -411,8 +577,10 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     a2.scan(&[(0, 10)], false);
     let extra2 = extra2 + 1;
 
-    // Link back: both converge on every scan exactly once and the union of confirmations.
+    // Link back: both converge on every scan exactly once and the union of confirmations,
+    // and both merge the newest team models.
     proxy.restore();
+    let restored = Instant::now();
     let all = phase1 + extra1 + extra2;
     let converged = wait_for(limit, "both cores converge after the link returns", || {
         let (Some(p1), Some(p2)) = (picture(&core1), picture(&core2)) else {
@@ -438,9 +606,19 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     assert_eq!(row["confirmed"], 1);
     assert_eq!(row["cells_scanned"], 2 * SIDE + 2);
     assert!(row["last_heard_s"].as_f64().is_some_and(|s| s < 10.0));
+    wait_for(
+        limit,
+        "both cores merge the newest models after the link returns",
+        || {
+            serves_merge(&core1, port1, (v4, &p4), (v3, &p3))
+                && serves_merge(&core2, port2, (v4, &p4), (v3, &p3))
+        },
+    );
+    let remerged = restored.elapsed();
     println!(
-        "converged {:.2} s after the link returned",
-        converged.as_secs_f64()
+        "converged {:.2} s after the link returned; region merge on both cores after {:.2} s",
+        converged.as_secs_f64(),
+        remerged.as_secs_f64()
     );
     assert!(
         converged < Duration::from_secs(10),

@@ -1619,6 +1619,7 @@ rotation_deg = 12.5
                 scenario: "hand <&> \"made\"".to_owned(),
                 belief: None,
                 teams: Vec::new(),
+                region_model: Default::default(),
             },
             coverage: CoverageResponse {
                 width: w,

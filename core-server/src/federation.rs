@@ -25,6 +25,12 @@
 //!   still bumped so the round is closed.
 //! - **Retention.** The newest `keep_models` global models are kept (in memory, in the journal
 //!   and in snapshots); `GET /v1/model` serves the newest.
+//! - **Team and region models** (`--team`/`--nats`, [`crate::teams::models`]). A round that
+//!   merged at least one upload makes the *team model* (its model, the number of uploads it
+//!   merged and their mean Eq. 3 weight), which the teams task shares. A region merge of the
+//!   teams' models is installed as the next global version ([`Federation::install_region`])
+//!   without closing the open round: uploads already admitted stay in it. It never becomes
+//!   the team model, so a team's agents are never counted twice in the region.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -151,6 +157,53 @@ pub struct Closed {
     pub contributors: Vec<u32>,
     pub rejected: Vec<(u32, String)>,
     pub merged: bool,
+    /// Mean Eq. 3 weight of the contributors (0 when none).
+    pub reliability: f64,
+}
+
+/// The newest model a local round made from its agents' uploads: what the team shares.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TeamModel {
+    pub version: u64,
+    /// Uploads merged into it.
+    pub samples: u64,
+    /// Their mean Eq. 3 weight.
+    pub reliability: f64,
+    /// The region merge installed when the round closed (the version it started from).
+    pub region_base: Option<u64>,
+    /// Its `.xfm` file (kept here: retention may drop it from the served models).
+    pub bytes: Arc<Vec<u8>>,
+}
+
+/// [`TeamModel`] as a snapshot holds it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StoredTeamModel {
+    pub version: u64,
+    pub samples: u64,
+    pub reliability: f64,
+    pub region_base: Option<u64>,
+    pub bytes: Vec<u8>,
+}
+
+/// One team's model as a region merge took it in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegionInput {
+    pub team: String,
+    /// That team's own model version.
+    pub version: u64,
+    pub samples: u64,
+    pub reliability: f64,
+}
+
+/// The last region merge installed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegionMerge {
+    /// The global version it was installed as.
+    pub version: u64,
+    /// The teams it merged, sorted by id.
+    pub inputs: Vec<RegionInput>,
+    /// Teams left out (different architecture, bad values), sorted by id.
+    pub skipped: Vec<String>,
 }
 
 /// The persisted part of the federation.
@@ -163,6 +216,8 @@ pub struct FedSnapshot {
     /// Envelope bodies of the open round's uploads, with agent and time.
     pub uploads: Vec<(u32, u64, Vec<u8>)>,
     pub seen: BTreeSet<(u32, u64)>,
+    pub team_model: Option<StoredTeamModel>,
+    pub region: Option<RegionMerge>,
 }
 
 /// Federation state.
@@ -175,6 +230,8 @@ pub struct Federation {
     opened_at_ms: Option<u64>,
     pending: BTreeMap<u32, Pending>,
     seen: BTreeSet<(u32, u64)>,
+    team_model: Option<TeamModel>,
+    region: Option<RegionMerge>,
 }
 
 impl Federation {
@@ -188,6 +245,8 @@ impl Federation {
             opened_at_ms: None,
             pending: BTreeMap::new(),
             seen: BTreeSet::new(),
+            team_model: None,
+            region: None,
         };
         if let Some(bytes) = initial {
             let model = QuantModel::from_bytes(&bytes, None)
@@ -220,6 +279,35 @@ impl Federation {
 
     pub fn rounds_closed(&self) -> u64 {
         self.rounds_closed
+    }
+
+    /// The newest model made by a local round, and its bytes (kept even when retention
+    /// dropped it from the served models).
+    pub fn team_model(&self) -> Option<&TeamModel> {
+        self.team_model.as_ref()
+    }
+
+    /// The last region merge installed.
+    pub fn region(&self) -> Option<&RegionMerge> {
+        self.region.as_ref()
+    }
+
+    /// Whether `others` (team, version) hold a model of another team newer than the one the
+    /// last region merge took in (or a team it did not have).
+    pub fn region_due(&self, others: &[(String, u64)]) -> bool {
+        others.iter().any(|(team, version)| {
+            let merged = self
+                .region
+                .as_ref()
+                .and_then(|r| r.inputs.iter().find(|i| &i.team == team))
+                .map(|i| i.version);
+            merged.is_none_or(|m| *version > m)
+        })
+    }
+
+    /// The version a new global model gets.
+    pub fn next_version(&self) -> u64 {
+        self.version().map_or(self.round + 1, |v| v + 1)
     }
 
     pub fn pending_agents(&self) -> Vec<u32> {
@@ -338,7 +426,17 @@ impl Federation {
             Rule::WeightedMean,
             &ValidationConfig::default(),
         );
-        let version = self.version().map_or(self.round + 1, |v| v + 1);
+        let version = self.next_version();
+        let raw: BTreeMap<u32, f64> = uploads.iter().map(|u| (u.agent_id, u.weight)).collect();
+        let reliability = if agg.accepted.is_empty() {
+            0.0
+        } else {
+            agg.accepted
+                .iter()
+                .map(|(id, _)| raw.get(id).copied().unwrap_or(0.0))
+                .sum::<f64>()
+                / agg.accepted.len() as f64
+        };
         let meta = ModelMeta {
             model_version: version,
             scheme: "f32".into(),
@@ -358,6 +456,7 @@ impl Federation {
                 .map(|r| (r.agent_id, r.reason.to_string()))
                 .collect(),
             merged: agg.outcome == Outcome::Merged,
+            reliability,
             model: GlobalModel {
                 version,
                 bytes: Arc::new(bytes),
@@ -366,29 +465,83 @@ impl Federation {
         })
     }
 
-    /// Publishes a closed round's model and opens the next round.
-    pub fn commit(&mut self, model: GlobalModel) {
-        self.round = model.version;
+    /// Publishes a closed round's model and opens the next round. A round that merged
+    /// `samples > 0` uploads made the team model.
+    pub fn commit(&mut self, model: GlobalModel, samples: u64, reliability: f64) {
+        if samples > 0 {
+            self.team_model = Some(TeamModel {
+                version: model.version,
+                samples,
+                reliability,
+                region_base: self.region.as_ref().map(|r| r.version),
+                bytes: Arc::clone(&model.bytes),
+            });
+        }
+        self.push_model(model);
         self.rounds_closed += 1;
+        self.pending.clear();
+        self.opened_at_ms = None;
+    }
+
+    fn push_model(&mut self, model: GlobalModel) {
+        self.round = model.version;
         self.models.push(model);
         let excess = self
             .models
             .len()
             .saturating_sub(self.config.keep_models.max(1));
         self.models.drain(..excess);
-        self.pending.clear();
-        self.opened_at_ms = None;
+    }
+
+    /// Installs a region merge as the next global version. The open round stays open with
+    /// its uploads (now numbered by the new version; their staleness was fixed at admission).
+    pub fn install_region(
+        &mut self,
+        model: GlobalModel,
+        inputs: Vec<RegionInput>,
+        skipped: Vec<String>,
+    ) {
+        self.region = Some(RegionMerge {
+            version: model.version,
+            inputs,
+            skipped,
+        });
+        self.push_model(model);
     }
 
     /// Replays a closed round from its journal record.
-    pub fn replay_close(&mut self, version: u64, bytes: Vec<u8>) -> Result<(), UploadError> {
+    pub fn replay_close(
+        &mut self,
+        version: u64,
+        bytes: Vec<u8>,
+        samples: u64,
+        reliability: f64,
+    ) -> Result<(), UploadError> {
+        let model = Self::decoded(version, bytes)?;
+        self.commit(model, samples, reliability);
+        Ok(())
+    }
+
+    /// Replays a region merge from its journal record.
+    pub fn replay_region(
+        &mut self,
+        version: u64,
+        bytes: Vec<u8>,
+        inputs: Vec<RegionInput>,
+        skipped: Vec<String>,
+    ) -> Result<(), UploadError> {
+        let model = Self::decoded(version, bytes)?;
+        self.install_region(model, inputs, skipped);
+        Ok(())
+    }
+
+    fn decoded(version: u64, bytes: Vec<u8>) -> Result<GlobalModel, UploadError> {
         let params = decode_params(&bytes, None).map_err(|e| UploadError::Model(e.to_string()))?;
-        self.commit(GlobalModel {
+        Ok(GlobalModel {
             version,
             bytes: Arc::new(bytes),
             params: Arc::new(params),
-        });
-        Ok(())
+        })
     }
 
     pub fn snapshot(&self) -> FedSnapshot {
@@ -406,6 +559,14 @@ impl Federation {
                 .map(|p| (p.agent, p.at_ms, p.body.clone()))
                 .collect(),
             seen: self.seen.clone(),
+            team_model: self.team_model.as_ref().map(|t| StoredTeamModel {
+                version: t.version,
+                samples: t.samples,
+                reliability: t.reliability,
+                region_base: t.region_base,
+                bytes: t.bytes.to_vec(),
+            }),
+            region: self.region.clone(),
         }
     }
 
@@ -427,6 +588,14 @@ impl Federation {
         }
         self.round = snap.round;
         self.rounds_closed = snap.rounds_closed;
+        self.team_model = snap.team_model.map(|t| TeamModel {
+            version: t.version,
+            samples: t.samples,
+            reliability: t.reliability,
+            region_base: t.region_base,
+            bytes: Arc::new(t.bytes),
+        });
+        self.region = snap.region;
         self.pending.clear();
         self.opened_at_ms = None;
         self.seen = BTreeSet::new();

@@ -347,7 +347,7 @@ impl Application {
         );
         let sharing = self
             .teams
-            .map(|cfg| teams::spawn(Arc::clone(&self.shared), cfg));
+            .map(|cfg| teams::spawn(Arc::clone(&self.shared), cfg, self.tx.clone()));
         #[cfg(unix)]
         let reloader = self.hangup.spawn();
         let hub = Arc::clone(&self.events);

@@ -51,6 +51,9 @@ pub struct Metrics {
     pub cot_connects: Counter,
     pub journal_failures: Counter,
     pub store_recoveries: Counter,
+    pub region_merges: Counter,
+    pub team_models_published: Counter,
+    pub team_models_rejected: Counter,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -89,6 +92,9 @@ impl Metrics {
             cot_connects: Counter::default(),
             journal_failures: Counter::default(),
             store_recoveries: Counter::default(),
+            region_merges: Counter::default(),
+            team_models_published: Counter::default(),
+            team_models_rejected: Counter::default(),
             registry: Registry::default(),
         };
         registry.register("reports", "Reports applied", m.reports.clone());
@@ -118,6 +124,21 @@ impl Metrics {
             m.confirmations.clone(),
         );
         registry.register("joins", "Agent joins", m.joins.clone());
+        registry.register(
+            "region_merges",
+            "Region merges of the teams' models installed as the global model",
+            m.region_merges.clone(),
+        );
+        registry.register(
+            "team_models_published",
+            "Team models put into the team's object store bucket",
+            m.team_models_published.clone(),
+        );
+        registry.register(
+            "team_models_rejected",
+            "Other teams' models refused (unreadable, malformed metadata or model)",
+            m.team_models_rejected.clone(),
+        );
         registry.register("rounds", "Federation rounds closed", m.rounds.clone());
         registry.register("uploads", "Model uploads accepted", m.uploads.clone());
         registry.register(

@@ -245,7 +245,8 @@ fn status_schema() -> Value {
             "scenario": {"type": "string"},
             "belief": described(schema_ref("BeliefStatus"), "the current belief"),
             "teams": {"type": "array", "items": schema_ref("TeamStatus"),
-                      "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)"}
+                      "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)"},
+            "region_model": described(schema_ref("RegionModel"), "the hierarchical federation (--team/--nats): the team's own model and the last region merge")
         }),
     )
 }
@@ -258,6 +259,31 @@ fn team_status() -> Value {
             "last_heard_s": seconds("seconds since anything of the team was received"),
             "cells_scanned": count("cells the team scanned"),
             "confirmed": count("cells the team confirmed")
+        }),
+    )
+}
+
+fn region_model() -> Value {
+    answer(
+        "the team's model and the last region merge of all teams' models",
+        json!({
+            "team_model_version": nullable_count("the global version of the newest model a local round made (what the team shares); null before"),
+            "version": nullable_count("the global version the last region merge was installed as; null before the first"),
+            "teams": {"type": "array", "items": schema_ref("RegionTeam"), "description": "the teams that merge took in, by id"},
+            "skipped": {"type": "array", "items": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
+                        "description": "teams it left out (another architecture, bad values)"}
+        }),
+    )
+}
+
+fn region_team() -> Value {
+    answer(
+        "one team's model as the last region merge took it in",
+        json!({
+            "id": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
+            "version": count("that team's own model version"),
+            "samples": count("uploads merged into it"),
+            "reliability": prob("their mean Eq. 3 weight; the team weighs samples x reliability")
         }),
     )
 }
@@ -387,6 +413,8 @@ fn schemas(cfg: &DocConfig) -> Map<String, Value> {
     s.insert("Status".into(), status_schema());
     s.insert("AgentStatus".into(), agent_status(d));
     s.insert("TeamStatus".into(), team_status());
+    s.insert("RegionModel".into(), region_model());
+    s.insert("RegionTeam".into(), region_team());
     s.insert("Coverage".into(), coverage(d));
     s
 }

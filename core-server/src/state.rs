@@ -71,9 +71,30 @@ impl Core {
                     let _ = self.fed.admit(agent, up, body, rate, at_ms);
                 }
             }
-            Record::RoundClosed { version, model, .. } => {
+            Record::RoundClosed {
+                version,
+                model,
+                contributors,
+                reliability,
+                ..
+            } => {
                 self.fed
-                    .replay_close(version, model)
+                    .replay_close(version, model, contributors.len() as u64, reliability)
+                    .map_err(|e| RecoverError::Model {
+                        version,
+                        reason: e.to_string(),
+                    })?;
+            }
+            Record::RegionMerged {
+                version,
+                teams,
+                skipped,
+                model,
+                ..
+            } => {
+                let inputs = teams.into_iter().map(Into::into).collect();
+                self.fed
+                    .replay_region(version, model, inputs, skipped)
                     .map_err(|e| RecoverError::Model {
                         version,
                         reason: e.to_string(),

@@ -78,6 +78,16 @@ pub enum Record {
         at_ms: u64,
         contributors: Vec<u32>,
         model: Vec<u8>,
+        /// The contributors' mean Eq. 3 weight (the team model's reliability).
+        reliability: f64,
+    },
+    /// A region merge of the teams' models installed as global `version` (`--team`/`--nats`).
+    RegionMerged {
+        version: u64,
+        at_ms: u64,
+        teams: Vec<layout::StoredRegionInput>,
+        skipped: Vec<String>,
+        model: Vec<u8>,
     },
 }
 
@@ -117,7 +127,9 @@ pub enum StoreError {
 ///
 /// 5: records hold the [`layout`] types instead of wire types (a report no longer stores
 /// `known_version` and `known_sector`).
-pub const FORMAT: u32 = 5;
+/// 6: `RoundClosed` carries the contributors' reliability, `RegionMerged` is new, and the
+/// federation snapshot holds the team model and the last region merge.
+pub const FORMAT: u32 = 6;
 
 const FORMAT_FILE: &str = "FORMAT";
 

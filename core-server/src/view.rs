@@ -16,7 +16,9 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use xface_protocol::grid::Cell;
 use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{BeliefStatus, CoverageResponse, StatusResponse};
+use xface_protocol::wire::{
+    BeliefStatus, CoverageResponse, RegionModelStatus, RegionTeamStatus, StatusResponse,
+};
 
 use crate::mission::TrackPoint;
 use crate::state::Core;
@@ -128,6 +130,29 @@ impl MissionView {
     }
 }
 
+/// The team model and the last region merge, as `/status` shows them.
+fn region_status(fed: &crate::federation::Federation) -> RegionModelStatus {
+    let region = fed.region();
+    RegionModelStatus {
+        team_model_version: fed.team_model().map(|t| t.version),
+        version: region.map(|r| r.version),
+        teams: region
+            .map(|r| {
+                r.inputs
+                    .iter()
+                    .map(|i| RegionTeamStatus {
+                        id: i.team.clone(),
+                        version: i.version,
+                        samples: i.samples,
+                        reliability: i.reliability,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default(),
+        skipped: region.map(|r| r.skipped.clone()).unwrap_or_default(),
+    }
+}
+
 /// The `/status` body.
 pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
     let m = &core.mission;
@@ -145,5 +170,6 @@ pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
         belief: Some(BeliefStatus::of(m.belief())),
         // Filled in by the `/status` handler from `Shared::teams` (not mission state).
         teams: Vec::new(),
+        region_model: region_status(&core.fed),
     }
 }

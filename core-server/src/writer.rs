@@ -65,6 +65,12 @@ pub enum Command {
         body: Vec<u8>,
         reply: Reply<UploadResponse>,
     },
+    /// Install a region merge of the teams' models (`crate::teams::models`) as the next
+    /// global version, if it still brings another team's newer model; answers whether it did.
+    RegionMerge {
+        merge: Box<crate::teams::models::Merged>,
+        reply: oneshot::Sender<Option<u64>>,
+    },
     /// Periodic upkeep: lost agents, sector refresh, round deadlines.
     Tick,
     /// Write a final snapshot and stop.
@@ -485,8 +491,61 @@ impl Writer {
                     self.close_round(core, records, at_ms);
                 }
             }
+            Command::RegionMerge { merge, reply } => {
+                let installed = self.install_region(*merge, records, at_ms);
+                let _ = reply.send(installed);
+            }
             Command::Shutdown { .. } => {}
         }
+    }
+
+    /// Journals a region merge and installs it, like a round close: durable before served.
+    fn install_region(
+        &mut self,
+        merge: crate::teams::models::Merged,
+        records: &mut Vec<Record>,
+        at_ms: u64,
+    ) -> Option<u64> {
+        let (version, due) = {
+            let core = self.shared.lock();
+            (core.fed.next_version(), core.fed.region_due(&merge.others))
+        };
+        // Another merge may have been installed since this one was computed.
+        if !due {
+            return None;
+        }
+        // Only this thread changes the federation, so `version` is still the next one.
+        let model = match merge.model(version) {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::error!(error = %e, "region merge could not be encoded");
+                return None;
+            }
+        };
+        records.push(Record::RegionMerged {
+            version,
+            at_ms,
+            teams: merge.inputs.iter().cloned().map(Into::into).collect(),
+            skipped: merge.skipped.clone(),
+            model: model.bytes.to_vec(),
+        });
+        let (tx, rx) = std::sync::mpsc::channel();
+        let _ = self.jobs.send(Job::Flush(std::mem::take(records), tx));
+        if !rx.recv().unwrap_or(false) {
+            return None;
+        }
+        tracing::info!(
+            version,
+            teams = ?merge.inputs.iter().map(|i| (&i.team, i.version)).collect::<Vec<_>>(),
+            skipped = ?merge.skipped,
+            "region merge installed"
+        );
+        self.shared
+            .lock()
+            .fed
+            .install_region(model, merge.inputs, merge.skipped);
+        self.shared.metrics.region_merges.inc();
+        Some(version)
     }
 
     /// Aggregates the open round; the `RoundClosed` record (with the model) joins the batch
@@ -517,6 +576,7 @@ impl Writer {
             at_ms,
             contributors: closed.contributors.clone(),
             model: closed.model.bytes.to_vec(),
+            reliability: closed.reliability,
         });
         // Everything before the close (earlier batches, this batch so far) and the close itself
         // become durable together before the new model is published.
@@ -532,7 +592,11 @@ impl Writer {
             contributors = ?closed.contributors,
             "federation round closed"
         );
-        self.shared.lock().fed.commit(closed.model);
+        let samples = closed.contributors.len() as u64;
+        self.shared
+            .lock()
+            .fed
+            .commit(closed.model, samples, closed.reliability);
         self.shared.metrics.rounds.inc();
         true
     }

@@ -370,6 +370,35 @@ pub struct StatusResponse {
     /// Other teams whose shared maps this core folds in (`--team`/`--nats`; empty without).
     #[serde(default)]
     pub teams: Vec<TeamStatus>,
+    /// The hierarchical federation (`--team`/`--nats`): the team's own model and the last
+    /// region merge of all teams' models.
+    #[serde(default)]
+    pub region_model: RegionModelStatus,
+}
+
+/// `/status`'s `region_model`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RegionModelStatus {
+    /// The global version of the newest model made by a local round (what the team shares).
+    pub team_model_version: Option<u64>,
+    /// The global version the last region merge was installed as.
+    pub version: Option<u64>,
+    /// The teams that merge took in, by id.
+    pub teams: Vec<RegionTeamStatus>,
+    /// Teams it left out (another architecture, bad values).
+    pub skipped: Vec<String>,
+}
+
+/// One team's model as the last region merge took it in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegionTeamStatus {
+    pub id: String,
+    /// That team's own model version.
+    pub version: u64,
+    /// Uploads merged into it.
+    pub samples: u64,
+    /// Their mean Eq. 3 weight; the team weighs `samples x reliability`.
+    pub reliability: f64,
 }
 
 /// Another team as `/status` lists it.

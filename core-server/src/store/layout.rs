@@ -17,6 +17,8 @@ use xface_protocol::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{ReportRequest, ScanReport};
 
+use crate::federation::RegionInput;
+
 /// A grid cell as stored: two coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StoredCell {
@@ -122,6 +124,37 @@ impl From<StoredReport> for ReportRequest {
     }
 }
 
+/// One team's model as a region merge took it in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredRegionInput {
+    pub team: String,
+    pub version: u64,
+    pub samples: u64,
+    pub reliability: f64,
+}
+
+impl From<RegionInput> for StoredRegionInput {
+    fn from(r: RegionInput) -> Self {
+        Self {
+            team: r.team,
+            version: r.version,
+            samples: r.samples,
+            reliability: r.reliability,
+        }
+    }
+}
+
+impl From<StoredRegionInput> for RegionInput {
+    fn from(r: StoredRegionInput) -> Self {
+        Self {
+            team: r.team,
+            version: r.version,
+            samples: r.samples,
+            reliability: r.reliability,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::{EntryRef, Record};
@@ -135,7 +168,7 @@ mod tests {
         hex(&postcard::to_stdvec(&EntryRef { lsn, record }).unwrap())
     }
 
-    /// The stored layout, pinned: these bytes are what format 5 data dirs hold. If this test
+    /// The stored layout, pinned: these bytes are what format 6 data dirs hold. If this test
     /// fails, the layout changed: bump `FORMAT` (older data is then refused, not misread) and
     /// update the bytes in the same commit.
     #[test]
@@ -190,8 +223,28 @@ mod tests {
             at_ms: 6,
             contributors: vec![1, 4],
             model: vec![0x58],
+            reliability: 0.5,
         };
-        assert_eq!(entry(4, &closed), "04030203060201040158");
+        // ... then the reliability as f64 LE.
+        assert_eq!(entry(4, &closed), "04030203060201040158000000000000e03f");
+        let region = Record::RegionMerged {
+            version: 9,
+            at_ms: 7,
+            teams: vec![StoredRegionInput {
+                team: "t2".into(),
+                version: 4,
+                samples: 3,
+                reliability: 1.0,
+            }],
+            skipped: vec!["t9".into()],
+            model: vec![0x58],
+        };
+        // lsn 5, variant 4, version 9, at_ms 7; one team ("t2", 4, 3, 1.0 as f64 LE);
+        // one skipped ("t9"); the model.
+        assert_eq!(
+            entry(5, &region),
+            "05040907010274320403000000000000f03f010274390158"
+        );
     }
 
     /// Snapshots still hold a few protocol types (`MissionSnapshot`: agents' kinds and cells,

@@ -24,10 +24,14 @@
 //!   lag is removed and added back (an upstream defect can leave a source silently stalled),
 //!   at most once a minute.
 //!
+//! - **Models.** [`models`]: each team's model through the object store, and the region
+//!   merge of all teams' models installed as the next global version.
+//!
 //! The report path never waits for any of this: the task takes the same std lock as a read
 //! handler, for copies only, and all network IO happens outside it.
 
 pub mod fold;
+pub mod models;
 pub mod wire;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -54,6 +58,8 @@ pub const LAG_LIMIT: Duration = Duration::from_secs(30);
 pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
 /// Most messages published per tick (the rest wait for the next).
 pub const MAX_PUBLISH_PER_TICK: usize = 2048;
+/// How often the team models are looked at (own put, others read, merge).
+pub const MODELS_EVERY: Duration = Duration::from_secs(1);
 /// The hub's region stream.
 pub const REGION: &str = "REGION";
 
@@ -184,13 +190,19 @@ impl Outbox {
 }
 
 /// Starts the sharing task; it runs (reconnecting as needed) until aborted.
-pub fn spawn(shared: Arc<Shared>, config: TeamsConfig) -> tokio::task::JoinHandle<()> {
+pub fn spawn(
+    shared: Arc<Shared>,
+    config: TeamsConfig,
+    writer: tokio::sync::mpsc::Sender<crate::writer::Command>,
+) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let cells = shared.lock().mission.picture().dims.cells();
         let mut remote = Remote::new(&config.team);
         let mut outbox = Outbox::default();
+        let mut models = models::Models::default();
         loop {
-            match session(&shared, &config, cells, &mut remote, &mut outbox).await {
+            let state = (&mut remote, &mut outbox, &mut models);
+            match session(&shared, &config, cells, state, &writer).await {
                 Ok(()) => tracing::info!("NATS session ended; reconnecting"),
                 Err(e) => tracing::warn!(error = %e, "NATS session failed; retrying in 1 s"),
             }
@@ -238,13 +250,15 @@ fn latest_only(
     }
 }
 
+/// One NATS session; `state` (remote fold, outbox, models) outlives it.
 async fn session(
     shared: &Arc<Shared>,
     cfg: &TeamsConfig,
     cells: usize,
-    remote: &mut Remote,
-    outbox: &mut Outbox,
+    state: (&mut Remote, &mut Outbox, &mut models::Models),
+    writer: &tokio::sync::mpsc::Sender<crate::writer::Command>,
 ) -> Result<(), TeamsError> {
+    let (remote, outbox, models) = state;
     let addr: async_nats::ServerAddr = cfg
         .url
         .parse()
@@ -292,6 +306,10 @@ async fn session(
         .messages()
         .await
         .map_err(|e| TeamsError::Consumer(e.to_string()))?;
+    models
+        .start(&js, team)
+        .await
+        .map_err(|e| TeamsError::Stream("models", e))?;
     tracing::info!(team = %team, "sharing the map over NATS");
     // A new session re-reads VIEW from its start; whatever the mission was rebuilt from, the
     // next fold re-applies every known remote cell (idempotent).
@@ -301,7 +319,13 @@ async fn session(
     let mut fold_tick = tokio::time::interval(FOLD_EVERY);
     let mut publish_tick = tokio::time::interval(cfg.publish_every);
     let mut watch_tick = tokio::time::interval(WATCH_EVERY);
-    for t in [&mut fold_tick, &mut publish_tick, &mut watch_tick] {
+    let mut models_tick = tokio::time::interval(MODELS_EVERY);
+    for t in [
+        &mut fold_tick,
+        &mut publish_tick,
+        &mut watch_tick,
+        &mut models_tick,
+    ] {
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     }
     let mut watchdog = Watchdog::default();
@@ -339,8 +363,10 @@ async fn session(
                 // answers.
                 if ensure_region(&hub, team).await {
                     watchdog.check(&js, team, roster).await;
+                    models.discover(&hub, &js, team, &cfg.hub_domain).await;
                 }
             }
+            _ = models_tick.tick() => models.tick(&js, shared, team, writer).await,
         }
     }
 }
