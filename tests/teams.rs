@@ -475,6 +475,16 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         answer.contains("Permissions Violation"),
         "team 1 wrote team 2's model bucket: {answer}"
     );
+    let answer = raw_publish(
+        teams.leaves[0].client,
+        "core",
+        "core1",
+        "$JS.hub.API.STREAM.DELETE.OBJ_models_t2",
+    );
+    assert!(
+        answer.contains("Permissions Violation"),
+        "team 1 may delete team 2's mirror on the hub: {answer}"
+    );
 
     // Link up: team 1 scans row 0 and confirms (3, 5); team 2 scans row 19, confirms (15, 10).
     let mut a1 = Reporter::join(port1, 1);
