@@ -609,3 +609,97 @@ impl Federation {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use xface_protocol::envelope::idempotency_key;
+    use xface_protocol::params::{Architecture, TensorSpec};
+
+    fn params(v: f32) -> ParamSet {
+        let arch = Architecture {
+            tensors: vec![TensorSpec::new("w", &[1, 3])],
+        };
+        ParamSet::new(arch, vec![vec![v; 3]]).unwrap()
+    }
+
+    fn bytes(p: &ParamSet, version: u64) -> Vec<u8> {
+        let meta = ModelMeta {
+            model_version: version,
+            ..ModelMeta::default()
+        };
+        QuantModel::f32(p, meta).unwrap().to_bytes().unwrap()
+    }
+
+    fn upload(agent: u32, version: u64, v: f32) -> (Decoded, Vec<u8>) {
+        let body = UploadEnvelope {
+            agent_id: agent,
+            round: version,
+            base_model_version: version,
+            steps_since_sync: 10,
+            reliability: ReliabilityInputs {
+                comm_success_rate: 1.0,
+                battery: 1.0,
+                recent_return: 1.0,
+            },
+            idempotency_key: idempotency_key(agent, version, version),
+            model: bytes(&params(v), version),
+        }
+        .to_bytes()
+        .unwrap();
+        (decode(&body, None).unwrap(), body)
+    }
+
+    #[test]
+    fn a_region_merge_is_a_new_version_that_keeps_the_open_round_and_is_never_the_team_model() {
+        let config = FedConfig {
+            quorum: Some(2),
+            ..FedConfig::default()
+        };
+        let mut f = Federation::new(config, Some(bytes(&params(0.0), 5))).unwrap();
+        let (d, b) = upload(1, 5, 1.0);
+        f.admit(1, d, b, 1.0, 10).unwrap();
+        assert!(f.region_due(&[("t2".into(), 1)]));
+        let region = GlobalModel {
+            version: f.next_version(),
+            bytes: Arc::new(bytes(&params(2.0), 6)),
+            params: Arc::new(params(2.0)),
+        };
+        let input = RegionInput {
+            team: "t2".into(),
+            version: 1,
+            samples: 1,
+            reliability: 1.0,
+        };
+        f.install_region(region, vec![input], Vec::new());
+        assert_eq!(f.version(), Some(6));
+        assert_eq!(f.pending_agents(), [1], "the open round keeps its uploads");
+        assert!(
+            f.team_model().is_none(),
+            "a region merge is not a team model"
+        );
+        assert!(!f.region_due(&[("t2".into(), 1)]));
+        assert!(f.region_due(&[("t2".into(), 2)]));
+        assert!(f.region_due(&[("t3".into(), 1)]));
+        // An upload based on the region merge completes the round: the team model.
+        let (d, b) = upload(2, 6, 3.0);
+        f.admit(2, d, b, 1.0, 20).unwrap();
+        assert!(f.due(&[1, 2], 20));
+        let closed = f.prepare_close().unwrap();
+        assert_eq!(closed.contributors, [1, 2]);
+        assert!(
+            (closed.reliability - 1.0).abs() < 1e-12,
+            "{}",
+            closed.reliability
+        );
+        assert!(closed.model.params.flat().all(|v| (v - 2.0).abs() < 1e-6));
+        f.commit(closed.model, 2, closed.reliability);
+        let t = f.team_model().unwrap();
+        assert_eq!((t.version, t.samples, t.region_base), (7, 2, Some(6)));
+        // A snapshot keeps both.
+        let mut g = Federation::new(FedConfig::default(), None).unwrap();
+        g.restore(f.snapshot(), |_| 1.0).unwrap();
+        assert_eq!(g.team_model(), f.team_model());
+        assert_eq!(g.region(), f.region());
+    }
+}

@@ -260,8 +260,9 @@ fn mirror(name: &str, domain: &str) -> stream::Config {
 /// What one other team's bucket last held.
 #[derive(Debug)]
 struct Seen {
+    /// The object last looked at (read or refused).
     nuid: String,
-    /// `None`: that object was refused.
+    /// The team's last good model.
     entry: Option<TeamEntry>,
 }
 
@@ -477,6 +478,8 @@ impl Models {
             if self.others.get(&t).is_some_and(|s| s.nuid == info.nuid) {
                 continue;
             }
+            // A refused object leaves the team's last good model in the merge.
+            let last_good = self.others.get(&t).and_then(|s| s.entry.clone());
             let entry = match read(b, &t, &info).await {
                 Ok(e) => Some(e),
                 Err(ModelError::Read(e)) => {
@@ -494,6 +497,7 @@ impl Models {
                 tracing::info!(team = %t, version = e.version, "team model received");
                 self.dirty = true;
             }
+            let entry = entry.or(last_good);
             self.others.insert(
                 t,
                 Seen {
