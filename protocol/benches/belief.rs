@@ -8,6 +8,8 @@
 //! - `belief/refit`: one refit alone (EM over the scanned cells, the prior's Newton steps,
 //!   every cell's heat rewritten).
 //! - `belief/prior_map_35x35`: the features of a 35x35 map and the prior of every cell.
+//! - `belief/report_13_scans_cluster`, `belief/refit_cluster`: the same two with the opt-in
+//!   find-driven component (`BeliefConfig::cluster`), whose fit every refit pays.
 //!
 //! `cargo bench -p xface-protocol --bench belief`
 
@@ -28,51 +30,57 @@ fn bench(c: &mut Criterion) {
         weights: [0.2, 0.7, -1.1, 0.24, 0.13, 0.1, -0.02, 0.4],
         version: 1,
     };
-    let mut belief = Belief::adaptive(&scenario, &map, &prior, BeliefConfig::default());
-    let mut pic = belief.picture(&map, scenario.scan_requirement);
-    let footprint = Footprint::new(scenario.scan_range);
-    let free: Vec<_> = map.free_cells().collect();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    // About 2 h of a D mission: 8 agents, a scan every ~8 ticks, 360 ticks.
-    for _ in 0..360 {
-        let at = free[rng.random_range(0..free.len())];
-        for cell in footprint.cells(map.dims, at) {
-            belief.apply(&mut pic, cell, AgentKind::Responder, rng.random_bool(0.03));
-        }
-        belief.maybe_refit(&mut pic);
-    }
-    let reports: Vec<Vec<_>> = (0..64)
-        .map(|_| {
+    let cluster = BeliefConfig {
+        cluster: true,
+        ..BeliefConfig::default()
+    };
+    for (suffix, config) in [("", BeliefConfig::default()), ("_cluster", cluster)] {
+        let mut belief = Belief::adaptive(&scenario, &map, &prior, config);
+        let mut pic = belief.picture(&map, scenario.scan_requirement);
+        let footprint = Footprint::new(scenario.scan_range);
+        let free: Vec<_> = map.free_cells().collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // About 2 h of a D mission: 8 agents, a scan every ~8 ticks, 360 ticks.
+        for _ in 0..360 {
             let at = free[rng.random_range(0..free.len())];
-            footprint
-                .cells(map.dims, at)
-                .filter(|&c| map.is_free(c))
-                .take(13)
-                .map(|c| (c, rng.random_bool(0.03)))
-                .collect()
-        })
-        .collect();
-    c.bench_function("belief/report_13_scans", |b| {
-        b.iter_batched(
-            || (belief.clone(), pic.clone()),
-            |(mut belief, mut pic)| {
-                for r in &reports {
-                    for &(cell, d) in r {
-                        belief.apply(&mut pic, cell, AgentKind::Responder, d);
+            for cell in footprint.cells(map.dims, at) {
+                belief.apply(&mut pic, cell, AgentKind::Responder, rng.random_bool(0.03));
+            }
+            belief.maybe_refit(&mut pic);
+        }
+        let reports: Vec<Vec<_>> = (0..64)
+            .map(|_| {
+                let at = free[rng.random_range(0..free.len())];
+                footprint
+                    .cells(map.dims, at)
+                    .filter(|&c| map.is_free(c))
+                    .take(13)
+                    .map(|c| (c, rng.random_bool(0.03)))
+                    .collect()
+            })
+            .collect();
+        c.bench_function(&format!("belief/report_13_scans{suffix}"), |b| {
+            b.iter_batched(
+                || (belief.clone(), pic.clone()),
+                |(mut belief, mut pic)| {
+                    for r in &reports {
+                        for &(cell, d) in r {
+                            belief.apply(&mut pic, cell, AgentKind::Responder, d);
+                        }
+                        black_box(belief.maybe_refit(&mut pic));
                     }
-                    black_box(belief.maybe_refit(&mut pic));
-                }
-            },
-            BatchSize::LargeInput,
-        )
-    });
-    c.bench_function("belief/refit", |b| {
-        b.iter_batched(
-            || (belief.clone(), pic.clone()),
-            |(mut belief, mut pic)| belief.refit(&mut pic),
-            BatchSize::LargeInput,
-        )
-    });
+                },
+                BatchSize::LargeInput,
+            )
+        });
+        c.bench_function(&format!("belief/refit{suffix}"), |b| {
+            b.iter_batched(
+                || (belief.clone(), pic.clone()),
+                |(mut belief, mut pic)| belief.refit(&mut pic),
+                BatchSize::LargeInput,
+            )
+        });
+    }
     let free_mask: Vec<bool> = map.obstacles.iter().map(|&o| !o).collect();
     let mut out = Vec::new();
     c.bench_function("belief/prior_map_35x35", |b| {

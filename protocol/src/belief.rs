@@ -39,6 +39,12 @@
 //! have `r_i = pi_i` and contribute nothing but the normalisation, so the data decide where
 //! the team has looked, and the shipped model elsewhere.
 //!
+//! Opt-in ([`BeliefConfig::cluster`]), a find-driven component is mixed into the prior at
+//! every refit ([`fit_cluster`]): a kernel density over the positive cells, with a share and
+//! width fitted to the scanned cells (leave-one-out), for survivors clustered where no map
+//! feature says. It is off by default: on the hotspot file it gained 0.7 pt of `audc_2h`, and
+//! lost up to 1.6 pt elsewhere (RESULTS.md, "A find-driven prior").
+//!
 //! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
 //! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
 
@@ -109,6 +115,25 @@ pub struct BeliefConfig {
     /// Which weights adapt online (bit `j` for feature `j`); the others keep the shipped
     /// value. Few free weights keep a uniform world from being fitted to noise.
     pub adapt_mask: u32,
+    /// Whether the prior gains a find-driven spatial component: a kernel density over the
+    /// positive cells, mixed in with a share estimated from the scans (see
+    /// [`ClusterFit`]). Survivors that cluster where no map feature says (hotspots) can only
+    /// be learnt from where they are found.
+    pub cluster: bool,
+    /// Upper bound of the component's share: the rest stays on the feature prior, so the
+    /// clusters not found yet remain worth searching for.
+    pub cluster_max: f64,
+    /// Cost (nats per unit share) of the component in its fit: a prior `exp(-cost share)`
+    /// that keeps chance clumps of a uniform placement from moving the prior.
+    pub cluster_cost: f64,
+    /// Positive cells whose posterior is below this are no evidence of a cluster.
+    pub cluster_min: f64,
+    /// Width of the find-driven component; 0: chosen by the fit from [`CLUSTER_SIGMAS`].
+    pub cluster_sigma: f64,
+    /// After a cell's first positive scan, refit once this many cells were scanned since the
+    /// last refit (0: only every `refit_every`), so that a find reshapes the prior while the
+    /// team is still near it.
+    pub refit_on_find: u32,
 }
 
 impl Default for BeliefConfig {
@@ -126,6 +151,12 @@ impl Default for BeliefConfig {
             // Only the dense-rubble weight (RESULTS.md: freeing all eight fitted noise in
             // uniform worlds and cost up to 2.4 pt of `audc_2h` on C).
             adapt_mask: 1 << NEAR_DENSE_RUBBLE,
+            cluster: false,
+            cluster_max: 0.9,
+            cluster_cost: 2.0,
+            cluster_min: 0.05,
+            cluster_sigma: 0.0,
+            refit_on_find: 0,
         }
     }
 }
@@ -443,6 +474,204 @@ fn solve_spd(
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
+/// Widths (cells) the find-driven component may take; the data choose one at every refit
+/// (training hotspots range over 2-5 cells).
+pub const CLUSTER_SIGMAS: [f64; 3] = [2.0, 3.0, 4.5];
+
+/// The find-driven component of the prior: `prior_i = (1 - share) base_i + share E k_i`,
+/// where `base` is the feature prior (expecting `E` survivors) and `k` a Gaussian kernel
+/// density of width `sigma` over the positive cells, each weighted by its posterior. `share`
+/// is 0 until the scans say that survivors are found near each other.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClusterFit {
+    pub share: f64,
+    pub sigma: f64,
+}
+
+/// One scanned cell as the cluster fit sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScannedCell {
+    /// Row-major index.
+    pub cell: usize,
+    /// Posterior `r_i` (the E-step's soft label).
+    pub r: f64,
+    /// Whether the cell is a source of the kernel density (a positive cell; its weight is
+    /// `r`).
+    pub source: bool,
+}
+
+/// Adds the kernel of width `sigma` around every source (weight `r`) into `field` (free cells
+/// only, the source's own cell included with kernel 1) and returns, per source in order, the
+/// kernel's mass on free cells.
+fn kernel_field(
+    dims: Dims,
+    free: &[bool],
+    cells: &[ScannedCell],
+    sigma: f64,
+    field: &mut Vec<f64>,
+    mass: &mut Vec<f64>,
+) {
+    let (w, h) = (i32::from(dims.width), i32::from(dims.height));
+    // Cut at 2.5 sigma (1.5 % of the peak); separable, so one 1-D table per width.
+    let reach = (2.5 * sigma).ceil() as i32;
+    let table: Vec<f64> = (-reach..=reach)
+        .map(|d| (-f64::from(d * d) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    field.clear();
+    field.resize(free.len(), 0.0);
+    mass.clear();
+    for s in cells.iter().filter(|s| s.source) {
+        let c = dims.cell(s.cell);
+        let (cx, cy) = (i32::from(c.x), i32::from(c.y));
+        let mut m = 0.0;
+        for y in (cy - reach).max(0)..=(cy + reach).min(h - 1) {
+            let ey = table[(y - cy + reach) as usize];
+            let row = (y * w) as usize;
+            for x in (cx - reach).max(0)..=(cx + reach).min(w - 1) {
+                let i = row + x as usize;
+                if free[i] {
+                    let k = ey * table[(x - cx + reach) as usize];
+                    field[i] += s.r * k;
+                    m += k;
+                }
+            }
+        }
+        mass.push(m);
+    }
+}
+
+/// The share in `[0, max]` maximising `sum r ln pi + (1 - r) ln(1 - pi) - cost share` with
+/// `pi = (1 - share) b + share x` per point `(b, x, r)`, and that maximum. The objective is
+/// concave in the share, so a safeguarded Newton search on its derivative finds it.
+fn best_share(points: &[(f64, f64, f64)], cost: f64, max: f64) -> (f64, f64) {
+    let pi = |b: f64, x: f64, l: f64| ((1.0 - l) * b + l * x).clamp(1e-12, MAX_PRIOR);
+    let ll = |l: f64| -> f64 {
+        points
+            .iter()
+            .map(|&(b, x, r)| {
+                let p = pi(b, x, l);
+                r * p.ln() + (1.0 - r) * (1.0 - p).ln()
+            })
+            .sum::<f64>()
+            - cost * l
+    };
+    // Derivative and (negated) second derivative: no logarithms, so the search is cheap and
+    // the objective is evaluated once, at the end.
+    let slope = |l: f64| -> (f64, f64) {
+        let (mut g, mut hs) = (-cost, 0.0);
+        for &(b, x, r) in points {
+            let p = pi(b, x, l);
+            let d = x - b;
+            let (a, c) = (r / p, (1.0 - r) / (1.0 - p));
+            g += (a - c) * d;
+            hs += (a / p + c / (1.0 - p)) * d * d;
+        }
+        (g, hs)
+    };
+    if max <= 0.0 || slope(0.0).0 <= 0.0 {
+        return (0.0, ll(0.0));
+    }
+    if slope(max).0 >= 0.0 {
+        return (max, ll(max));
+    }
+    // The root of the derivative lies in (lo, hi); Newton steps that leave it bisect.
+    let (mut lo, mut hi) = (0.0, max);
+    let mut l = 0.5 * max;
+    for _ in 0..12 {
+        let (g, hs) = slope(l);
+        if g > 0.0 {
+            lo = l;
+        } else {
+            hi = l;
+        }
+        if hi - lo < 1e-3 {
+            break;
+        }
+        let step = if hs > 0.0 { l + g / hs } else { f64::NAN };
+        l = if step > lo && step < hi {
+            step
+        } else {
+            0.5 * (lo + hi)
+        };
+    }
+    (l, ll(l))
+}
+
+/// Fits the find-driven component to the scanned cells: for every width of
+/// [`CLUSTER_SIGMAS`], the share that maximises the expected log-likelihood of the scanned
+/// cells' posteriors, each source cell predicted by the others only (leave-one-out, so that a
+/// lone find proves nothing); then the best width. Writes the chosen density `k` (summing to
+/// 1 over free cells) into `density`, all zeros when the share is 0.
+///
+/// Only scanned cells carry data, as in the feature prior's fit: where the team has looked
+/// and found nobody says as much as a find. Finds of a uniform placement lie where the team
+/// searched, but so do its negatives, so they do not make a cluster.
+pub fn fit_cluster(
+    dims: Dims,
+    free: &[bool],
+    expected: f64,
+    base: &[f64],
+    cells: &[ScannedCell],
+    config: &BeliefConfig,
+    density: &mut Vec<f64>,
+) -> ClusterFit {
+    density.clear();
+    density.resize(free.len(), 0.0);
+    let weight: f64 = cells.iter().filter(|s| s.source).map(|s| s.r).sum();
+    // Fewer than two finds' worth of evidence cannot say that finds are near each other.
+    if weight < 2.0 || expected <= 0.0 {
+        return ClusterFit::default();
+    }
+    let mut best = (ClusterFit::default(), f64::NEG_INFINITY);
+    let (mut field, mut mass, mut points) = (Vec::new(), Vec::new(), Vec::new());
+    let fixed = [config.cluster_sigma];
+    let sigmas: &[f64] = if config.cluster_sigma > 0.0 {
+        &fixed
+    } else {
+        &CLUSTER_SIGMAS
+    };
+    for &sigma in sigmas {
+        kernel_field(dims, free, cells, sigma, &mut field, &mut mass);
+        let z: f64 = cells
+            .iter()
+            .filter(|s| s.source)
+            .zip(&mass)
+            .map(|(s, m)| s.r * m)
+            .sum();
+        if z <= 0.0 {
+            continue;
+        }
+        points.clear();
+        let mut own = mass.iter();
+        for s in cells {
+            let (f, zz) = if s.source {
+                let m = own.next().copied().unwrap_or(0.0);
+                ((field[s.cell] - s.r).max(0.0), z - s.r * m)
+            } else {
+                (field[s.cell], z)
+            };
+            let x = if zz > 0.0 { expected * f / zz } else { 0.0 };
+            points.push((base[s.cell], x, s.r));
+        }
+        let (share, ll) = best_share(&points, config.cluster_cost, config.cluster_max);
+        if ll > best.1 {
+            best = (ClusterFit { share, sigma }, ll);
+        }
+    }
+    let fit = best.0;
+    if fit.share > 0.0 {
+        kernel_field(dims, free, cells, fit.sigma, &mut field, &mut mass);
+        let z: f64 = field.iter().sum();
+        if z > 0.0 {
+            for (d, f) in density.iter_mut().zip(&field) {
+                *d = f / z;
+            }
+            return fit;
+        }
+    }
+    ClusterFit::default()
+}
+
 /// Whether the belief learns or keeps what it is given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Mode {
@@ -483,6 +712,14 @@ pub struct Belief {
     /// the snapshot layout unchanged.
     #[serde(skip)]
     remote: Vec<CellCounts>,
+    /// The find-driven component of the prior as of the last refit. Not serialised (the
+    /// snapshot layout stays as it was): the prior it shaped is, and the next refit fits it
+    /// again.
+    #[serde(skip)]
+    cluster: ClusterFit,
+    /// A cell got its first positive since the last refit (not serialised, as `cluster`).
+    #[serde(skip)]
+    new_find: bool,
 }
 
 /// One cell's scan counts by agent kind: what a team shares of its map.
@@ -615,6 +852,8 @@ impl Belief {
             since_refit: 0,
             refits: 0,
             remote: Vec::new(),
+            cluster: ClusterFit::default(),
+            new_find: false,
         }
     }
 
@@ -667,6 +906,11 @@ impl Belief {
     /// The current prior per cell.
     pub fn prior(&self) -> &[f64] {
         &self.prior
+    }
+
+    /// The find-driven component of the prior (share 0: none).
+    pub fn cluster(&self) -> ClusterFit {
+        self.cluster
     }
 
     /// Refits so far.
@@ -746,6 +990,7 @@ impl Belief {
             self.scanned.push(i as u32);
         }
         if detected {
+            self.new_find |= self.pos[i] == [0; 3];
             self.pos[i][k] = self.pos[i][k].saturating_add(1);
         } else {
             self.neg[i][k] = self.neg[i][k].saturating_add(1);
@@ -873,7 +1118,10 @@ impl Belief {
     /// Refits when enough new scans arrived since the last refit; `true` when it did (the
     /// heat of any cell may then have changed).
     pub fn maybe_refit(&mut self, pic: &mut Picture) -> bool {
-        if self.mode != Mode::Adaptive || self.since_refit < self.config.refit_every {
+        let early = self.config.refit_on_find > 0
+            && self.new_find
+            && self.since_refit >= self.config.refit_on_find;
+        if self.mode != Mode::Adaptive || (self.since_refit < self.config.refit_every && !early) {
             return false;
         }
         self.refit(pic);
@@ -886,6 +1134,7 @@ impl Belief {
             return;
         }
         self.since_refit = 0;
+        self.new_find = false;
         self.refits += 1;
         let s_pd = self.config.pd_strength.max(1e-6);
         let s_fa = self.config.fa_strength.max(1e-6);
@@ -975,6 +1224,12 @@ impl Belief {
         if self.mode != Mode::Adaptive {
             return;
         }
+        // The soft labels of the cluster fit are the posteriors under the prior as it was.
+        let cells = if self.config.cluster {
+            self.cluster_cells()
+        } else {
+            Vec::new()
+        };
         let mut prior = std::mem::take(&mut self.prior);
         prior_map(
             &self.features,
@@ -983,7 +1238,47 @@ impl Belief {
             self.expected,
             &mut prior,
         );
+        self.cluster = ClusterFit::default();
+        if !cells.is_empty() {
+            let mut density = Vec::new();
+            self.cluster = fit_cluster(
+                self.dims,
+                &self.free,
+                self.expected,
+                &prior,
+                &cells,
+                &self.config,
+                &mut density,
+            );
+            let l = self.cluster.share;
+            if l > 0.0 {
+                // A mixture of two densities that each expect E survivors expects E.
+                for (p, k) in prior.iter_mut().zip(&density) {
+                    *p = ((1.0 - l) * *p + l * self.expected * k).min(MAX_PRIOR);
+                }
+            }
+        }
         self.prior = prior;
+    }
+
+    /// The scanned cells with their posteriors; the sources of the kernel density are those
+    /// with a positive scan (own or remote) and a posterior of at least `cluster_min`.
+    fn cluster_cells(&self) -> Vec<ScannedCell> {
+        let ratios = self.log_ratios();
+        self.scanned
+            .iter()
+            .map(|&i| {
+                let i = i as usize;
+                let r = self.posterior(i, &ratios);
+                let positive =
+                    self.pos[i] != [0; 3] || self.remote.get(i).is_some_and(|c| c.pos != [0; 3]);
+                ScannedCell {
+                    cell: i,
+                    r,
+                    source: positive && r >= self.config.cluster_min,
+                }
+            })
+            .collect()
     }
 }
 
@@ -1210,6 +1505,161 @@ mod tests {
             assert!((a - b).abs() < 0.02, "{a} vs {b}");
         }
         assert!(PriorModel::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+    }
+
+    /// A 30x30 open area fully scanned once: survivors (r = 1) where `hit` says, every other
+    /// cell a soft negative; the base is uniform with `expected` survivors.
+    fn scanned_area(
+        hit: impl Fn(u16, u16) -> bool,
+    ) -> (Dims, Vec<bool>, Vec<f64>, Vec<ScannedCell>) {
+        let dims = Dims::new(30, 30);
+        let free = vec![true; dims.cells()];
+        let base = vec![20.0 / dims.cells() as f64; dims.cells()];
+        let cells = (0..dims.cells())
+            .map(|i| {
+                let c = dims.cell(i);
+                let found = hit(c.x, c.y);
+                ScannedCell {
+                    cell: i,
+                    r: if found { 1.0 } else { 0.01 },
+                    source: found,
+                }
+            })
+            .collect();
+        (dims, free, base, cells)
+    }
+
+    #[test]
+    fn clustered_finds_give_a_share_and_mass_near_them() {
+        // Finds within 2 cells of (8, 8) and of (22, 20).
+        let near = |x: u16, y: u16, cx: u16, cy: u16| x.abs_diff(cx) + y.abs_diff(cy) <= 2;
+        let (dims, free, base, cells) =
+            scanned_area(|x, y| (near(x, y, 8, 8) || near(x, y, 22, 20)) && (x + y) % 2 == 0);
+        let mut density = Vec::new();
+        let config = BeliefConfig::default();
+        let fit = fit_cluster(dims, &free, 20.0, &base, &cells, &config, &mut density);
+        assert!(fit.share > 0.3, "{fit:?}");
+        assert!(CLUSTER_SIGMAS.contains(&fit.sigma));
+        assert!((density.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        let at = |x, y| density[dims.index(Cell::new(x, y))];
+        assert!(at(9, 8) > 50.0 * at(15, 3), "{} vs {}", at(9, 8), at(15, 3));
+    }
+
+    #[test]
+    fn finds_spread_evenly_give_no_share() {
+        // One find every 7 cells in both directions: no two near each other.
+        let (dims, free, base, cells) = scanned_area(|x, y| x % 7 == 3 && y % 7 == 3);
+        let mut density = Vec::new();
+        let fit = fit_cluster(
+            dims,
+            &free,
+            20.0,
+            &base,
+            &cells,
+            &BeliefConfig::default(),
+            &mut density,
+        );
+        assert_eq!(fit, ClusterFit::default());
+        assert!(density.iter().all(|&d| d == 0.0));
+        // A lone find proves nothing either.
+        let (dims, free, base, cells) = scanned_area(|x, y| (x, y) == (5, 5));
+        let fit = fit_cluster(
+            dims,
+            &free,
+            20.0,
+            &base,
+            &cells,
+            &BeliefConfig::default(),
+            &mut density,
+        );
+        assert_eq!(fit.share, 0.0);
+    }
+
+    #[test]
+    fn the_share_maximises_a_concave_objective() {
+        // Two kinds of points: where x > b the labels say "more", elsewhere "less".
+        let points: Vec<(f64, f64, f64)> = (0..200)
+            .map(|i| {
+                if i % 4 == 0 {
+                    (0.05, 0.15, 0.1)
+                } else {
+                    (0.05, 0.0, 0.05)
+                }
+            })
+            .collect();
+        let (l, ll) = best_share(&points, 0.0, 0.9);
+        assert!(l > 0.05 && l < 0.5, "{l}");
+        // Bounded below the optimum, the search stops at the bound, and does worse.
+        let (at, other) = best_share(&points, 0.0, 0.5 * l);
+        assert!((at - 0.5 * l).abs() < 1e-12 && other < ll);
+        // A cost pulls it down; the bound caps it.
+        assert!(best_share(&points, 20.0, 0.9).0 < l);
+        assert!(best_share(&points, 0.0, 0.1).0 <= 0.1);
+    }
+
+    /// A belief with the find-driven component on, after confirming a tight cluster of
+    /// survivors and scanning the rest of the map empty.
+    fn clustered_belief() -> (Map, Belief) {
+        let (s, map, _, _) = setup(0.0);
+        let config = BeliefConfig {
+            cluster: true,
+            ..BeliefConfig::default()
+        };
+        let mut b = Belief::adaptive(&s, &map, &PriorModel::default(), config);
+        let mut pic = b.picture(&map, s.scan_requirement);
+        let centre = Cell::new(6, 6);
+        for c in map.free_cells() {
+            let d = c.manhattan(centre);
+            let found = d <= 2 && (c.x + c.y) % 2 == 0;
+            if d > 6 || found {
+                for _ in 0..3 {
+                    b.apply(&mut pic, c, AgentKind::Responder, found);
+                }
+            }
+        }
+        for _ in 0..3 {
+            b.refit(&mut pic);
+        }
+        (map, b)
+    }
+
+    #[test]
+    fn the_component_moves_the_prior_towards_finds_and_keeps_its_mass() {
+        let (map, b) = clustered_belief();
+        assert!(b.cluster().share > 0.0, "{:?}", b.cluster());
+        let sum: f64 = b.prior().iter().sum();
+        assert!((sum - b.expected()).abs() < 1e-6 * b.expected(), "{sum}");
+        // An unscanned cell next to the cluster against one far from it.
+        let near = map
+            .free_cells()
+            .find(|c| c.manhattan(Cell::new(6, 6)) == 3)
+            .unwrap();
+        let far = map
+            .free_cells()
+            .filter(|c| c.manhattan(Cell::new(6, 6)) == 6)
+            .last()
+            .unwrap();
+        assert!(b.prior()[map.dims.index(near)] > 2.0 * b.prior()[map.dims.index(far)]);
+        // Deterministic: the same scans give the same prior, bit for bit.
+        assert_eq!(clustered_belief().1.prior(), b.prior());
+    }
+
+    #[test]
+    fn the_component_is_off_by_default() {
+        let (_, map, mut b, mut pic) = setup(0.0);
+        let c = map.free_cells().nth(30).unwrap();
+        for n in map.free_cells().take(40) {
+            for _ in 0..3 {
+                b.apply(
+                    &mut pic,
+                    n,
+                    AgentKind::Responder,
+                    n == c || n.manhattan(c) == 2,
+                );
+            }
+        }
+        b.refit(&mut pic);
+        assert_eq!(b.cluster(), ClusterFit::default());
     }
 
     proptest! {
