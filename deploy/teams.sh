@@ -221,6 +221,18 @@ own = {p: sum(a["scans_applied"] for a in get(p, "/status")["agents"]) for p in 
 tot = {p: sum(get(p, "/coverage")["scans"]) for p in sys.argv[1:]}
 print("scans held per core:", tot, "own scans:", own, "sum of own:", sum(own.values()))
 EOF
+  # The region merge each core ended with: its version and the teams in it.
+  REGION=$(python3 - "$pa" "$pb" <<'EOF'
+import json, sys, urllib.request
+rows = {}
+for name, p in zip("ab", sys.argv[1:]):
+    r = json.load(urllib.request.urlopen(f"http://127.0.0.1:{p}/status"))["region_model"]
+    rows[name] = {"team_model_version": r["team_model_version"], "version": r["version"],
+                  "teams": [t["id"] for t in r["teams"]]}
+print(json.dumps(rows))
+EOF
+)
+  echo "region merges: $REGION" >&2
 }
 
 ROWS="$RUN/runs.jsonl"
@@ -234,7 +246,7 @@ for SEED in $(seq "$FIRST_SEED" $((FIRST_SEED + RUNS - 1))); do
 before = dict(kv.split(':') for kv in '$BYTES_BEFORE'.split())
 after = dict(kv.split(':') for kv in '$BYTES_AFTER'.split())
 print(max(int(before.get(t, 0)) + int(after.get(t, 0)) for t in ('a', 'b')) / 2.0)")
-  echo "{\"seed\": $SEED, \"shared\": $SHARED, \"isolated\": $ISOLATED, \"single_core\": $SINGLE, \"found\": [$SHARED_FOUND, $ISOLATED_FOUND, $SINGLE_FOUND], \"converged_s\": $CONVERGED, \"bytes_per_hour\": $BPH}" | tee -a "$ROWS" >&2
+  echo "{\"seed\": $SEED, \"shared\": $SHARED, \"isolated\": $ISOLATED, \"single_core\": $SINGLE, \"found\": [$SHARED_FOUND, $ISOLATED_FOUND, $SINGLE_FOUND], \"converged_s\": $CONVERGED, \"bytes_per_hour\": $BPH, \"region_model\": $REGION}" | tee -a "$ROWS" >&2
 done
 
 python3 - "$ROWS" "$RUNS" "$FIRST_SEED" "$CUT" "$CUT_FROM" "$CUT_TO" "$TICK_MS" <<'EOF'
