@@ -247,6 +247,8 @@ pub struct Mission {
     /// Other teams' agents (`crate::teams`), seated in the allocation under ids from
     /// [`REMOTE_SEAT_BASE`] so that this team's sectors leave them their share of the ground.
     remote_seats: Vec<Seat>,
+    /// Their targets, by the same index.
+    remote_targets: Vec<Option<Cell>>,
     /// Whether the set of remote seats changed since the last allocation.
     remote_seats_changed: bool,
     /// The assigner's owners with remote seats shown as `-1` (what `/coverage` and the views
@@ -293,6 +295,7 @@ impl Mission {
             sectors_at_ms: 0,
             sectors_at_version: 0,
             remote_seats: Vec::new(),
+            remote_targets: Vec::new(),
             remote_seats_changed: false,
             public_owner: vec![-1; n],
         }
@@ -762,6 +765,8 @@ impl Mission {
         self.sector_version += 1;
         self.sectors_at_ms = now_ms;
         self.sectors_at_version = self.state.version;
+        let n = self.remote_targets.len();
+        self.claim_remote_targets(n);
     }
 
     /// Owner agent id per cell, `-1` for none (and for ground left to other teams' agents).
@@ -770,27 +775,48 @@ impl Mission {
     }
 
     /// Replaces the other teams' agents seated in the allocation (`crate::teams`; `flying`,
-    /// `position`, `perf` and `pd` as they reported, ids ignored). A change in how many there
-    /// are reallocates at the next sweep; moves only are picked up by the periodic one.
-    pub fn set_remote_seats(&mut self, seats: &[Seat]) {
-        let seats: Vec<Seat> = seats
+    /// `position`, `perf` and `pd` as they reported, ids ignored) and claims their targets as
+    /// teammates' targets are claimed, so that no agent here is sent to the footprint one of
+    /// them is about to scan. A change in how many there are reallocates at the next sweep;
+    /// moves only are picked up by the periodic one.
+    pub fn set_remote_seats(&mut self, seats: &[(Seat, Option<Cell>)]) {
+        let before = self.remote_seats.len();
+        self.remote_seats = seats
             .iter()
             .zip(REMOTE_SEAT_BASE..)
-            .map(|(s, id)| Seat { id, ..*s })
+            .map(|((s, _), id)| Seat { id, ..*s })
             .collect();
-        if seats.len() != self.remote_seats.len() {
+        self.remote_targets = seats.iter().map(|&(_, t)| t).collect();
+        if self.remote_seats.len() != before {
             self.remote_seats_changed = true;
         }
-        self.remote_seats = seats;
+        self.claim_remote_targets(before);
     }
 
-    /// Own active agents as the allocation seats them (what `crate::teams` shares).
-    pub fn own_seats(&self) -> Vec<Seat> {
+    /// Claims the remote seats' targets (releasing those of the first `before` ids first).
+    fn claim_remote_targets(&mut self, before: usize) {
+        // Without an own agent nothing is seated (the allocation released every claim), and
+        // nothing here would choose a target anyway.
+        let claims = if self.state.agents.values().any(|a| a.active) {
+            self.remote_targets.len()
+        } else {
+            0
+        };
+        for (k, id) in (0..before.max(claims)).zip(REMOTE_SEAT_BASE..) {
+            let target = self.remote_targets.get(k).copied().flatten();
+            self.assigner
+                .claim(&self.map, id, target.filter(|_| k < claims));
+        }
+    }
+
+    /// Own active agents as the allocation seats them, with their current targets (what
+    /// `crate::teams` shares).
+    pub fn own_seats(&self) -> Vec<(Seat, Option<Cell>)> {
         self.state
             .agents
             .values()
             .filter(|a| a.active)
-            .map(|a| self.seat(a))
+            .map(|a| (self.seat(a), self.assigner.target_of(a.id)))
             .collect()
     }
 
@@ -954,6 +980,32 @@ responder = 2
     }
 
     #[test]
+    fn another_teams_target_is_claimed_like_a_teammates() {
+        // The agent's second target, with another team's agent heading for `claimed` first.
+        let second_target = |claimed: Option<Cell>| {
+            let mut m = mission(MissionConfig::default());
+            join(&mut m, 1, 0);
+            report(&mut m, 1, 1, Cell::new(0, 0), &[(Cell::new(0, 0), false)]);
+            if let Some(cell) = claimed {
+                let remote = Seat {
+                    id: 9,
+                    position: cell,
+                    flying: false,
+                    perf: 1.0,
+                    pd: 0.8,
+                };
+                m.set_remote_seats(&[(remote, Some(cell))]);
+            }
+            // A completed scan: the agent is due a new target.
+            let r = report(&mut m, 1, 2, Cell::new(0, 0), &[(Cell::new(0, 1), false)]);
+            r.assignment.next_target.unwrap()
+        };
+        let alone = second_target(None);
+        let claimed = second_target(Some(alone));
+        assert_ne!(claimed, alone, "another team's agent holds {alone:?}");
+    }
+
+    #[test]
     fn other_teams_agents_keep_their_share_of_the_ground() {
         let mut m = mission(MissionConfig::default());
         join(&mut m, 1, 0);
@@ -969,7 +1021,7 @@ responder = 2
             perf: 1.0,
             pd: 0.85,
         };
-        m.set_remote_seats(&[remote]);
+        m.set_remote_seats(&[(remote, None)]);
         assert!(m.sweep(1).is_empty());
         assert_eq!(own(&m), alone, "a new seat waits for the sector period");
         assert!(m.sweep(m.config.sector_period_ms).is_empty());

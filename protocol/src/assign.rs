@@ -214,6 +214,20 @@ impl Assigner {
         }
     }
 
+    /// Sets agent `id`'s claimed target without choosing it (another team's agent, whose
+    /// core chose it): its footprint counts as claimed in every target choice here, as a
+    /// teammate's does. `None` drops the claim.
+    pub fn claim(&mut self, map: &Map, id: u32, target: Option<Cell>) {
+        self.release(map, id);
+        let dims = map.dims;
+        if let Some(t) = target.filter(|&t| dims.contains(t)) {
+            for f in self.footprint.cells(dims, t) {
+                self.claims[dims.index(f)] += 1;
+            }
+            self.targets.push((id, t));
+        }
+    }
+
     /// Drops agent `id`'s target and its claim.
     pub fn release(&mut self, map: &Map, id: u32) {
         if let Some(k) = self.targets.iter().position(|&(a, _)| a == id) {

@@ -1027,8 +1027,8 @@ impl Belief {
 
     /// Sets the other teams' total scans of `cell` (replacing the previous total, so it is
     /// idempotent) and rewrites the cell in `pic`: its scan count becomes own plus remote scans
-    /// and its heat the posterior over both. Returns whether anything changed; off-grid cells
-    /// and obstacles are ignored. Confirmation stays each team's own rule
+    /// and its heat the posterior over both (remote negatives only, see `remote`). Returns
+    /// whether anything changed; off-grid cells and obstacles are ignored. Confirmation stays each team's own rule
     /// ([`Belief::confirm_remote`] takes another team's confirmations).
     pub fn set_remote(&mut self, pic: &mut Picture, cell: Cell, total: CellCounts) -> bool {
         if !self.dims.contains(cell) {

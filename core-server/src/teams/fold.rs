@@ -194,7 +194,7 @@ mod tests {
 
     #[test]
     fn seats_follow_the_latest_message_and_go_stale_with_their_team() {
-        let at = |cell| SeatMsg::new(cell, false, 1.0, 0.85);
+        let at = |cell| SeatMsg::new(cell, false, 1.0, 0.85, None);
         let pos = |agent, cell: Option<u32>| Shared::Position {
             agent,
             seat: cell.map(at),

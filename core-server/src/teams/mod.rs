@@ -50,6 +50,7 @@ use async_nats::jetstream::{self, consumer, stream};
 use tokio_stream::StreamExt;
 use xface_protocol::assign::Seat;
 use xface_protocol::belief::CellCounts;
+use xface_protocol::grid::Cell;
 use xface_protocol::wire::TeamStatus;
 
 use crate::state::{Shared, now_ms};
@@ -212,10 +213,13 @@ impl Outbox {
         let seats: BTreeMap<u32, SeatMsg> = m
             .own_seats()
             .iter()
-            .filter(|s| dims.contains(s.position))
-            .map(|s| {
+            .filter(|(s, _)| dims.contains(s.position))
+            .map(|(s, target)| {
                 let cell = dims.index(s.position) as u32;
-                (s.id, SeatMsg::new(cell, s.flying, s.perf, s.pd))
+                let target = target
+                    .filter(|&t| dims.contains(t))
+                    .map(|t| dims.index(t) as u32);
+                (s.id, SeatMsg::new(cell, s.flying, s.perf, s.pd, target))
             })
             .collect();
         for c in m.confirmations().iter().skip(self.confirmations_seen) {
@@ -463,14 +467,18 @@ fn flush(shared: &Shared, remote: &mut Remote, rebuilds_seen: &mut u64, given: &
     let mut core = shared.lock();
     let dims = core.mission.picture().dims;
     if seats_changed {
-        let seated: Vec<Seat> = seats
+        // `decode` bounded every index by the cell count, so these are on the grid.
+        let seated: Vec<(Seat, Option<Cell>)> = seats
             .iter()
-            .map(|s| Seat {
-                id: 0,
-                position: dims.cell(s.cell as usize),
-                flying: s.flying,
-                perf: s.perf(),
-                pd: s.pd(),
+            .map(|s| {
+                let seat = Seat {
+                    id: 0,
+                    position: dims.cell(s.cell as usize),
+                    flying: s.flying,
+                    perf: s.perf(),
+                    pd: s.pd(),
+                };
+                (seat, s.target.map(|t| dims.cell(t as usize)))
             })
             .collect();
         core.mission.set_remote_seats(&seated);

@@ -8,10 +8,12 @@
 //!   and copies arriving twice or out of order fold to the same state with `max`.
 //! - `sar.<team>.conf.<cell>`: the team confirmed the cell; payload the mission time (s).
 //!   Sent with `Nats-Msg-Id: <team>.conf.<cell>`, so a retry is stored once.
-//! - `sar.<team>.pos.<agent>`: where one of the team's active agents is and what it can do,
-//!   as `cell,flying,perf,pd` (`flying` 0 or 1, `perf` and `pd` in `[0, 1]` with 3 decimals),
-//!   so other cores leave it its share of the ground when they draw sectors; an empty payload
-//!   says the agent left (lost or done). Latest value per subject, like the scan totals.
+//! - `sar.<team>.pos.<agent>`: where one of the team's active agents is, what it can do and
+//!   where it is headed, as `cell,flying,perf,pd,target` (`flying` 0 or 1, `perf` and `pd` in
+//!   `[0, 1]` with 3 decimals, `target` a cell index or `-`; a payload without `target` is
+//!   read as `-`), so other cores leave it its share of the ground when they draw sectors and
+//!   do not send their agents to the footprint it is about to scan; an empty payload says the
+//!   agent left (lost or done). Latest value per subject, like the scan totals.
 //! - `sar.<team>.hb`: a heartbeat (payload the sender's Unix ms), so a quiet team is still
 //!   heard from.
 //!
@@ -64,17 +66,20 @@ pub struct SeatMsg {
     pub perf_milli: u16,
     /// Calibrated detection probability, in thousandths.
     pub pd_milli: u16,
+    /// The cell the agent's core sent it to scan next (row-major), if any.
+    pub target: Option<u32>,
 }
 
 impl SeatMsg {
     /// Rounds `perf` and `pd` to thousandths (clamped to `[0, 1]`; NaN counts as 0).
-    pub fn new(cell: u32, flying: bool, perf: f64, pd: f64) -> Self {
+    pub fn new(cell: u32, flying: bool, perf: f64, pd: f64, target: Option<u32>) -> Self {
         let milli = |v: f64| (v.clamp(0.0, 1.0) * 1000.0).round() as u16;
         Self {
             cell,
             flying,
             perf_milli: milli(if perf.is_nan() { 0.0 } else { perf }),
             pd_milli: milli(if pd.is_nan() { 0.0 } else { pd }),
+            target,
         }
     }
 
@@ -112,11 +117,12 @@ pub fn pos_subject(team: &str, agent: u32) -> String {
     format!("{ROOT}.{team}.pos.{agent}")
 }
 
-/// `cell,flying,perf,pd`; `None` (the agent left) is the empty payload.
+/// `cell,flying,perf,pd,target`; `None` (the agent left) is the empty payload.
 pub fn encode_seat(seat: Option<&SeatMsg>) -> Vec<u8> {
     seat.map_or_else(Vec::new, |s| {
+        let target = s.target.map_or_else(|| "-".to_owned(), |t| t.to_string());
         format!(
-            "{},{},{}.{:03},{}.{:03}",
+            "{},{},{}.{:03},{}.{:03},{target}",
             s.cell,
             u8::from(s.flying),
             s.perf_milli / 1000,
@@ -147,10 +153,14 @@ fn decode_seat(payload: &[u8], cells: usize) -> Option<Option<SeatMsg>> {
     };
     let perf = unit(parts.next())?;
     let pd = unit(parts.next())?;
+    let target = match parts.next() {
+        None | Some("-") => None,
+        Some(t) => Some(t.parse::<u32>().ok().filter(|&t| (t as usize) < cells)?),
+    };
     if parts.next().is_some() || cell as usize >= cells {
         return None;
     }
-    Some(Some(SeatMsg::new(cell, flying, perf, pd)))
+    Some(Some(SeatMsg::new(cell, flying, perf, pd, target)))
 }
 
 pub fn heartbeat_subject(team: &str) -> String {
@@ -257,9 +267,16 @@ mod tests {
             decode(&heartbeat_subject("t1"), b"1", 1).unwrap().1,
             Shared::Heartbeat
         );
-        let seat = SeatMsg::new(42, true, 0.8125, 0.85);
+        let seat = SeatMsg::new(42, true, 0.8125, 0.85, Some(7));
         assert_eq!((seat.perf_milli, seat.pd_milli), (813, 850));
-        for s in [Some(seat), None] {
+        for s in [
+            Some(seat),
+            Some(SeatMsg {
+                target: None,
+                ..seat
+            }),
+            None,
+        ] {
             let payload = encode_seat(s.as_ref());
             assert_eq!(
                 decode(&pos_subject("t2", 7), &payload, 100).unwrap(),
@@ -267,8 +284,16 @@ mod tests {
             );
         }
         assert_eq!(
-            encode_seat(Some(&SeatMsg::new(3, false, 1.0, 0.05))),
-            b"3,0,1.000,0.050"
+            encode_seat(Some(&SeatMsg::new(3, false, 1.0, 0.05, None))),
+            b"3,0,1.000,0.050,-"
+        );
+        // Without the target field (a core of the previous minor version): no target.
+        assert_eq!(
+            decode("sar.t2.pos.1", b"3,0,1.000,0.050", 100).unwrap().1,
+            Shared::Position {
+                agent: 1,
+                seat: Some(SeatMsg::new(3, false, 1.0, 0.05, None))
+            }
         );
     }
 
@@ -280,7 +305,9 @@ mod tests {
             b"1,0,1.5,0.5",
             b"1,0,0.5,NaN",
             b"1,0,0.5",
-            b"1,0,0.5,0.5,9",
+            b"1,0,0.5,0.5,100",
+            b"1,0,0.5,0.5,x",
+            b"1,0,0.5,0.5,9,9",
             b"-1,0,0.5,0.5",
         ] {
             assert!(

@@ -8,11 +8,12 @@
 //!
 //! - `teams-single`: one core with every agent (the ceiling, as `deploy/teams.sh`'s `single`);
 //! - `teams-shared`: two cores sharing as `core-server/src/teams` does: each team's running
-//!   per-cell totals, confirmations and agent seats reach the other after
+//!   per-cell totals, confirmations and agent seats with their current targets reach the
+//!   other after
 //!   [`SHARE_DELAY_TICKS`] (publish, stream, fold), stored and forwarded through a cut link
 //!   (from [`CUT`]`.0` to `.1` of the mission nothing arrives, then everything does); the other
-//!   team's seats take part in the sector allocation for [`SEAT_TTL_TICKS`] after it was
-//!   last heard from;
+//!   team's seats take part in the sector allocation, and its targets are claimed as
+//!   teammates' are, for [`SEAT_TTL_TICKS`] after it was last heard from;
 //! - `teams-isolated`: two cores that know nothing of each other.
 //!
 //! The world still confirms a survivor when the scan requirement is met by any agents, so an
@@ -78,7 +79,8 @@ pub fn sharing_of(name: &str) -> Option<Sharing> {
 enum Message {
     Counts(Cell, CellCounts),
     Confirmed(Cell),
-    Seats(Vec<Seat>),
+    /// Each agent's seat and current target.
+    Seats(Vec<(Seat, Option<Cell>)>),
 }
 
 /// One core: its belief and picture, its assigner and its agents' plans.
@@ -89,6 +91,9 @@ struct Core {
     picture: Picture,
     assigner: Assigner,
     remote_seats: Vec<Seat>,
+    remote_targets: Vec<Option<Cell>>,
+    /// How many remote agents' targets the assigner holds as claims.
+    claimed_remote: usize,
     remote_heard: Option<u32>,
     last_sectors: Option<u32>,
     /// Messages for this core, with the tick they arrive.
@@ -106,6 +111,8 @@ pub struct Teams {
     kinds: Vec<AgentKind>,
     paths: Vec<Vec<Direction>>,
     heading: Vec<bool>,
+    /// Each agent's current target (what its core shares with the other).
+    targets: Vec<Option<Cell>>,
     finder: PathFinder,
     tick: u32,
     mission_ticks: u32,
@@ -122,6 +129,7 @@ impl Teams {
             kinds: Vec::new(),
             paths: Vec::new(),
             heading: Vec::new(),
+            targets: Vec::new(),
             finder: PathFinder::default(),
             tick: 0,
             mission_ticks: 0,
@@ -182,7 +190,8 @@ impl Teams {
                             // A change in who is there reallocates at the next sweep.
                             core.last_sectors = None;
                         }
-                        core.remote_seats = seats;
+                        core.remote_seats = seats.iter().map(|(s, _)| *s).collect();
+                        core.remote_targets = seats.iter().map(|(_, t)| *t).collect();
                         core.remote_heard = Some(now);
                     }
                 }
@@ -250,6 +259,8 @@ impl Policy for Teams {
                     AssignConfig::default(),
                 ),
                 remote_seats: Vec::new(),
+                remote_targets: Vec::new(),
+                claimed_remote: 0,
                 remote_heard: None,
                 last_sectors: None,
                 inbox: VecDeque::new(),
@@ -261,6 +272,7 @@ impl Policy for Teams {
         self.kinds = m.scenario.agents.clone();
         self.paths = vec![Vec::new(); n];
         self.heading = vec![false; n];
+        self.targets = vec![None; n];
         self.tick = 0;
         self.mission_ticks = m.scenario.mission_ticks();
     }
@@ -277,7 +289,11 @@ impl Policy for Teams {
                 .map(|&i| Self::seat(obs, &self.cores[t], i))
                 .collect();
             if self.sharing == Sharing::Shared {
-                self.send(t, Message::Seats(own.clone()));
+                let with_targets = own
+                    .iter()
+                    .map(|s| (*s, self.targets[s.id as usize]))
+                    .collect();
+                self.send(t, Message::Seats(with_targets));
             }
             let core = &mut self.cores[t];
             let fresh = core
@@ -299,6 +315,19 @@ impl Policy for Teams {
                 core.assigner.allocate(obs.map, &core.picture, &seats);
                 core.last_sectors = Some(obs.tick);
             }
+            // The other team's targets are claimed here as teammates' are.
+            let claims = if fresh { core.remote_targets.len() } else { 0 };
+            for k in 0..core.claimed_remote.max(claims) {
+                let target = core
+                    .remote_targets
+                    .get(k)
+                    .copied()
+                    .flatten()
+                    .filter(|_| k < claims);
+                core.assigner
+                    .claim(obs.map, REMOTE_SEAT_BASE + k as u32, target);
+            }
+            core.claimed_remote = claims;
             for k in 0..self.cores[t].members.len() {
                 let i = self.cores[t].members[k];
                 let agent = &obs.agents[i];
@@ -316,7 +345,9 @@ impl Policy for Teams {
                 }
                 let seat = Self::seat(obs, &self.cores[t], i);
                 let core = &mut self.cores[t];
-                actions[i] = match core.assigner.next_target(obs.map, &core.picture, &seat) {
+                let next = core.assigner.next_target(obs.map, &core.picture, &seat);
+                self.targets[i] = next;
+                actions[i] = match next {
                     Some(target) if target != agent.pos => {
                         self.finder.search(obs.map, agent.pos, agent.flying());
                         self.finder.path_to(obs.map, target, &mut self.paths[i]);
