@@ -431,7 +431,6 @@ async fn session(
                     // back-off (tens of seconds): restart ours now.
                     tracing::info!("the hub answers again; restarting the sources");
                     watchdog.restart_sources(&js, &hub, team, roster).await;
-                    models.restart_mirrors(&js, team, &cfg.hub_domain).await;
                 } else if hub_up {
                     // A source is silent during a cut by nature: judge it only while the hub
                     // answers.

@@ -341,34 +341,6 @@ impl Models {
         }
     }
 
-    /// After the hub came back: re-creates this leaf's mirrors of the other teams' models, which
-    /// would otherwise resume only after JetStream's retry back-off (a mirror cannot be
-    /// restarted in place). What they held is on the hub; they fetch it again at once.
-    pub async fn restart_mirrors(&mut self, js: &jetstream::Context, team: &str, hub_domain: &str) {
-        let mut names = js.stream_names();
-        let mut mirrors = Vec::new();
-        while let Some(Ok(name)) = names.next().await {
-            if let Some(t) = team_of_stream(&name).filter(|&t| t != team) {
-                mirrors.push((t.to_owned(), name));
-            }
-        }
-        for (t, name) in mirrors {
-            // Only mirrors: the own bucket is a plain stream and holds the team's model.
-            let Ok(stream) = js.get_stream(&name).await else {
-                continue;
-            };
-            if stream.cached_info().config.mirror.is_none() {
-                continue;
-            }
-            if js.delete_stream(&name).await.is_ok() {
-                self.buckets.remove(&t);
-                if let Err(e) = js.create_stream(mirror(&name, hub_domain)).await {
-                    tracing::debug!(error = %e, stream = %name, "cannot re-create a models mirror yet");
-                }
-            }
-        }
-    }
-
     /// Puts a new own team model, reads the others' new ones from the leaf's mirrors, and
     /// hands a region merge to the writer when it brings another team's newer model.
     pub async fn tick(
