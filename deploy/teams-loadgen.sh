@@ -14,20 +14,8 @@ NATS="${XFACE_NATS_SERVER:-$(command -v nats-server || true)}"
 RUN="$(mktemp -d "${TMPDIR:-/tmp}/xface-teams-loadgen.XXXXXX")"
 PIDS=()
 trap 'for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true' EXIT
-port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
-render() {
-  local tpl="$1" out="$2"; shift 2
-  python3 - "$tpl" "$out" "$@" <<'PY'
-import sys
-text = open(sys.argv[1]).read()
-for kv in sys.argv[3:]:
-    k, v = kv.split("=", 1)
-    text = text.replace("{{" + k + "}}", v.replace("\\n", "\n"))
-assert "{{" not in text, "unfilled placeholder"
-open(sys.argv[2], "w").write(text)
-PY
-}
-wait_port() { for _ in $(seq 100); do (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null && return 0; sleep 0.1; done; return 1; }
+# shellcheck source=deploy/nats/lib.sh
+source deploy/nats/lib.sh
 HUB_LEAF=$(port); LEAF=$(port)
 render deploy/nats/hub.conf.template "$RUN/hub.conf" HOST=127.0.0.1 CLIENT_PORT="$(port)" \
   HTTP_PORT="$(port)" LEAF_PORT="$HUB_LEAF" STORE="$RUN/hub-store" \

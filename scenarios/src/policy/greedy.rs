@@ -13,11 +13,13 @@ use std::sync::Arc;
 
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
 use xface_protocol::belief::{BeliefConfig, PriorModel};
-use xface_protocol::grid::{Action, Direction};
+use xface_protocol::grid::{Action, Cell, Direction};
+use xface_protocol::map::Map;
 
 use super::{MissionStart, Policy};
 use crate::knowledge::{Knowledge, Observation};
 use crate::path::PathFinder;
+use crate::world::AgentState;
 
 /// Sectors are recomputed this often (ticks), as the core does periodically.
 pub const SECTOR_PERIOD: u32 = 30;
@@ -27,10 +29,64 @@ pub struct Greedy {
     use_sectors: bool,
     knowledge: Knowledge,
     assigner: Option<Assigner>,
+    walker: Walker,
+    clock: SectorClock,
+}
+
+/// Each agent's walk to its target: the shortest path there, then a scan.
+#[derive(Clone, Debug, Default)]
+pub struct Walker {
     paths: Vec<Vec<Direction>>,
     heading: Vec<bool>,
     finder: PathFinder,
-    clock: SectorClock,
+}
+
+impl Walker {
+    /// Forgets every plan, for a mission of `n` agents.
+    pub fn reset(&mut self, n: usize) {
+        self.paths = vec![Vec::new(); n];
+        self.heading = vec![false; n];
+    }
+
+    /// Agent `i`'s next step while it walks a plan: a move, or the scan on arrival (the
+    /// target's claim holds until the next plan). `None` when it has no plan.
+    pub fn step(&mut self, i: usize) -> Option<Action> {
+        if !self.heading[i] {
+            return None;
+        }
+        Some(match self.paths[i].pop() {
+            Some(d) => Action::Move(d),
+            None => {
+                self.heading[i] = false;
+                Action::Scan
+            }
+        })
+    }
+
+    /// Starts agent `i`'s walk to `target` (a scan where it stands when there is none or it is
+    /// there already); returns the first action.
+    pub fn head_for(
+        &mut self,
+        map: &Map,
+        agent: &AgentState,
+        i: usize,
+        target: Option<Cell>,
+    ) -> Action {
+        match target {
+            Some(target) if target != agent.pos => {
+                self.finder.search(map, agent.pos, agent.flying());
+                self.finder.path_to(map, target, &mut self.paths[i]);
+                match self.paths[i].pop() {
+                    Some(d) => {
+                        self.heading[i] = true;
+                        Action::Move(d)
+                    }
+                    None => Action::Scan,
+                }
+            }
+            _ => Action::Scan,
+        }
+    }
 }
 
 /// When sectors are due again, as the core decides: when an agent is lost and every
@@ -142,8 +198,7 @@ impl Policy for Greedy {
                 ..AssignConfig::default()
             },
         ));
-        self.paths = vec![Vec::new(); n];
-        self.heading = vec![false; n];
+        self.walker.reset(n);
         self.clock = SectorClock::default();
     }
 
@@ -160,30 +215,12 @@ impl Policy for Greedy {
             if !agent.needs_action() {
                 continue;
             }
-            if self.heading[i] {
-                if let Some(d) = self.paths[i].pop() {
-                    *action = Action::Move(d);
-                    continue;
-                }
-                // Arrived: scan here; the claim holds until the next plan.
-                self.heading[i] = false;
-                *action = Action::Scan;
+            if let Some(step) = self.walker.step(i) {
+                *action = step;
                 continue;
             }
-            *action = match assigner.next_target(obs.map, pic, &seat(obs, i)) {
-                Some(target) if target != agent.pos => {
-                    self.finder.search(obs.map, agent.pos, agent.flying());
-                    self.finder.path_to(obs.map, target, &mut self.paths[i]);
-                    match self.paths[i].pop() {
-                        Some(d) => {
-                            self.heading[i] = true;
-                            Action::Move(d)
-                        }
-                        None => Action::Scan,
-                    }
-                }
-                _ => Action::Scan,
-            };
+            let target = assigner.next_target(obs.map, pic, &seat(obs, i));
+            *action = self.walker.head_for(obs.map, agent, i, target);
         }
     }
 }

@@ -25,15 +25,14 @@ use std::sync::Arc;
 
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
 use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
-use xface_protocol::grid::{Action, Cell, Direction};
+use xface_protocol::grid::{Action, Cell};
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 
-use super::greedy::SECTOR_PERIOD;
+use super::greedy::{SECTOR_PERIOD, Walker};
 use super::{MissionStart, Policy};
 use crate::knowledge::Observation;
-use crate::path::PathFinder;
 use crate::world::Event;
 
 /// Ticks from a scan at one core to its fold at the other: one publish period plus the fold
@@ -109,11 +108,9 @@ pub struct Teams {
     cores: Vec<Core>,
     team_of: Vec<usize>,
     kinds: Vec<AgentKind>,
-    paths: Vec<Vec<Direction>>,
-    heading: Vec<bool>,
+    walker: Walker,
     /// Each agent's current target (what its core shares with the other).
     targets: Vec<Option<Cell>>,
-    finder: PathFinder,
     tick: u32,
     mission_ticks: u32,
 }
@@ -127,10 +124,8 @@ impl Teams {
             cores: Vec::new(),
             team_of: Vec::new(),
             kinds: Vec::new(),
-            paths: Vec::new(),
-            heading: Vec::new(),
+            walker: Walker::default(),
             targets: Vec::new(),
-            finder: PathFinder::default(),
             tick: 0,
             mission_ticks: 0,
         }
@@ -270,8 +265,7 @@ impl Policy for Teams {
             .map(|t| core((0..n).filter(|&i| self.team_of[i] == t).collect()))
             .collect();
         self.kinds = m.scenario.agents.clone();
-        self.paths = vec![Vec::new(); n];
-        self.heading = vec![false; n];
+        self.walker.reset(n);
         self.targets = vec![None; n];
         self.tick = 0;
         self.mission_ticks = m.scenario.mission_ticks();
@@ -334,33 +328,15 @@ impl Policy for Teams {
                 if i >= actions.len() || !agent.needs_action() {
                     continue;
                 }
-                if self.heading[i] {
-                    if let Some(d) = self.paths[i].pop() {
-                        actions[i] = Action::Move(d);
-                        continue;
-                    }
-                    self.heading[i] = false;
-                    actions[i] = Action::Scan;
+                if let Some(step) = self.walker.step(i) {
+                    actions[i] = step;
                     continue;
                 }
                 let seat = Self::seat(obs, &self.cores[t], i);
                 let core = &mut self.cores[t];
                 let next = core.assigner.next_target(obs.map, &core.picture, &seat);
                 self.targets[i] = next;
-                actions[i] = match next {
-                    Some(target) if target != agent.pos => {
-                        self.finder.search(obs.map, agent.pos, agent.flying());
-                        self.finder.path_to(obs.map, target, &mut self.paths[i]);
-                        match self.paths[i].pop() {
-                            Some(d) => {
-                                self.heading[i] = true;
-                                Action::Move(d)
-                            }
-                            None => Action::Scan,
-                        }
-                    }
-                    _ => Action::Scan,
-                };
+                actions[i] = self.walker.head_for(obs.map, agent, i, next);
             }
         }
     }
