@@ -257,6 +257,20 @@ fn mirror(name: &str, domain: &str) -> stream::Config {
     }
 }
 
+/// The other teams (at most [`MAX_TEAMS`]) whose model bucket streams `ctx` holds.
+async fn other_teams(ctx: &jetstream::Context, team: &str) -> Vec<String> {
+    let mut names = ctx.stream_names();
+    let mut teams = Vec::new();
+    while let Some(Ok(name)) = names.next().await {
+        if let Some(t) = team_of_stream(&name) {
+            if t != team && teams.len() < MAX_TEAMS {
+                teams.push(t.to_owned());
+            }
+        }
+    }
+    teams
+}
+
 /// What one other team's bucket last held.
 #[derive(Debug)]
 struct Seen {
@@ -321,16 +335,7 @@ impl Models {
                 tracing::debug!(error = %e, "cannot create the hub's mirror of our models yet");
             }
         }
-        let mut names = hub.stream_names();
-        let mut teams = Vec::new();
-        while let Some(Ok(name)) = names.next().await {
-            if let Some(t) = team_of_stream(&name) {
-                if t != team && teams.len() < MAX_TEAMS {
-                    teams.push(t.to_owned());
-                }
-            }
-        }
-        for t in teams {
+        for t in other_teams(hub, team).await {
             let name = bucket_stream(&t);
             if js.get_stream(&name).await.is_err() {
                 match js.create_stream(mirror(&name, hub_domain)).await {
@@ -450,16 +455,7 @@ impl Models {
 
     /// Reads the other teams' newest models from this leaf's mirrors.
     async fn refresh(&mut self, js: &jetstream::Context, team: &str, shared: &Shared) {
-        let mut names = js.stream_names();
-        let mut teams = Vec::new();
-        while let Some(Ok(name)) = names.next().await {
-            if let Some(t) = team_of_stream(&name) {
-                if t != team && teams.len() < MAX_TEAMS {
-                    teams.push(t.to_owned());
-                }
-            }
-        }
-        for t in teams {
+        for t in other_teams(js, team).await {
             if !self.buckets.contains_key(&t) {
                 match js.get_object_store(bucket(&t)).await {
                     Ok(b) => {

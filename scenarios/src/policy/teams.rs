@@ -30,7 +30,7 @@ use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 
-use super::greedy::{SECTOR_PERIOD, Walker};
+use super::greedy::{self, SECTOR_PERIOD, Walker};
 use super::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::world::Event;
@@ -194,14 +194,11 @@ impl Teams {
         }
     }
 
+    /// Agent `i`'s seat with the detection probability its own core believes in.
     fn seat(obs: &Observation<'_>, core: &Core, i: usize) -> Seat {
-        let a = &obs.agents[i];
         Seat {
-            id: i as u32,
-            position: a.pos,
-            flying: a.flying(),
-            perf: a.battery.max(0.05),
-            pd: core.belief.pd(a.kind),
+            pd: core.belief.pd(obs.agents[i].kind),
+            ..greedy::seat(obs, i)
         }
     }
 }
