@@ -47,7 +47,8 @@ use crate::writer::Command;
 
 /// The object holding a team's model in its bucket.
 pub const OBJECT: &str = "team-model";
-/// Largest model object read (the default model is about 350 KB as f32).
+/// Largest model object read (the default model: 37 KB as shipped, AASQ; 217 KB as f32,
+/// RESULTS.md).
 pub const MAX_MODEL_BYTES: usize = 16 << 20;
 /// Bound of every bucket and mirror: room for a few models; mirrors do not see the origin's
 /// purges, so they drop their oldest messages instead.

@@ -66,15 +66,7 @@ async fn read_routes_answer() {
             assert_ne!(r.status(), 404, "{method} {path}");
         }
     }
-    let metrics = app
-        .http
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = app.get_text("/metrics").await;
     assert!(metrics.contains("xface_reports_total"), "{metrics}");
     assert!(
         metrics.contains("xface_http_request_duration_seconds"),

@@ -197,15 +197,7 @@ async fn bad_uploads_are_refused() {
         };
         assert_eq!(upload(&app, 1, env.to_bytes().unwrap()).await.0, 422);
     }
-    let metrics = app
-        .http
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = app.get_text("/metrics").await;
     assert!(
         metrics.contains("xface_upload_rejections_total{reason=\"future_round\"}"),
         "{metrics}"

@@ -37,6 +37,20 @@ impl Fixture {
         Self { dir }
     }
 
+    /// How many snapshot files the data directory holds.
+    pub fn snapshots(&self) -> usize {
+        std::fs::read_dir(self.path("data"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("snapshot-")
+            })
+            .count()
+    }
+
     pub fn path(&self, name: &str) -> PathBuf {
         self.dir.path().join(name)
     }
@@ -130,6 +144,18 @@ impl TestApp {
         if let Some(h) = self.handle.take() {
             h.await.unwrap();
         }
+    }
+
+    /// The body of `GET path` as text (e.g. `/metrics`).
+    pub async fn get_text(&self, path: &str) -> String {
+        self.http
+            .get(self.url(path))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
     }
 
     pub async fn get_json(&self, path: &str) -> Value {

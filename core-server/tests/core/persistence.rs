@@ -240,16 +240,7 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
     let before = app.get_json("/coverage").await;
     let before_belief = app.get_json("/status").await["belief"].clone();
     app.stop().await;
-    let snaps = std::fs::read_dir(fx.path("data"))
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .file_name()
-                .to_string_lossy()
-                .starts_with("snapshot-")
-        })
-        .count();
+    let snaps = fx.snapshots();
     assert_eq!(snaps, 1, "old snapshots are pruned");
     // A torn write at the end of the journal is cut off, never loaded.
     let seg = std::fs::read_dir(fx.path("data"))
@@ -278,15 +269,7 @@ async fn graceful_restart_through_snapshots_and_a_torn_tail() {
 }
 
 async fn counter(app: &TestApp, name: &str) -> f64 {
-    let text = app
-        .http
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = app.get_text("/metrics").await;
     text.lines()
         .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
         .unwrap_or_else(|| panic!("{name} not in /metrics:\n{text}"))

@@ -163,16 +163,7 @@ async fn a_graceful_stop_over_https_ends_live_streams_and_writes_the_snapshot() 
     })
     .await;
     assert!(rest.is_ok(), "the live stream was not ended");
-    let snapshots = std::fs::read_dir(fx.path("data"))
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .file_name()
-                .to_string_lossy()
-                .starts_with("snapshot-")
-        })
-        .count();
+    let snapshots = fx.snapshots();
     assert_eq!(snapshots, 1, "no final snapshot");
 }
 

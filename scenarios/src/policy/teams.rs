@@ -35,8 +35,8 @@ use super::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::world::Event;
 
-/// Ticks from a scan at one core to its fold at the other: one publish period plus the fold
-/// (about 1.2 s in the field, well under the 20 s tick) rounded up to a tick.
+/// Ticks from a scan at one core to its fold at the other: at most one publish period (1 s)
+/// plus one fold period (200 ms) plus the NATS path, well under the 20 s tick; one tick.
 pub const SHARE_DELAY_TICKS: u32 = 1;
 /// The link between the teams is cut over this share of the mission (as `deploy/teams.sh`).
 pub const CUT: (f64, f64) = (0.3, 0.6);
