@@ -413,7 +413,7 @@ fn two_teams_share_one_picture_across_a_cut_link() {
             ("LEAF_USERS", users),
         ],
     );
-    let _hub = start_server(&nats, dir.path(), "hub", hub_conf, hub_client);
+    let hub = start_server(&nats, dir.path(), "hub", hub_conf.clone(), hub_client);
     let proxy = Proxy::start(hub_leaf);
     let mut leaves = Vec::new();
     for t in 1..=2usize {
@@ -483,7 +483,17 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     );
     assert!(
         answer.contains("Permissions Violation"),
-        "team 1 may delete team 2's mirror on the hub: {answer}"
+        "team 1 may delete team 2's copy on the hub: {answer}"
+    );
+    let answer = raw_publish(
+        teams.leaves[0].client,
+        "core",
+        "core1",
+        "$JS.hub.API.STREAM.UPDATE.OBJ_models_t2",
+    );
+    assert!(
+        answer.contains("Permissions Violation"),
+        "team 1 may reconfigure team 2's copy on the hub: {answer}"
     );
 
     // Link up: team 1 scans row 0 and confirms (3, 5); team 2 scans row 19, confirms (15, 10).
@@ -640,5 +650,43 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     assert!(
         converged < Duration::from_secs(10),
         "convergence took {converged:?}"
+    );
+
+    // Restart the hub. What team 2 does while it is away reaches team 1 soon after it is back:
+    // the cores restart their sources through it (map and model copies) at once instead of
+    // waiting out the servers' retry back-off.
+    drop(hub);
+    a2.scan(&[(1, 10)], false);
+    let p5 = shifted(&base, 0.03);
+    assert_eq!(upload(&core2, port2, &p5, 0.0)["round_closed"], true);
+    let v5 = team_model_version(&core2).expect("team 2's model");
+    let _hub = start_server(
+        &nats,
+        teams.dir.path(),
+        "hub-restarted",
+        hub_conf,
+        hub_client,
+    );
+    let back = Instant::now();
+    wait_for(
+        limit,
+        "team 1 holds team 2's scan from while the hub was away",
+        || total(all + 1)(&core1),
+    );
+    let map_back = back.elapsed();
+    wait_for(
+        limit,
+        "team 1 merges team 2's model from while the hub was away",
+        || serves_merge(&core1, port1, (v4, &p4), (v5, &p5)),
+    );
+    let after_hub = back.elapsed();
+    println!(
+        "after the hub restart: team 1 holds team 2's new scan in {:.2} s and its model in {:.2} s",
+        map_back.as_secs_f64(),
+        after_hub.as_secs_f64()
+    );
+    assert!(
+        after_hub < Duration::from_secs(10),
+        "after the hub restart it took {after_hub:?}"
     );
 }

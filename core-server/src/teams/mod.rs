@@ -25,10 +25,19 @@
 //!   agents, so this team's agents take the ground nearest them and leave the rest to the
 //!   others, as one core with all the agents would. A team unheard for [`REMOTE_SEAT_TTL`] is
 //!   planned around no more.
-//! - **Watchdog.** Every [`WATCH_EVERY`] while the hub answers, the task checks
-//!   `VIEW_<team>`'s source of `REGION`: a source inactive for [`LAG_LIMIT`] while it still has
-//!   lag is removed and added back (an upstream defect can leave a source silently stalled),
-//!   at most once a minute.
+//! - **Watchdog.** While the hub answers, the task checks the sources that run through the
+//!   hub: every [`WATCH_EVERY`] this team's in `REGION` (from the info the hub check fetched
+//!   anyway) and every [`HUB_PROBE_EVERY`], on the leaf (nothing crosses the radio link),
+//!   `VIEW_<team>`'s and the copies of the other teams' models. A
+//!   source silent for [`SOURCE_SILENT`] (a healthy one hears a heartbeat every second) is
+//!   removed and added back (waiting from [`RESTART_MIN`], doubling up to [`RESTART_MAX`],
+//!   between restarts of a stream that stays stalled; a stream first seen gets one wait of
+//!   grace): after the hub (or a leaf) restarted, the server would otherwise retry only after
+//!   a back-off of tens of seconds. A silent `REGION` or `VIEW` source means the hub
+//!   restarted, so this team's sources on the hub (in `REGION`, and the hub's copy of its
+//!   models) are restarted too. When the hub answers again after being away, every
+//!   source through it is restarted at once, every team's in `REGION` included (a core that
+//!   did not see the hub go away would find its own only at its next check).
 //!
 //! - **Models.** [`models`]: each team's model through the object store, and the region
 //!   merge of all teams' models installed as the next global version.
@@ -63,8 +72,16 @@ pub const FOLD_EVERY: Duration = Duration::from_millis(200);
 pub const WATCH_EVERY: Duration = Duration::from_secs(5);
 /// How often the hub is looked for while it does not answer.
 pub const HUB_PROBE_EVERY: Duration = Duration::from_secs(1);
-/// A source inactive this long with lag is re-created.
-pub const LAG_LIMIT: Duration = Duration::from_secs(30);
+/// A source whose last sign of life (a message or the server's heartbeat, about every
+/// second) is older than this, or that was never active, is stalled: the other end restarted
+/// and the server waits out its retry back-off. Such a source is restarted.
+pub const SOURCE_SILENT: Duration = Duration::from_secs(3);
+/// The least time between two restarts of one stream's sources; it doubles while the stream
+/// stays stalled, up to [`RESTART_MAX`], so a source that cannot recover costs little traffic.
+/// Below [`WATCH_EVERY`], so that a stalled source is restarted at the next check.
+pub const RESTART_MIN: Duration = Duration::from_secs(4);
+/// The longest wait between two restarts of one stream's sources.
+pub const RESTART_MAX: Duration = Duration::from_secs(64);
 /// Heartbeat period.
 pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
 /// Most messages published per tick (the rest wait for the next).
@@ -418,6 +435,12 @@ async fn session(
                 publish(&js, team, outbox, roster).await;
             }
             _ = watch_tick.tick() => {
+                // While the hub answers, the leaf's sources are judged every HUB_PROBE_EVERY
+                // (local requests: nothing crosses the radio link). A source is silent during
+                // a cut by nature, so not while the hub is away.
+                if !hub_away {
+                    watchdog.check_leaf(&js, &hub, team, roster).await;
+                }
                 // While the hub is away, look for it every HUB_PROBE_EVERY (the request then
                 // ends at the own leaf); while it answers, every WATCH_EVERY.
                 since_check += HUB_PROBE_EVERY;
@@ -425,21 +448,23 @@ async fn session(
                     continue;
                 }
                 since_check = Duration::ZERO;
-                let hub_up = ensure_region(&hub, team).await;
-                if hub_up && hub_away {
-                    // Sources through a hub that came back resume only after their retry
-                    // back-off (tens of seconds): restart ours now.
-                    tracing::info!("the hub answers again; restarting the sources");
-                    watchdog.restart_sources(&js, &hub, team, roster).await;
-                } else if hub_up {
-                    // A source is silent during a cut by nature: judge it only while the hub
-                    // answers.
-                    watchdog.check(&js, team, roster).await;
+                let check = ensure_region(&hub, team).await;
+                match check {
+                    HubCheck::Up { .. } if hub_away => {
+                        // Sources through a hub that came back resume only after their retry
+                        // back-off (tens of seconds): restart ours now.
+                        tracing::info!("the hub answers again; restarting the sources");
+                        watchdog.restart_sources(&js, &hub, team, roster).await;
+                    }
+                    HubCheck::Up { region_source_silent } => {
+                        watchdog.check_hub(&hub, team, region_source_silent, roster).await;
+                    }
+                    HubCheck::Away => {}
                 }
-                if hub_up {
+                if check != HubCheck::Away {
                     models.discover(&hub, &js, team, &cfg.hub_domain).await;
                 }
-                hub_away = !hub_up;
+                hub_away = check == HubCheck::Away;
             }
             _ = models_tick.tick() => models.tick(&js, shared, team, writer).await,
         }
@@ -597,24 +622,45 @@ enum Item {
     Heartbeat,
 }
 
+/// What a look at the hub found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum HubCheck {
+    /// The hub did not answer.
+    Away,
+    /// The hub answered; whether this team's source in `REGION` is stalled.
+    Up { region_source_silent: bool },
+}
+
+/// Whether a source is stalled ([`SOURCE_SILENT`]).
+fn silent(source: &stream::SourceInfo) -> bool {
+    source.active.is_none_or(|a| a >= SOURCE_SILENT)
+}
+
 /// Makes sure the hub's `REGION` stream sources this team's `MAP` (creating `REGION` if no
-/// core has yet). Fails quietly while the hub is unreachable (the next check retries);
-/// returns whether the hub answered.
-async fn ensure_region(hub: &jetstream::Context, team: &str) -> bool {
+/// core has yet). Fails quietly while the hub is unreachable (the next check retries).
+async fn ensure_region(hub: &jetstream::Context, team: &str) -> HubCheck {
     let ours = source_in(&map_stream(team), team);
     match hub.get_stream(REGION).await {
         Ok(s) => {
             // `get_stream` fetched the info already: one request per check on a radio link.
-            let mut config = s.cached_info().config.clone();
+            let info = s.cached_info();
+            if let Some(state) = info.sources.iter().find(|s| s.name == ours.name) {
+                tracing::debug!(active = ?state.active, lag = state.lag, "our REGION source");
+                return HubCheck::Up {
+                    region_source_silent: silent(state),
+                };
+            }
+            let mut config = info.config.clone();
             let sources = config.sources.get_or_insert_with(Vec::new);
-            if sources.iter().any(|s| s.name == ours.name) {
-                return true;
+            if !sources.iter().any(|s| s.name == ours.name) {
+                sources.push(ours);
+                if let Err(e) = hub.update_stream(config).await {
+                    tracing::debug!(error = %e, "cannot add our source to REGION yet");
+                }
             }
-            sources.push(ours);
-            if let Err(e) = hub.update_stream(config).await {
-                tracing::debug!(error = %e, "cannot add our source to REGION yet");
+            HubCheck::Up {
+                region_source_silent: false,
             }
-            true
         }
         Err(e)
             if matches!(
@@ -625,30 +671,39 @@ async fn ensure_region(hub: &jetstream::Context, team: &str) -> bool {
             // Not found (or refused): try to create it with our source.
             let config = latest_only(REGION.into(), Vec::new(), Some(vec![ours]));
             match hub.create_stream(config).await {
-                Ok(_) => true,
+                Ok(_) => HubCheck::Up {
+                    region_source_silent: false,
+                },
                 Err(e) => {
                     tracing::debug!(error = %e, "cannot create REGION yet");
-                    false
+                    HubCheck::Away
                 }
             }
         }
         Err(e) => {
             tracing::debug!(error = %e, "hub unreachable");
-            false
+            HubCheck::Away
         }
     }
 }
 
-/// Re-creates `VIEW`'s source when it has lag but has been silent too long.
+/// Restarts stalled sources through the hub ([`SOURCE_SILENT`]), and every one of them when
+/// the hub comes back.
 #[derive(Debug, Default)]
 struct Watchdog {
-    last_recreate: Option<Instant>,
+    /// Per stream (the hub's prefixed `hub:`): when it was first seen (a new source is silent
+    /// until set up, so it gets one [`RESTART_MIN`] of grace).
+    seen: HashMap<String, Instant>,
+    /// Per stream: when its sources were last restarted, and the wait before the next restart.
+    restarts: HashMap<String, (Instant, Duration)>,
 }
 
 impl Watchdog {
-    /// Re-creates this team's source in the hub's `REGION` and `VIEW`'s source of `REGION`
-    /// (after the hub came back). Re-created sources resume where the streams stand, and the
-    /// fold is idempotent, so a message arriving again is harmless.
+    /// Restarts every source that runs through the hub (after the hub came back): every
+    /// team's in the hub's `REGION`, this team's in the hub's copy of its models, `VIEW`'s of
+    /// `REGION`, and the leaf's copies of the other teams' models. Restarted sources resume where their streams
+    /// stand, and the fold and the object reads are idempotent, so a message arriving again is
+    /// harmless.
     async fn restart_sources(
         &mut self,
         js: &jetstream::Context,
@@ -656,55 +711,149 @@ impl Watchdog {
         team: &str,
         roster: &Roster,
     ) {
-        let ours = map_stream(team);
-        if let Ok(region) = hub.get_stream(REGION).await {
-            let mut config = region.cached_info().config.clone();
-            let all = config.sources.take().unwrap_or_default();
-            config.sources = Some(all.iter().filter(|s| s.name != ours).cloned().collect());
-            if hub.update_stream(config.clone()).await.is_ok() {
-                config.sources = Some(all);
-                if hub.update_stream(config).await.is_ok() {
-                    roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
+        self.restart_hub_side(hub, team, true, roster).await;
+        for name in leaf_streams(js, team).await {
+            self.restart(js, &name, team, roster).await;
+        }
+    }
+
+    /// This team's sources on the hub: its `MAP` in `REGION` (every team's with `all`: after
+    /// a hub restart, the cores that did not see it go away would otherwise find their own
+    /// only at their next check), and its models' copy.
+    async fn restart_hub_side(
+        &mut self,
+        hub: &jetstream::Context,
+        team: &str,
+        all: bool,
+        roster: &Roster,
+    ) {
+        let (map, ours) = (map_stream(team), models::bucket_stream(team));
+        let mut restarted = u64::from(restart_source(hub, REGION, |s| all || s.name == map).await);
+        restarted += u64::from(restart_source(hub, &ours, |s| s.name == ours).await);
+        self.restarted(format!("hub:{REGION}"));
+        roster
+            .sources_recreated
+            .fetch_add(restarted, Ordering::Relaxed);
+    }
+
+    async fn restart(&mut self, js: &jetstream::Context, name: &str, team: &str, roster: &Roster) {
+        self.restarted(name.to_owned());
+        let source = name_of_source(name, team);
+        if restart_source(js, name, |s| s.name == source).await {
+            roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Notes a restart: the next waits twice as long, if the stream was still stalled.
+    fn restarted(&mut self, name: String) {
+        let wait = self.restarts.get(&name).map_or(RESTART_MIN, |&(at, wait)| {
+            // Stalled again soon after the last restart: back off.
+            if at.elapsed() < wait * 2 {
+                (wait * 2).min(RESTART_MAX)
+            } else {
+                RESTART_MIN
+            }
+        });
+        self.seen.entry(name.clone()).or_insert_with(Instant::now);
+        self.restarts.insert(name, (Instant::now(), wait));
+    }
+
+    /// Whether a stream found stalled may be restarted now.
+    fn due(&mut self, name: &str, stalled: bool) -> bool {
+        let seen = *self
+            .seen
+            .entry(name.to_owned())
+            .or_insert_with(Instant::now);
+        let waited = self
+            .restarts
+            .get(name)
+            .is_none_or(|&(at, wait)| at.elapsed() >= wait);
+        stalled && seen.elapsed() >= RESTART_MIN && waited
+    }
+
+    /// Restarts the hub side when this team's `REGION` source is stalled (the hub restarted).
+    async fn check_hub(
+        &mut self,
+        hub: &jetstream::Context,
+        team: &str,
+        region_source_silent: bool,
+        roster: &Roster,
+    ) {
+        if self.due(&format!("hub:{REGION}"), region_source_silent) {
+            tracing::warn!("our source in the hub's REGION is silent; restarting the hub side");
+            self.restart_hub_side(hub, team, false, roster).await;
+        }
+    }
+
+    /// Restarts each leaf stream with a stalled source. A stalled `VIEW` means the hub (or
+    /// the link to it) went away and came back, so the hub side is restarted with it rather
+    /// than at the next [`WATCH_EVERY`].
+    async fn check_leaf(
+        &mut self,
+        js: &jetstream::Context,
+        hub: &jetstream::Context,
+        team: &str,
+        roster: &Roster,
+    ) {
+        let view = view_stream(team);
+        for name in leaf_streams(js, team).await {
+            let Ok(stream) = js.get_stream(&name).await else {
+                continue;
+            };
+            let stalled = stream.cached_info().sources.iter().any(silent);
+            if self.due(&name, stalled) {
+                tracing::warn!(stream = %name, "a source is silent; restarting it");
+                self.restart(js, &name, team, roster).await;
+                if name == view {
+                    self.check_hub(hub, team, true, roster).await;
                 }
             }
         }
-        if let Ok(view) = js.get_stream(view_stream(team)).await {
-            let info = view.cached_info().clone();
-            self.recreate(js, info, roster).await;
-        }
     }
+}
 
-    async fn check(&mut self, js: &jetstream::Context, team: &str, roster: &Roster) {
-        let Ok(view) = js.get_stream(view_stream(team)).await else {
-            return;
-        };
-        let info = view.cached_info().clone();
-        let stalled = info
-            .sources
-            .iter()
-            .any(|s| s.lag > 0 && s.active.is_some_and(|a| a >= LAG_LIMIT));
-        if !stalled
-            || self
-                .last_recreate
-                .is_some_and(|t| t.elapsed() < Duration::from_secs(60))
-        {
-            return;
-        }
-        tracing::warn!(stream = %info.config.name, "a source has lag but is silent; re-creating it");
-        self.recreate(js, info, roster).await;
+/// The leaf's streams that source through the hub: `VIEW` and the other teams' model copies.
+async fn leaf_streams(js: &jetstream::Context, team: &str) -> Vec<String> {
+    let mut names = vec![view_stream(team)];
+    for t in models::other_teams(js, team).await {
+        names.push(models::bucket_stream(&t));
     }
+    names
+}
 
-    /// Removes the stream's sources and adds them back.
-    async fn recreate(&mut self, js: &jetstream::Context, info: stream::Info, roster: &Roster) {
-        self.last_recreate = Some(Instant::now());
-        let mut without = info.config.clone();
-        let sources = without.sources.take();
-        without.sources = Some(Vec::new());
-        if js.update_stream(without.clone()).await.is_ok() {
-            without.sources = sources;
-            if js.update_stream(without).await.is_ok() {
-                roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
-            }
-        }
+/// The stream a leaf stream of this team sources: `REGION` for `VIEW`, the hub's copy of the
+/// same name for a model copy.
+fn name_of_source(stream: &str, team: &str) -> String {
+    if stream == view_stream(team) {
+        REGION.to_owned()
+    } else {
+        stream.to_owned()
     }
+}
+
+/// Removes the sources of `stream` that `which` picks and adds them back: the server then
+/// sets them up at once (rather than after its retry back-off), each resuming after the last
+/// message the stream holds from it. A stream briefly left without sources takes its own name
+/// as its subject (the server's default), which no core may publish to; the second update
+/// keeps it.
+async fn restart_source(
+    ctx: &jetstream::Context,
+    stream: &str,
+    which: impl Fn(&stream::Source) -> bool,
+) -> bool {
+    let Ok(s) = ctx.get_stream(stream).await else {
+        return false;
+    };
+    let mut config = s.cached_info().config.clone();
+    let all = config.sources.take().unwrap_or_default();
+    if !all.iter().any(&which) {
+        return false;
+    }
+    config.sources = Some(all.iter().filter(|s| !which(s)).cloned().collect());
+    let Ok(info) = ctx.update_stream(config).await else {
+        return false;
+    };
+    let mut config = info.config;
+    config.sources = Some(all);
+    ctx.update_stream(config).await.is_ok()
 }

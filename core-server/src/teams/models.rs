@@ -8,13 +8,15 @@
 //!   `region_base`; a new put of the same name purges the old chunks, so the bucket holds
 //!   the newest only. Only models of local rounds are published, never a region merge: a
 //!   team's agents count once in the region.
-//! - **Hub copy.** Each core creates on the hub a mirror `OBJ_models_<team>` of its own
-//!   bucket, so a team cut off or killed stays readable (mirrors resume by sequence when a
-//!   link returns).
+//! - **Hub copy.** Each core creates on the hub a copy `OBJ_models_<team>` of its own
+//!   bucket (a stream with the bucket as its one source), so a team cut off or killed stays
+//!   readable (sources resume by sequence when a link returns).
 //! - **Local copies.** Each core lists the hub's `OBJ_models_*` while the hub answers and
-//!   creates on its own leaf a mirror of each other team's hub copy. It reads the other
+//!   creates on its own leaf a copy of each other team's hub copy. It reads the other
 //!   teams' models from those, locally: a cut team keeps the newest it had, and a restarted
-//!   core re-reads them (the mirrors are on the leaf's disk).
+//!   core re-reads them (the copies are on the leaf's disk). Copies are sourced streams, not
+//!   mirrors, so that when the hub comes back the core can restart their sources at once
+//!   (`Watchdog::restart_sources`) instead of waiting out the server's retry back-off.
 //! - **Region merge.** [`merge`]: Eq. 3 ([`xface_protocol::aggregate::aggregate`], weighted
 //!   mean) over the teams' newest models (own included), in team-id order, weights
 //!   `samples x reliability`; architecture and finiteness checked (no update-norm bound:
@@ -24,7 +26,7 @@
 //!   writer journals it (`Record::RegionMerged`) and installs it as the next global version
 //!   (`GET /v1/model`, the agents' usual path); replay gives the same model.
 //! - **Cut off.** Nothing here is needed for local rounds: a cut team keeps closing its own,
-//!   and when the link returns the mirrors catch up and the next tick merges again.
+//!   and when the link returns the copies catch up and the next tick merges again.
 //!
 //! A malformed object (metadata, size, model) is counted
 //! (`xface_team_models_rejected_total`) and skipped until that team puts another.
@@ -50,7 +52,7 @@ pub const OBJECT: &str = "team-model";
 /// Largest model object read (the default model: 37 KB as shipped, AASQ; 217 KB as f32,
 /// RESULTS.md).
 pub const MAX_MODEL_BYTES: usize = 16 << 20;
-/// Bound of every bucket and mirror: room for a few models; mirrors do not see the origin's
+/// Bound of every bucket and copy: room for a few models; copies do not see the origin's
 /// purges, so they drop their oldest messages instead.
 pub const BUCKET_BYTES: i64 = 64 << 20;
 /// Most teams merged (as many as the map fold takes).
@@ -246,11 +248,14 @@ pub fn decode(team: &str, meta: (u64, u64, f64), bytes: &[u8]) -> Result<TeamEnt
     })
 }
 
-/// A mirror of stream `name` in domain `domain`, bounded.
-fn mirror(name: &str, domain: &str) -> stream::Config {
+/// A copy of stream `name` in domain `domain`: a stream with that one source, bounded. Not a
+/// mirror: a mirror's source cannot be restarted, and after a hub restart its retry back-off
+/// (tens of seconds) holds the models back; a source can be removed and added back
+/// ([`super::restart_source`]), and then resumes after the last message it copied.
+fn copy_of(name: &str, domain: &str) -> stream::Config {
     stream::Config {
         name: name.to_owned(),
-        mirror: Some(super::source_in(name, domain)),
+        sources: Some(vec![super::source_in(name, domain)]),
         max_bytes: BUCKET_BYTES,
         discard: stream::DiscardPolicy::Old,
         storage: stream::StorageType::File,
@@ -259,7 +264,7 @@ fn mirror(name: &str, domain: &str) -> stream::Config {
 }
 
 /// The other teams (at most [`MAX_TEAMS`]) whose model bucket streams `ctx` holds.
-async fn other_teams(ctx: &jetstream::Context, team: &str) -> Vec<String> {
+pub(super) async fn other_teams(ctx: &jetstream::Context, team: &str) -> Vec<String> {
     let mut names = ctx.stream_names();
     let mut teams = Vec::new();
     while let Some(Ok(name)) = names.next().await {
@@ -322,7 +327,7 @@ impl Models {
         Ok(())
     }
 
-    /// While the hub answers: its mirror of our bucket, and our mirrors of the others'.
+    /// While the hub answers: its copy of our bucket, and our copies of the others'.
     pub async fn discover(
         &mut self,
         hub: &jetstream::Context,
@@ -332,22 +337,22 @@ impl Models {
     ) {
         let ours = bucket_stream(team);
         if hub.get_stream(&ours).await.is_err() {
-            if let Err(e) = hub.create_stream(mirror(&ours, team)).await {
-                tracing::debug!(error = %e, "cannot create the hub's mirror of our models yet");
+            if let Err(e) = hub.create_stream(copy_of(&ours, team)).await {
+                tracing::debug!(error = %e, "cannot create the hub's copy of our models yet");
             }
         }
         for t in other_teams(hub, team).await {
             let name = bucket_stream(&t);
             if js.get_stream(&name).await.is_err() {
-                match js.create_stream(mirror(&name, hub_domain)).await {
-                    Ok(_) => tracing::info!(team = %t, "mirroring the team's models"),
-                    Err(e) => tracing::debug!(error = %e, team = %t, "cannot mirror models yet"),
+                match js.create_stream(copy_of(&name, hub_domain)).await {
+                    Ok(_) => tracing::info!(team = %t, "copying the team's models"),
+                    Err(e) => tracing::debug!(error = %e, team = %t, "cannot copy models yet"),
                 }
             }
         }
     }
 
-    /// Puts a new own team model, reads the others' new ones from the leaf's mirrors, and
+    /// Puts a new own team model, reads the others' new ones from the leaf's copies, and
     /// hands a region merge to the writer when it brings another team's newer model.
     pub async fn tick(
         &mut self,
@@ -454,7 +459,7 @@ impl Models {
         }
     }
 
-    /// Reads the other teams' newest models from this leaf's mirrors.
+    /// Reads the other teams' newest models from this leaf's copies.
     async fn refresh(&mut self, js: &jetstream::Context, team: &str, shared: &Shared) {
         for t in other_teams(js, team).await {
             if !self.buckets.contains_key(&t) {
@@ -468,7 +473,7 @@ impl Models {
             let Some(b) = self.buckets.get(&t) else {
                 continue;
             };
-            // Nothing put yet (or not mirrored yet): look again next tick.
+            // Nothing put yet (or not copied yet): look again next tick.
             let Ok(info) = b.info(OBJECT).await else {
                 continue;
             };
@@ -480,7 +485,7 @@ impl Models {
             let entry = match read(b, &t, &info).await {
                 Ok(e) => Some(e),
                 Err(ModelError::Read(e)) => {
-                    // Perhaps not all chunks are mirrored yet: try again next tick.
+                    // Perhaps not all chunks are copied yet: try again next tick.
                     tracing::debug!(team = %t, error = %e, "team model not readable yet");
                     continue;
                 }
