@@ -887,7 +887,8 @@ impl Belief {
         self.estimate.pd[kind_index(kind)]
     }
 
-    /// The prior model in use (adapted online) and the shipped one it started from.
+    /// The prior model in use (adapted online) and its anchor, the weights the online steps
+    /// pull towards: the shipped model, or the region prior last set by [`Belief::set_anchor`].
     pub fn prior_model(&self) -> (&PriorModel, &PriorModel) {
         (&self.model, &self.shipped)
     }
@@ -920,6 +921,41 @@ impl Belief {
     /// Refits so far.
     pub fn refits(&self) -> u64 {
         self.refits
+    }
+
+    /// Free cells with at least one own scan: the labels of the online prior fit (other
+    /// teams' scans are theirs), so a team prior's Eq. 3 sample count.
+    pub fn labelled_cells(&self) -> u64 {
+        self.scanned
+            .iter()
+            .filter(|&&i| self.free.get(i as usize).copied().unwrap_or(false))
+            .count() as u64
+    }
+
+    /// Moves the anchor of the online prior (the weights its Newton steps pull towards, at
+    /// first the shipped model) to `weights`: a region merge of the teams' adapted priors
+    /// (`xface-core --team`). Like federated averaging, the adapted weights restart from the
+    /// anchor and take [`BeliefConfig::prior_steps`] steps on this team's own scans, so the
+    /// prior is the team's fit under the region's pull; then the prior and the heat of every
+    /// free unconfirmed cell are rewritten, as at a refit. Sensor estimates, the refit count
+    /// and the shipped model's version stay: setting an anchor is no refit, so it never makes
+    /// a team publish a new prior by itself (which would make every other team merge again,
+    /// and so on). Returns `false`, changing nothing, for a fixed belief or a non-finite weight.
+    pub fn set_anchor(&mut self, pic: &mut Picture, weights: [f64; FEATURES]) -> bool {
+        if self.mode != Mode::Adaptive || weights.iter().any(|w| !w.is_finite()) {
+            return false;
+        }
+        let weights = weights.map(|w| w.clamp(-MAX_WEIGHT, MAX_WEIGHT));
+        self.shipped.weights = weights;
+        self.model.weights = weights;
+        if self.config.adapt_prior {
+            for _ in 0..self.config.prior_steps.max(1) {
+                self.adapt_prior();
+            }
+        }
+        self.refresh_prior();
+        self.rewrite_heat(pic);
+        true
     }
 
     /// Per kind, the log-likelihood ratio of a positive and of a negative scan under the
@@ -1174,6 +1210,11 @@ impl Belief {
             }
         }
         self.refresh_prior();
+        self.rewrite_heat(pic);
+    }
+
+    /// Writes every free unconfirmed cell's posterior into `pic`.
+    fn rewrite_heat(&self, pic: &mut Picture) {
         let ratios = self.log_ratios();
         for i in 0..self.prior.len() {
             if self.free[i] && !pic.confirmed[i] {
@@ -1501,6 +1542,46 @@ mod tests {
         let near = left[1];
         let far = map.free_cells().find(|c| c.x == 10).unwrap();
         assert!(b.prior()[map.dims.index(near)] > b.prior()[map.dims.index(far)]);
+    }
+
+    #[test]
+    fn a_new_anchor_moves_the_prior_and_the_heat_and_is_no_refit() {
+        let (s, map, mut b, mut pic) = setup(0.02);
+        let scanned = map.free_cells().nth(10).unwrap();
+        for _ in 0..2 {
+            b.apply(&mut pic, scanned, AgentKind::Drone, false);
+        }
+        let (heat, prior, refits, estimate) = (
+            pic.heat.clone(),
+            b.prior().to_vec(),
+            b.refits(),
+            b.estimate(),
+        );
+        let mut w = [0.0; FEATURES];
+        w[0] = 1.5;
+        w[6] = -0.5;
+        assert!(b.set_anchor(&mut pic, w));
+        assert_eq!(b.prior_model().1.weights, w, "the anchor");
+        // Frozen weights (all but dense rubble by default) take the anchor's values.
+        assert!((b.prior_model().0.weights[0] - 1.5).abs() < 1e-12);
+        assert_eq!(b.prior_model().1.version, 0, "the shipped version stays");
+        assert_ne!(b.prior(), &prior[..]);
+        assert_ne!(pic.heat, heat);
+        assert_eq!((b.refits(), b.estimate()), (refits, estimate));
+        // The heat is the posterior under the new prior.
+        let i = map.dims.index(scanned);
+        assert!(pic.heat[i] < b.prior()[i]);
+        let other = map.dims.index(map.free_cells().nth(200).unwrap());
+        assert!((pic.heat[other] - b.prior()[other]).abs() < 1e-9);
+        // Refused, changing nothing: a non-finite weight, a fixed belief.
+        let before = b.clone();
+        w[2] = f64::NAN;
+        assert!(!b.set_anchor(&mut pic, w));
+        assert_eq!(b, before);
+        let mut fixed = Belief::fixed(&map, vec![0.05; map.dims.cells()], [0.7; 3], 0.0);
+        let mut fixed_pic = fixed.picture(&map, s.scan_requirement);
+        assert!(!fixed.set_anchor(&mut fixed_pic, [0.0; FEATURES]));
+        assert_eq!(b.labelled_cells(), 1);
     }
 
     #[test]
