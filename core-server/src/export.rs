@@ -1620,6 +1620,7 @@ rotation_deg = 12.5
                 belief: None,
                 teams: Vec::new(),
                 region_model: Default::default(),
+                region_prior: Default::default(),
             },
             coverage: CoverageResponse {
                 width: w,

@@ -195,15 +195,27 @@ pub struct RegionInput {
     pub reliability: f64,
 }
 
-/// The last region merge installed.
+/// The last region merge installed (of the teams' models, or of their priors:
+/// [`crate::mission::Mission::region_prior`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RegionMerge {
-    /// The global version it was installed as.
+    /// The global version it was installed as (a region prior: its own count of installs).
     pub version: u64,
     /// The teams it merged, sorted by id.
     pub inputs: Vec<RegionInput>,
     /// Teams left out (different architecture, bad values), sorted by id.
     pub skipped: Vec<String>,
+}
+
+/// Whether `teams` (team, version) hold a team's model newer than the one merge `last` took
+/// in (or a team it did not have): what makes a new region merge worth installing.
+pub fn region_due(last: Option<&RegionMerge>, teams: &[(String, u64)]) -> bool {
+    teams.iter().any(|(team, version)| {
+        let merged = last
+            .and_then(|r| r.inputs.iter().find(|i| &i.team == team))
+            .map(|i| i.version);
+        merged.is_none_or(|m| *version > m)
+    })
 }
 
 /// The persisted part of the federation.
@@ -295,14 +307,7 @@ impl Federation {
     /// Whether `others` (team, version) hold a model of another team newer than the one the
     /// last region merge took in (or a team it did not have).
     pub fn region_due(&self, others: &[(String, u64)]) -> bool {
-        others.iter().any(|(team, version)| {
-            let merged = self
-                .region
-                .as_ref()
-                .and_then(|r| r.inputs.iter().find(|i| &i.team == team))
-                .map(|i| i.version);
-            merged.is_none_or(|m| *version > m)
-        })
+        region_due(self.region.as_ref(), others)
     }
 
     /// The version a new global model gets.

@@ -435,7 +435,10 @@ impl Blank {
         if let Some((lsn, payload)) = &recovered.snapshot {
             core.restore(payload)?;
             tracing::info!(lsn, "snapshot restored");
-            if core.mission.belief().prior_model().1 != &self.prior {
+            // A region prior (`--nats`) replaces the anchor on purpose.
+            if core.mission.region_prior().is_none()
+                && core.mission.belief().prior_model().1 != &self.prior
+            {
                 tracing::warn!(
                     "the snapshot's belief started from another prior model than --prior; \
                      it is kept (the prior applies to a new data dir)"

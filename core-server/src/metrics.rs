@@ -54,6 +54,9 @@ pub struct Metrics {
     pub region_merges: Counter,
     pub team_models_published: Counter,
     pub team_models_rejected: Counter,
+    pub region_prior_merges: Counter,
+    pub team_priors_published: Counter,
+    pub team_priors_rejected: Counter,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -95,6 +98,9 @@ impl Metrics {
             region_merges: Counter::default(),
             team_models_published: Counter::default(),
             team_models_rejected: Counter::default(),
+            region_prior_merges: Counter::default(),
+            team_priors_published: Counter::default(),
+            team_priors_rejected: Counter::default(),
             registry: Registry::default(),
         };
         registry.register("reports", "Reports applied", m.reports.clone());
@@ -138,6 +144,21 @@ impl Metrics {
             "team_models_rejected",
             "Other teams' models refused (unreadable, malformed metadata or model)",
             m.team_models_rejected.clone(),
+        );
+        registry.register(
+            "region_prior_merges",
+            "Region merges of the teams' priors set as the belief's anchor",
+            m.region_prior_merges.clone(),
+        );
+        registry.register(
+            "team_priors_published",
+            "Team priors put into the team's object store bucket",
+            m.team_priors_published.clone(),
+        );
+        registry.register(
+            "team_priors_rejected",
+            "Other teams' priors refused (unreadable, malformed metadata or model)",
+            m.team_priors_rejected.clone(),
         );
         registry.register("rounds", "Federation rounds closed", m.rounds.clone());
         registry.register("uploads", "Model uploads accepted", m.uploads.clone());

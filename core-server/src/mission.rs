@@ -51,7 +51,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
+use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
 use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
@@ -60,6 +60,8 @@ use xface_protocol::wire::{
     AgentStatus, Assignment, BeliefStatus, CellChange, Confirmation, CoverageResponse, JoinRequest,
     ReportRequest, ReportResponse, sector_fingerprint,
 };
+
+use crate::federation::RegionMerge;
 
 /// Tunables of the mission state.
 #[derive(Clone, Debug)]
@@ -186,6 +188,9 @@ pub struct MissionSnapshot {
     pub max_step: u64,
     /// Where each agent has been, for the live views and exports.
     pub tracks: BTreeMap<u32, Track>,
+    /// The last region merge of the teams' priors set as the belief's anchor (`--nats`):
+    /// beside the belief it changed, so a snapshot holds both or neither.
+    pub region_prior: Option<RegionMerge>,
 }
 
 /// Most points kept per agent track; past it the older half is thinned to every other point,
@@ -280,6 +285,7 @@ impl Mission {
             scans_total: 0,
             max_step: 0,
             tracks: BTreeMap::new(),
+            region_prior: None,
         };
         let assigner = Self::new_assigner(&scenario, &map, &config);
         Self {
@@ -499,19 +505,7 @@ impl Mission {
             st.sent_heat[i as usize] = st.picture.heat[i as usize];
         }
         if refit {
-            let pic = &st.picture;
-            for i in 0..st.changed_at.len() {
-                if st.changed_at[i] == st.version
-                    || pic.obstacles[i]
-                    || pic.confirmed[i]
-                    || !moved(pic.heat[i], st.sent_heat[i])
-                {
-                    continue;
-                }
-                st.changed_at[i] = st.version;
-                st.sent_heat[i] = pic.heat[i];
-                self.change_log.push((st.version, i as u32));
-            }
+            Self::log_moved(st, &mut self.change_log);
         }
         if let Some(rec) = st.agents.get_mut(&id) {
             rec.scans_received += req.scans.len() as u64;
@@ -534,6 +528,51 @@ impl Mission {
             scans_applied: applied,
             confirmed,
         })
+    }
+
+    /// Logs at the current version every free unconfirmed cell whose heat moved enough from
+    /// what agents were last sent (after a refit or a new prior anchor); returns how many.
+    fn log_moved(st: &mut MissionSnapshot, change_log: &mut Vec<(u64, u32)>) -> usize {
+        let pic = &st.picture;
+        let mut logged = 0;
+        for i in 0..st.changed_at.len() {
+            if st.changed_at[i] == st.version
+                || pic.obstacles[i]
+                || pic.confirmed[i]
+                || !moved(pic.heat[i], st.sent_heat[i])
+            {
+                continue;
+            }
+            st.changed_at[i] = st.version;
+            st.sent_heat[i] = pic.heat[i];
+            change_log.push((st.version, i as u32));
+            logged += 1;
+        }
+        logged
+    }
+
+    /// Sets a region merge of the teams' priors (`crate::teams::models`) as the belief's
+    /// anchor ([`Belief::set_anchor`]): the prior and every cell's heat are rewritten, and
+    /// the cells that moved are logged at one new map version, as after a refit. Journaled
+    /// (`Record::RegionPriorMerged`) and replayed through here. Returns the cells logged.
+    pub fn install_region_prior(&mut self, weights: [f64; FEATURES], merge: RegionMerge) -> usize {
+        let st = &mut self.state;
+        st.region_prior = Some(merge);
+        if !st.belief.set_anchor(&mut st.picture, weights) {
+            return 0;
+        }
+        st.version += 1;
+        let logged = Self::log_moved(st, &mut self.change_log);
+        if logged == 0 {
+            // Nothing for agents to fetch: no empty version.
+            st.version -= 1;
+        }
+        logged
+    }
+
+    /// The region prior last installed, if any.
+    pub fn region_prior(&self) -> Option<&RegionMerge> {
+        self.state.region_prior.as_ref()
     }
 
     /// Folds what other teams share (`crate::teams`): per cell the other teams' total scans

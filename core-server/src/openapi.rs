@@ -246,7 +246,8 @@ fn status_schema() -> Value {
             "belief": described(schema_ref("BeliefStatus"), "the current belief"),
             "teams": {"type": "array", "items": schema_ref("TeamStatus"),
                       "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)"},
-            "region_model": described(schema_ref("RegionModel"), "the hierarchical federation (--team/--nats): the team's own model and the last region merge")
+            "region_model": described(schema_ref("RegionModel"), "the hierarchical federation (--team/--nats): the team's own model and the last region merge"),
+            "region_prior": described(schema_ref("RegionPrior"), "the same for the survivor prior (--team/--nats): the team's own adapted prior and the last region merge of all teams' priors, the belief's anchor")
         }),
     )
 }
@@ -264,6 +265,12 @@ fn team_status() -> Value {
     )
 }
 
+/// The teams a region merge left out.
+fn skipped_teams() -> Value {
+    json!({"type": "array", "items": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
+           "description": "teams it left out (another architecture, bad values)"})
+}
+
 fn region_model() -> Value {
     answer(
         "the team's model and the last region merge of all teams' models",
@@ -271,19 +278,32 @@ fn region_model() -> Value {
             "team_model_version": nullable_count("the global version of the newest model a local round made (what the team shares); null before"),
             "version": nullable_count("the global version the last region merge was installed as; null before the first"),
             "teams": {"type": "array", "items": schema_ref("RegionTeam"), "description": "the teams that merge took in, by id"},
-            "skipped": {"type": "array", "items": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
-                        "description": "teams it left out (another architecture, bad values)"}
+            "skipped": skipped_teams()
+        }),
+    )
+}
+
+fn region_prior() -> Value {
+    answer(
+        "the team's adapted prior and the last region merge of all teams' priors",
+        json!({
+            "team_prior_version": nullable_count("the version of the team's own adapted prior (its belief's refit count: what the team shares); null before the first refit"),
+            "version": nullable_count("the last region prior's version (installs counted from 1); null before the first"),
+            "teams": {"type": "array", "items": schema_ref("RegionTeam"), "description": "the teams it took in, by id (samples: their labelled cells; reliability: 1)"},
+            "skipped": skipped_teams(),
+            "weights": {"type": "array", "items": {"type": "number", "format": "double"}, "maxItems": FEATURES,
+                "description": format!("its weights, the belief's anchor, one per feature ({}); empty before the first", FEATURE_NAMES.join(", "))}
         }),
     )
 }
 
 fn region_team() -> Value {
     answer(
-        "one team's model as the last region merge took it in",
+        "one team's model (or prior) as the last region merge took it in",
         json!({
             "id": {"type": "string", "pattern": "^[a-z0-9_-]{1,32}$"},
-            "version": count("that team's own model version"),
-            "samples": count("uploads merged into it"),
+            "version": count("that team's own model (or prior) version"),
+            "samples": count("uploads merged into it (a prior: the free cells the team scanned)"),
             "reliability": prob("their mean Eq. 3 weight; the team weighs samples x reliability")
         }),
     )
@@ -415,6 +435,7 @@ fn schemas(cfg: &DocConfig) -> Map<String, Value> {
     s.insert("AgentStatus".into(), agent_status(d));
     s.insert("TeamStatus".into(), team_status());
     s.insert("RegionModel".into(), region_model());
+    s.insert("RegionPrior".into(), region_prior());
     s.insert("RegionTeam".into(), region_team());
     s.insert("Coverage".into(), coverage(d));
     s

@@ -89,6 +89,16 @@ pub enum Record {
         skipped: Vec<String>,
         model: Vec<u8>,
     },
+    /// A region merge of the teams' priors set as the belief's anchor (`--team`/`--nats`):
+    /// the `version`-th such install, its inputs and skipped teams, and the merged prior as an
+    /// f32 `.xfm`. Last, so the earlier variants keep their indices.
+    RegionPriorMerged {
+        version: u64,
+        at_ms: u64,
+        teams: Vec<layout::StoredRegionInput>,
+        skipped: Vec<String>,
+        model: Vec<u8>,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -129,7 +139,9 @@ pub enum StoreError {
 /// `known_version` and `known_sector`).
 /// 6: `RoundClosed` carries the contributors' reliability, `RegionMerged` is new, and the
 /// federation snapshot holds the team model and the last region merge.
-pub const FORMAT: u32 = 6;
+/// 7: `RegionPriorMerged` is new, and the mission snapshot holds the last region prior (a
+/// format 6 journal would still decode, but its snapshots would not).
+pub const FORMAT: u32 = 7;
 
 const FORMAT_FILE: &str = "FORMAT";
 
@@ -579,6 +591,10 @@ mod tests {
         fs::write(&marker, "xface-store 2\n").unwrap();
         let e = Journal::open(dir.path()).err().unwrap();
         assert!(e.to_string().contains("format 2,"), "{e}");
+        // Format 6 snapshots had no region prior: refused too.
+        fs::write(&marker, "xface-store 6\n").unwrap();
+        let e = Journal::open(dir.path()).err().unwrap();
+        assert!(e.to_string().contains("format 6,"), "{e}");
         // Format 4 records held wire types: refused too.
         fs::write(&marker, "xface-store 4\n").unwrap();
         let e = Journal::open(dir.path()).err().unwrap();

@@ -17,7 +17,8 @@ use serde::Serialize;
 use xface_protocol::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{
-    BeliefStatus, CoverageResponse, RegionModelStatus, RegionTeamStatus, StatusResponse,
+    BeliefStatus, CoverageResponse, RegionModelStatus, RegionPriorStatus, RegionTeamStatus,
+    StatusResponse,
 };
 
 use crate::mission::TrackPoint;
@@ -130,26 +131,46 @@ impl MissionView {
     }
 }
 
+/// A region merge's teams, as `/status` shows them.
+fn region_teams(region: Option<&crate::federation::RegionMerge>) -> Vec<RegionTeamStatus> {
+    region
+        .map(|r| {
+            r.inputs
+                .iter()
+                .map(|i| RegionTeamStatus {
+                    id: i.team.clone(),
+                    version: i.version,
+                    samples: i.samples,
+                    reliability: i.reliability,
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// The team model and the last region merge, as `/status` shows them.
 fn region_status(fed: &crate::federation::Federation) -> RegionModelStatus {
     let region = fed.region();
     RegionModelStatus {
         team_model_version: fed.team_model().map(|t| t.version),
         version: region.map(|r| r.version),
-        teams: region
-            .map(|r| {
-                r.inputs
-                    .iter()
-                    .map(|i| RegionTeamStatus {
-                        id: i.team.clone(),
-                        version: i.version,
-                        samples: i.samples,
-                        reliability: i.reliability,
-                    })
-                    .collect()
-            })
-            .unwrap_or_default(),
+        teams: region_teams(region),
         skipped: region.map(|r| r.skipped.clone()).unwrap_or_default(),
+    }
+}
+
+/// The team prior and the last region prior, as `/status` shows them.
+fn region_prior_status(m: &crate::mission::Mission) -> RegionPriorStatus {
+    let region = m.region_prior();
+    let b = m.belief();
+    RegionPriorStatus {
+        team_prior_version: Some(b.refits()).filter(|&r| r > 0),
+        version: region.map(|r| r.version),
+        teams: region_teams(region),
+        skipped: region.map(|r| r.skipped.clone()).unwrap_or_default(),
+        weights: region
+            .map(|_| b.prior_model().1.weights.to_vec())
+            .unwrap_or_default(),
     }
 }
 
@@ -171,5 +192,6 @@ pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
         // Filled in by the `/status` handler from `Shared::teams` (not mission state).
         teams: Vec::new(),
         region_model: region_status(&core.fed),
+        region_prior: region_prior_status(m),
     }
 }

@@ -24,15 +24,17 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc, oneshot};
+use xface_protocol::belief::PriorModel;
 use xface_protocol::wire::{
     JoinRequest, JoinResponse, ProtocolVersion, ReportRequest, ReportResponse, UploadResponse,
 };
 
 use crate::error::AppError;
-use crate::federation::{Admission, Decoded};
+use crate::federation::{Admission, Decoded, RegionMerge};
 use crate::mission::MissionError;
 use crate::state::{Core, Shared, now_ms};
 use crate::store::{Journal, Record};
+use crate::teams::models::Kind;
 
 /// Most commands folded into one group commit.
 pub const MAX_BATCH: usize = 512;
@@ -65,9 +67,11 @@ pub enum Command {
         body: Vec<u8>,
         reply: Reply<UploadResponse>,
     },
-    /// Install a region merge of the teams' models (`crate::teams::models`) as the next
-    /// global version, if it still brings another team's newer model; answers whether it did.
+    /// Install a region merge of the teams' models or priors (`crate::teams::models`), as the
+    /// next global version or the belief's anchor, if it is still due; answers the version it
+    /// was installed as, or `None`.
     RegionMerge {
+        kind: Kind,
         merge: Box<crate::teams::models::Merged>,
         reply: oneshot::Sender<Option<u64>>,
     },
@@ -491,8 +495,8 @@ impl Writer {
                     self.close_round(core, records, at_ms);
                 }
             }
-            Command::RegionMerge { merge, reply } => {
-                let installed = self.install_region(*merge, records, at_ms);
+            Command::RegionMerge { kind, merge, reply } => {
+                let installed = self.install_region(kind, *merge, records, at_ms);
                 let _ = reply.send(installed);
             }
             Command::Shutdown { .. } => {}
@@ -502,49 +506,89 @@ impl Writer {
     /// Journals a region merge and installs it, like a round close: durable before served.
     fn install_region(
         &mut self,
+        kind: Kind,
         merge: crate::teams::models::Merged,
         records: &mut Vec<Record>,
         at_ms: u64,
     ) -> Option<u64> {
         let (version, due) = {
             let core = self.shared.lock();
-            (core.fed.next_version(), core.fed.region_due(&merge.others))
+            (kind.next_version(&core), kind.due(&core, &merge))
         };
         // Another merge may have been installed since this one was computed.
         if !due {
             return None;
         }
-        // Only this thread changes the federation, so `version` is still the next one.
+        // Only this thread installs, so `version` is still the next one.
         let model = match merge.model(version) {
             Ok(m) => m,
             Err(e) => {
-                tracing::error!(error = %e, "region merge could not be encoded");
+                tracing::error!(error = %e, kind = kind.label(), "region merge could not be encoded");
                 return None;
             }
         };
-        records.push(Record::RegionMerged {
-            version,
-            at_ms,
-            teams: merge.inputs.iter().cloned().map(Into::into).collect(),
-            skipped: merge.skipped.clone(),
-            model: model.bytes.to_vec(),
-        });
+        let teams = merge.inputs.iter().cloned().map(Into::into).collect();
+        let skipped = merge.skipped.clone();
+        let bytes = model.bytes.to_vec();
+        let (record, prior) = match kind {
+            Kind::Model => (
+                Record::RegionMerged {
+                    version,
+                    at_ms,
+                    teams,
+                    skipped,
+                    model: bytes,
+                },
+                None,
+            ),
+            Kind::Prior => {
+                // Decoded from the journaled bytes, as replay does: the same weights.
+                let prior = match PriorModel::from_bytes(&bytes) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        tracing::error!(error = %e, "region prior does not decode");
+                        return None;
+                    }
+                };
+                let record = Record::RegionPriorMerged {
+                    version,
+                    at_ms,
+                    teams,
+                    skipped,
+                    model: bytes,
+                };
+                (record, Some(prior))
+            }
+        };
+        records.push(record);
         let (tx, rx) = std::sync::mpsc::channel();
         let _ = self.jobs.send(Job::Flush(std::mem::take(records), tx));
         if !rx.recv().unwrap_or(false) {
             return None;
         }
         tracing::info!(
+            kind = kind.label(),
             version,
             teams = ?merge.inputs.iter().map(|i| (&i.team, i.version)).collect::<Vec<_>>(),
             skipped = ?merge.skipped,
             "region merge installed"
         );
-        self.shared
-            .lock()
-            .fed
-            .install_region(model, merge.inputs, merge.skipped);
-        self.shared.metrics.region_merges.inc();
+        let mut core = self.shared.lock();
+        match prior {
+            None => {
+                core.fed.install_region(model, merge.inputs, merge.skipped);
+                self.shared.metrics.region_merges.inc();
+            }
+            Some(prior) => {
+                let merge = RegionMerge {
+                    version,
+                    inputs: merge.inputs,
+                    skipped: merge.skipped,
+                };
+                core.mission.install_region_prior(prior.weights, merge);
+                self.shared.metrics.region_prior_merges.inc();
+            }
+        }
         Some(version)
     }
 

@@ -374,6 +374,26 @@ pub struct StatusResponse {
     /// region merge of all teams' models.
     #[serde(default)]
     pub region_model: RegionModelStatus,
+    /// The same for the survivor prior: the team's own adapted prior and the last region
+    /// merge of all teams' priors, the belief's anchor.
+    #[serde(default)]
+    pub region_prior: RegionPriorStatus,
+}
+
+/// `/status`'s `region_prior`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RegionPriorStatus {
+    /// The version of the team's own adapted prior (its belief's refit count: what the team
+    /// shares); `None` before the first refit.
+    pub team_prior_version: Option<u64>,
+    /// The last region prior's version (installs counted from 1).
+    pub version: Option<u64>,
+    /// The teams it took in, by id (`samples`: their labelled cells; `reliability`: 1).
+    pub teams: Vec<RegionTeamStatus>,
+    /// Teams it left out (another architecture, bad values).
+    pub skipped: Vec<String>,
+    /// Its weights, the belief's anchor, in `belief::FEATURE_NAMES` order (empty before).
+    pub weights: Vec<f64>,
 }
 
 /// `/status`'s `region_model`.
@@ -389,13 +409,13 @@ pub struct RegionModelStatus {
     pub skipped: Vec<String>,
 }
 
-/// One team's model as the last region merge took it in.
+/// One team's model (or prior) as the last region merge took it in.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RegionTeamStatus {
     pub id: String,
-    /// That team's own model version.
+    /// That team's own model (or prior) version.
     pub version: u64,
-    /// Uploads merged into it.
+    /// Uploads merged into it (a prior: the free cells the team scanned).
     pub samples: u64,
     /// Their mean Eq. 3 weight; the team weighs `samples x reliability`.
     pub reliability: f64,

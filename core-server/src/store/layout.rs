@@ -168,7 +168,7 @@ mod tests {
         hex(&postcard::to_stdvec(&EntryRef { lsn, record }).unwrap())
     }
 
-    /// The stored layout, pinned: these bytes are what format 6 data dirs hold. If this test
+    /// The stored layout, pinned: these bytes are what format 7 data dirs hold. If this test
     /// fails, the layout changed: bump `FORMAT` (older data is then refused, not misread) and
     /// update the bytes in the same commit.
     #[test]
@@ -244,6 +244,24 @@ mod tests {
         assert_eq!(
             entry(5, &region),
             "05040907010274320403000000000000f03f010274390158"
+        );
+        let prior = Record::RegionPriorMerged {
+            version: 2,
+            at_ms: 8,
+            teams: vec![StoredRegionInput {
+                team: "t1".into(),
+                version: 5,
+                samples: 40,
+                reliability: 1.0,
+            }],
+            skipped: Vec::new(),
+            model: vec![0x58],
+        };
+        // lsn 6, variant 5, version 2, at_ms 8; one team ("t1", 5, 40, 1.0); none skipped;
+        // the model.
+        assert_eq!(
+            entry(6, &prior),
+            "06050208010274310528000000000000f03f000158"
         );
     }
 

@@ -1,52 +1,145 @@
-//! Hierarchical federation: team models through the object store, one region merge per core.
+//! Hierarchical federation: team models and team priors through the object store, one region
+//! merge of each per core.
 //!
-//! - **Team model.** A local round that merged at least one upload makes the team's model
-//!   ([`crate::federation::TeamModel`]: the round's `.xfm`, the uploads merged, their mean
-//!   Eq. 3 weight, the region merge it started from). The task puts it into the object
-//!   store bucket `models_<team>` (stream `OBJ_models_<team>`) on the team's own leaf, as
-//!   the object [`OBJECT`] with metadata `version`, `samples`, `reliability` and
-//!   `region_base`; a new put of the same name purges the old chunks, so the bucket holds
-//!   the newest only. Only models of local rounds are published, never a region merge: a
-//!   team's agents count once in the region.
+//! Two kinds of team object ([`Kind`]) travel the same way, each merged on its own:
+//!
+//! - **Team model** ([`OBJECT`], the policy). A local round that merged at least one upload
+//!   makes the team's model ([`crate::federation::TeamModel`]: the round's `.xfm`, the uploads
+//!   merged, their mean Eq. 3 weight, the region merge it started from).
+//! - **Team prior** ([`PRIOR_OBJECT`], the survivor prior). After a refit of the belief, its
+//!   online-adapted prior weights (f32 `.xfm`, one `[1, 8]` tensor: exact, and 8 weights
+//!   need no AASQ), `version` the belief's refit count (journaled state: a restart replays to
+//!   the same count, so it never goes back), `samples` the free cells with own scans behind
+//!   it (another team's scans count in that team's prior), `reliability`
+//!   [`PRIOR_RELIABILITY`], `region_base` the region prior it was adapted under.
+//!
+//! For both:
+//!
+//! - **Own bucket.** The task puts the object into the object store bucket `models_<team>`
+//!   (stream `OBJ_models_<team>`) on the team's own leaf, with metadata `version`, `samples`,
+//!   `reliability` and `region_base`; a new put of the same name purges the old chunks, so
+//!   the bucket holds the newest only. Only the team's own results are published, never a
+//!   region merge: a team's agents and scans count once in the region.
 //! - **Hub copy.** Each core creates on the hub a mirror `OBJ_models_<team>` of its own
 //!   bucket, so a team cut off or killed stays readable (mirrors resume by sequence when a
 //!   link returns).
 //! - **Local copies.** Each core lists the hub's `OBJ_models_*` while the hub answers and
 //!   creates on its own leaf a mirror of each other team's hub copy. It reads the other
-//!   teams' models from those, locally: a cut team keeps the newest it had, and a restarted
+//!   teams' objects from those, locally: a cut team keeps the newest it had, and a restarted
 //!   core re-reads them (the mirrors are on the leaf's disk).
 //! - **Region merge.** [`merge`]: Eq. 3 ([`xface_protocol::aggregate::aggregate`], weighted
-//!   mean) over the teams' newest models (own included), in team-id order, weights
-//!   `samples x reliability`; architecture and finiteness checked (no update-norm bound:
-//!   there is no common reference), a team that fails is skipped and named. Every core
-//!   computes it from the same inputs, so all hold the same parameters without a hub
-//!   process. When it takes in another team's model newer than the last merge did, the
-//!   writer journals it (`Record::RegionMerged`) and installs it as the next global version
-//!   (`GET /v1/model`, the agents' usual path); replay gives the same model.
-//! - **Cut off.** Nothing here is needed for local rounds: a cut team keeps closing its own,
-//!   and when the link returns the mirrors catch up and the next tick merges again.
+//!   mean) over the teams' newest objects of the kind (own included), in team-id order,
+//!   weights `samples x reliability`; architecture and finiteness checked (no update-norm
+//!   bound: there is no common reference), a team that fails is skipped and named. Every core
+//!   computes it from the same inputs, so all hold the same parameters without a hub process.
+//!   When it is due ([`Kind::due`]) the writer journals it and installs it: a model merge
+//!   (`Record::RegionMerged`) as the next global version (`GET /v1/model`, the agents' usual
+//!   path), a prior merge (`Record::RegionPriorMerged`) as the belief's anchor
+//!   ([`crate::mission::Mission::install_region_prior`]). Replay gives the same state.
+//! - **Cut off.** Nothing here is needed for local rounds or refits: a cut team keeps its
+//!   own, and when the link returns the mirrors catch up and the next tick merges again.
 //!
-//! A malformed object (metadata, size, model) is counted
-//! (`xface_team_models_rejected_total`) and skipped until that team puts another.
+//! A malformed object (metadata, size, model) is counted (`xface_team_models_rejected_total`,
+//! `xface_team_priors_rejected_total`) and skipped until that team puts another.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 use std::time::Duration;
 
 use async_nats::jetstream::{self, object_store, stream};
+use prometheus_client::metrics::counter::Counter;
 use tokio::io::AsyncReadExt;
 use tokio::sync::{mpsc, oneshot};
 use tokio_stream::StreamExt;
 use xface_protocol::aggregate::{self, Outcome, Rule, Upload, ValidationConfig};
+use xface_protocol::belief::PriorModel;
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
 use xface_protocol::params::{Architecture, ParamSet};
 
 use crate::federation::{GlobalModel, RegionInput, TeamModel};
-use crate::state::Shared;
+use crate::metrics::Metrics;
+use crate::state::{Core, Shared};
 use crate::writer::Command;
 
 /// The object holding a team's model in its bucket.
 pub const OBJECT: &str = "team-model";
+/// The object holding a team's adapted prior, in the same bucket.
+pub const PRIOR_OBJECT: &str = "team-prior";
+/// Eq. 3 reliability of every team prior. A team's prior is a fit to its own labels, whose
+/// quality (the sensor's) is already inside their posteriors, and there is no held-out truth
+/// on a live mission to score a prior against; so teams weigh by evidence alone (`samples`).
+pub const PRIOR_RELIABILITY: f64 = 1.0;
+
+/// The kinds of team object, each merged over the teams on its own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// The policy: a merge is installed as the next global model version.
+    Model,
+    /// The survivor prior: a merge is installed as the belief's anchor.
+    Prior,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 2] = [Kind::Model, Kind::Prior];
+
+    /// The object's name in a team's bucket.
+    pub fn object(self) -> &'static str {
+        match self {
+            Kind::Model => OBJECT,
+            Kind::Prior => PRIOR_OBJECT,
+        }
+    }
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Kind::Model => "team model",
+            Kind::Prior => "team prior",
+        }
+    }
+
+    /// Whether `merged` is worth installing over the last install of this kind. A model
+    /// merge is, when another team's model is newer than the last one took in (the own
+    /// round's model is already served, and each install is a version agents fetch). A prior
+    /// merge is, when any team's prior is (own included): so every core, once no team
+    /// refits, holds the merge of every team's newest prior, the same bits everywhere; an
+    /// install costs one pass over the cells and is no refit, so it publishes nothing.
+    pub fn due(self, core: &Core, merged: &Merged) -> bool {
+        match self {
+            Kind::Model => core.fed.region_due(&merged.others),
+            Kind::Prior => {
+                let all: Vec<(String, u64)> = merged
+                    .inputs
+                    .iter()
+                    .map(|i| (i.team.clone(), i.version))
+                    .collect();
+                crate::federation::region_due(core.mission.region_prior(), &all)
+            }
+        }
+    }
+
+    /// The version the next install of this kind gets: the next global model version, or
+    /// the next region prior (counted from 1).
+    pub fn next_version(self, core: &Core) -> u64 {
+        match self {
+            Kind::Model => core.fed.next_version(),
+            Kind::Prior => core.mission.region_prior().map_or(1, |r| r.version + 1),
+        }
+    }
+
+    fn published(self, m: &Metrics) -> &Counter {
+        match self {
+            Kind::Model => &m.team_models_published,
+            Kind::Prior => &m.team_priors_published,
+        }
+    }
+
+    fn rejected(self, m: &Metrics) -> &Counter {
+        match self {
+            Kind::Model => &m.team_models_rejected,
+            Kind::Prior => &m.team_priors_rejected,
+        }
+    }
+}
 /// Largest model object read (the default model: 37 KB as shipped, AASQ; 217 KB as f32,
 /// RESULTS.md).
 pub const MAX_MODEL_BYTES: usize = 16 << 20;
@@ -122,7 +215,8 @@ pub struct Merged {
 }
 
 impl Merged {
-    /// The merge as global model `version` (f32, like a round's model).
+    /// The merge as an f32 `.xfm` of `version`: a global model (like a round's), or a
+    /// region prior.
     pub fn model(&self, version: u64) -> Result<GlobalModel, ModelError> {
         let meta = ModelMeta {
             model_version: version,
@@ -204,7 +298,7 @@ pub fn merge(own: &str, arch: &Architecture, entries: &[TeamEntry]) -> Result<Me
     })
 }
 
-/// The object metadata of a team model.
+/// The object metadata of a team model or prior.
 fn metadata(t: &TeamModel) -> HashMap<String, String> {
     let mut m = HashMap::new();
     m.insert("version".into(), t.version.to_string());
@@ -234,7 +328,7 @@ pub fn parse_metadata(m: &HashMap<String, String>) -> Result<(u64, u64, f64), Mo
     Ok((version, samples, reliability))
 }
 
-/// Decodes a team model's bytes (any architecture: the merge checks it).
+/// Decodes a team object's bytes (any architecture: the merge checks it).
 pub fn decode(team: &str, meta: (u64, u64, f64), bytes: &[u8]) -> Result<TeamEntry, ModelError> {
     let params = decode_params(bytes, None)?;
     Ok(TeamEntry {
@@ -244,6 +338,36 @@ pub fn decode(team: &str, meta: (u64, u64, f64), bytes: &[u8]) -> Result<TeamEnt
         reliability: meta.2,
         params: Arc::new(params),
     })
+}
+
+/// The team's own adapted prior `model` as it is shared, version `refits` (`None` before the
+/// first refit), behind `labelled` own cells, adapted under region prior `region_base`.
+pub fn team_prior(
+    refits: u64,
+    labelled: u64,
+    region_base: Option<u64>,
+    model: &PriorModel,
+) -> Result<Option<TeamModel>, ModelError> {
+    if refits == 0 {
+        return Ok(None);
+    }
+    let meta = ModelMeta {
+        model_version: refits,
+        scheme: "f32".into(),
+        created_by: "xface-core team prior".into(),
+        layer_sigmas: Vec::new(),
+    };
+    let bytes = QuantModel::f32(&model.to_params(), meta)
+        .map_err(|e| ModelError::Encode(e.to_string()))?
+        .to_bytes()
+        .map_err(|e| ModelError::Encode(e.to_string()))?;
+    Ok(Some(TeamModel {
+        version: refits,
+        samples: labelled,
+        reliability: PRIOR_RELIABILITY,
+        region_base,
+        bytes: Arc::new(bytes),
+    }))
 }
 
 /// A mirror of stream `name` in domain `domain`, bounded.
@@ -272,42 +396,54 @@ async fn other_teams(ctx: &jetstream::Context, team: &str) -> Vec<String> {
     teams
 }
 
-/// What one other team's bucket last held.
+/// What one other team's bucket last held of one kind.
 #[derive(Debug)]
 struct Seen {
     /// The object last looked at (read or refused).
     nuid: String,
-    /// The team's last good model.
+    /// The team's last good object.
     entry: Option<TeamEntry>,
 }
 
-/// The teams task's model state; kept across NATS sessions.
+/// One kind's state in the teams task.
 #[derive(Default)]
-pub struct Models {
-    /// Own team model version last put (or found in the bucket).
+struct Channel {
+    /// Own version last put (or found in the bucket).
     published: Option<u64>,
-    /// The own team model, decoded once per version.
+    /// The own object, decoded once per version.
     own: Option<TeamEntry>,
     others: BTreeMap<String, Seen>,
     /// The inputs changed since the last merge attempt.
     dirty: bool,
+}
+
+/// The teams task's model and prior state; kept across NATS sessions.
+#[derive(Default)]
+pub struct Models {
+    model: Channel,
+    prior: Channel,
     /// Bucket handles of this session.
     buckets: HashMap<String, object_store::ObjectStore>,
 }
 
 impl Models {
+    fn channel(&mut self, kind: Kind) -> &mut Channel {
+        match kind {
+            Kind::Model => &mut self.model,
+            Kind::Prior => &mut self.prior,
+        }
+    }
+
     /// At the start of a session: creates the team's bucket if missing and learns what it
     /// already holds.
     pub async fn start(&mut self, js: &jetstream::Context, team: &str) -> Result<(), String> {
         self.buckets.clear();
-        // Merge again after a reconnect: a restart may have happened in between.
-        self.dirty = true;
         let own = match js.get_object_store(bucket(team)).await {
             Ok(b) => b,
             Err(_) => js
                 .create_object_store(object_store::Config {
                     bucket: bucket(team),
-                    description: Some(format!("team {team}'s newest model")),
+                    description: Some(format!("team {team}'s newest model and prior")),
                     max_bytes: BUCKET_BYTES,
                     storage: stream::StorageType::File,
                     ..Default::default()
@@ -315,8 +451,21 @@ impl Models {
                 .await
                 .map_err(|e| e.to_string())?,
         };
-        if let Ok(info) = own.info(OBJECT).await {
-            self.published = parse_metadata(&info.metadata).ok().map(|m| m.0);
+        for kind in Kind::ALL {
+            let ch = self.channel(kind);
+            // Merge again after a reconnect: a restart may have happened in between.
+            ch.dirty = true;
+            let Ok(info) = own.info(kind.object()).await else {
+                continue;
+            };
+            ch.published = parse_metadata(&info.metadata).ok().map(|m| m.0);
+            // What the other teams hold of ours is the merge's own input, until a newer one:
+            // a restarted core merges the same bytes as they do.
+            if let Ok(e) = read(&own, kind.object(), team, &info).await {
+                if ch.own.as_ref().is_none_or(|o| o.version <= e.version) {
+                    ch.own = Some(e);
+                }
+            }
         }
         self.buckets.insert(team.to_owned(), own);
         Ok(())
@@ -347,8 +496,8 @@ impl Models {
         }
     }
 
-    /// Puts a new own team model, reads the others' new ones from the leaf's mirrors, and
-    /// hands a region merge to the writer when it brings another team's newer model.
+    /// Puts the own team model and prior when new, reads the others' new ones from the
+    /// leaf's mirrors, and hands a region merge of each kind to the writer when it is due.
     pub async fn tick(
         &mut self,
         js: &jetstream::Context,
@@ -357,33 +506,87 @@ impl Models {
         writer: &mpsc::Sender<Command>,
     ) {
         // Copies under the lock; everything else outside it.
-        let (own, arch) = {
+        let (own_model, arch, prior) = {
             let core = shared.lock();
-            (core.fed.team_model().cloned(), core.fed.architecture())
+            let belief = core.mission.belief();
+            (
+                core.fed.team_model().cloned(),
+                core.fed.architecture(),
+                (
+                    belief.refits(),
+                    belief.labelled_cells(),
+                    core.mission.region_prior().map(|r| r.version),
+                    belief.prior_model().0.clone(),
+                ),
+            )
         };
-        if let Some(own) = own {
-            self.publish(team, &own, shared).await;
-            if self.own.as_ref().is_none_or(|e| e.version != own.version) {
-                let meta = (own.version, own.samples, own.reliability);
-                match decode(team, meta, &own.bytes) {
-                    Ok(e) => self.own = Some(e),
-                    Err(e) => tracing::error!(error = %e, "own team model does not decode"),
-                }
-                self.dirty = true;
+        if let Some(own) = own_model {
+            self.offer_own(Kind::Model, team, &own, shared).await;
+        }
+        let (refits, labelled, region_base, weights) = prior;
+        // Encoded only when new (a refit since the last look) or not yet put (a failed put
+        // is retried every tick, as the model's is).
+        let ch = &self.prior;
+        let stale = ch.own.as_ref().is_none_or(|e| e.version != refits)
+            || ch.published.is_none_or(|p| p < refits);
+        if refits > 0 && stale {
+            match team_prior(refits, labelled, region_base, &weights) {
+                Ok(Some(own)) => self.offer_own(Kind::Prior, team, &own, shared).await,
+                Ok(None) => {}
+                Err(e) => tracing::error!(error = %e, "own team prior does not encode"),
             }
         }
         self.refresh(js, team, shared).await;
-        if !self.dirty {
+        self.offer_merge(Kind::Model, team, arch, shared, writer)
+            .await;
+        self.offer_merge(
+            Kind::Prior,
+            team,
+            Some(PriorModel::architecture()),
+            shared,
+            writer,
+        )
+        .await;
+    }
+
+    /// Publishes the own object of `kind` when new, and takes it as the merge's own input.
+    async fn offer_own(&mut self, kind: Kind, team: &str, own: &TeamModel, shared: &Shared) {
+        self.publish(kind, team, own, shared).await;
+        let ch = self.channel(kind);
+        if ch.own.as_ref().is_none_or(|e| e.version != own.version) {
+            let meta = (own.version, own.samples, own.reliability);
+            match decode(team, meta, &own.bytes) {
+                Ok(e) => ch.own = Some(e),
+                Err(e) => {
+                    tracing::error!(error = %e, kind = kind.label(), "own object does not decode")
+                }
+            }
+            ch.dirty = true;
+        }
+    }
+
+    /// Merges the teams' objects of `kind` when its inputs changed, and hands the merge to
+    /// the writer when it is due.
+    async fn offer_merge(
+        &mut self,
+        kind: Kind,
+        team: &str,
+        arch: Option<Architecture>,
+        shared: &Shared,
+        writer: &mpsc::Sender<Command>,
+    ) {
+        let ch = self.channel(kind);
+        if !ch.dirty {
             return;
         }
-        let entries: Vec<TeamEntry> = self
+        let entries: Vec<TeamEntry> = ch
             .own
             .iter()
             .cloned()
-            .chain(self.others.values().filter_map(|s| s.entry.clone()))
+            .chain(ch.others.values().filter_map(|s| s.entry.clone()))
             .collect();
         if !entries.iter().any(|e| e.team != team) {
-            self.dirty = false;
+            ch.dirty = false;
             return;
         }
         let Some(arch) = arch.or_else(|| entries.first().map(|e| e.params.arch.clone())) else {
@@ -397,8 +600,8 @@ impl Models {
         {
             Ok(Ok(m)) => m,
             Ok(Err(e)) => {
-                tracing::warn!(error = %e, "no region merge");
-                self.dirty = false;
+                tracing::warn!(error = %e, kind = kind.label(), "no region merge");
+                ch.dirty = false;
                 return;
             }
             Err(e) => {
@@ -406,12 +609,13 @@ impl Models {
                 return;
             }
         };
-        if !shared.lock().fed.region_due(&merged.others) {
-            self.dirty = false;
+        if !kind.due(&shared.lock(), &merged) {
+            ch.dirty = false;
             return;
         }
         let (tx, rx) = oneshot::channel();
         let cmd = Command::RegionMerge {
+            kind,
             merge: Box::new(merged),
             reply: tx,
         };
@@ -421,40 +625,46 @@ impl Models {
         // `None`: not durable (a failing disk) or overtaken; the next tick tries again while
         // it is still due.
         if let Ok(Some(_)) = rx.await {
-            self.dirty = false;
+            ch.dirty = false;
         }
     }
 
-    async fn publish(&mut self, team: &str, own: &TeamModel, shared: &Shared) {
-        if self.published.is_some_and(|p| p >= own.version) {
+    async fn publish(&mut self, kind: Kind, team: &str, own: &TeamModel, shared: &Shared) {
+        if self
+            .channel(kind)
+            .published
+            .is_some_and(|p| p >= own.version)
+        {
             return;
         }
         let Some(b) = self.buckets.get(team) else {
             return;
         };
         let meta = object_store::ObjectMetadata {
-            name: OBJECT.into(),
-            description: Some(format!("team {team}, round result {}", own.version)),
+            name: kind.object().into(),
+            description: Some(format!("team {team}, {} {}", kind.label(), own.version)),
             metadata: metadata(own),
             ..Default::default()
         };
         let mut data: &[u8] = &own.bytes;
-        match tokio::time::timeout(READ_TIMEOUT, b.put(meta, &mut data)).await {
+        let put = tokio::time::timeout(READ_TIMEOUT, b.put(meta, &mut data)).await;
+        match put {
             Ok(Ok(_)) => {
                 tracing::info!(
+                    kind = kind.label(),
                     version = own.version,
                     samples = own.samples,
-                    "team model published"
+                    "published"
                 );
-                self.published = Some(own.version);
-                shared.metrics.team_models_published.inc();
+                self.channel(kind).published = Some(own.version);
+                kind.published(&shared.metrics).inc();
             }
-            Ok(Err(e)) => tracing::warn!(error = %e, "team model not published yet"),
-            Err(_) => tracing::warn!("team model put timed out"),
+            Ok(Err(e)) => tracing::warn!(error = %e, kind = kind.label(), "not published yet"),
+            Err(_) => tracing::warn!(kind = kind.label(), "put timed out"),
         }
     }
 
-    /// Reads the other teams' newest models from this leaf's mirrors.
+    /// Reads the other teams' newest objects from this leaf's mirrors.
     async fn refresh(&mut self, js: &jetstream::Context, team: &str, shared: &Shared) {
         for t in other_teams(js, team).await {
             if !self.buckets.contains_key(&t) {
@@ -468,46 +678,64 @@ impl Models {
             let Some(b) = self.buckets.get(&t) else {
                 continue;
             };
-            // Nothing put yet (or not mirrored yet): look again next tick.
-            let Ok(info) = b.info(OBJECT).await else {
-                continue;
-            };
-            if self.others.get(&t).is_some_and(|s| s.nuid == info.nuid) {
-                continue;
+            for kind in Kind::ALL {
+                let ch = match kind {
+                    Kind::Model => &mut self.model,
+                    Kind::Prior => &mut self.prior,
+                };
+                refresh_one(b, kind, &t, ch, shared).await;
             }
-            // A refused object leaves the team's last good model in the merge.
-            let last_good = self.others.get(&t).and_then(|s| s.entry.clone());
-            let entry = match read(b, &t, &info).await {
-                Ok(e) => Some(e),
-                Err(ModelError::Read(e)) => {
-                    // Perhaps not all chunks are mirrored yet: try again next tick.
-                    tracing::debug!(team = %t, error = %e, "team model not readable yet");
-                    continue;
-                }
-                Err(e) => {
-                    tracing::warn!(team = %t, error = %e, "team model refused");
-                    shared.metrics.team_models_rejected.inc();
-                    None
-                }
-            };
-            if let Some(e) = &entry {
-                tracing::info!(team = %t, version = e.version, "team model received");
-                self.dirty = true;
-            }
-            let entry = entry.or(last_good);
-            self.others.insert(
-                t,
-                Seen {
-                    nuid: info.nuid,
-                    entry,
-                },
-            );
         }
     }
 }
 
+/// Reads team `t`'s object of `kind` if it changed since the last look.
+async fn refresh_one(
+    b: &object_store::ObjectStore,
+    kind: Kind,
+    t: &str,
+    ch: &mut Channel,
+    shared: &Shared,
+) {
+    // Nothing put yet (or not mirrored yet): look again next tick.
+    let Ok(info) = b.info(kind.object()).await else {
+        return;
+    };
+    if ch.others.get(t).is_some_and(|s| s.nuid == info.nuid) {
+        return;
+    }
+    // A refused object leaves the team's last good one in the merge.
+    let last_good = ch.others.get(t).and_then(|s| s.entry.clone());
+    let entry = match read(b, kind.object(), t, &info).await {
+        Ok(e) => Some(e),
+        Err(ModelError::Read(e)) => {
+            // Perhaps not all chunks are mirrored yet: try again next tick.
+            tracing::debug!(team = %t, kind = kind.label(), error = %e, "not readable yet");
+            return;
+        }
+        Err(e) => {
+            tracing::warn!(team = %t, kind = kind.label(), error = %e, "refused");
+            kind.rejected(&shared.metrics).inc();
+            None
+        }
+    };
+    if let Some(e) = &entry {
+        tracing::info!(team = %t, kind = kind.label(), version = e.version, "received");
+        ch.dirty = true;
+    }
+    let entry = entry.or(last_good);
+    ch.others.insert(
+        t.to_owned(),
+        Seen {
+            nuid: info.nuid,
+            entry,
+        },
+    );
+}
+
 async fn read(
     b: &object_store::ObjectStore,
+    object: &str,
     team: &str,
     info: &object_store::ObjectInfo,
 ) -> Result<TeamEntry, ModelError> {
@@ -516,7 +744,7 @@ async fn read(
         return Err(ModelError::TooLarge(info.size));
     }
     let mut object = b
-        .get(OBJECT)
+        .get(object)
         .await
         .map_err(|e| ModelError::Read(e.to_string()))?;
     let mut bytes = Vec::with_capacity(info.size);
@@ -607,6 +835,88 @@ mod tests {
         assert_eq!(bits(&one), bits(&two));
         assert_eq!(one.inputs, two.inputs);
         assert_eq!(one.model(7).unwrap().bytes, one.model(7).unwrap().bytes);
+    }
+
+    /// A team prior as another core reads it: its metadata parsed, its bytes decoded.
+    fn received(team: &str, t: &TeamModel) -> Result<TeamEntry, ModelError> {
+        decode(team, parse_metadata(&metadata(t))?, &t.bytes)
+    }
+
+    fn prior(w: [f64; 8]) -> PriorModel {
+        PriorModel {
+            weights: w,
+            version: 4,
+        }
+    }
+
+    #[test]
+    fn team_priors_merge_by_their_labelled_cells() {
+        assert!(team_prior(0, 5, None, &prior([1.0; 8])).unwrap().is_none());
+        let mut w1 = [0.0; 8];
+        w1[3] = 1.0;
+        let mut w2 = [0.0; 8];
+        w2[3] = -1.0;
+        w2[6] = 0.5;
+        let t1 = team_prior(3, 30, Some(1), &prior(w1)).unwrap().unwrap();
+        let t2 = team_prior(5, 10, None, &prior(w2)).unwrap().unwrap();
+        assert_eq!((t1.version, t1.samples, t1.reliability), (3, 30, 1.0));
+        assert_eq!(metadata(&t1)["region_base"], "1");
+        let entries = [received("t2", &t2).unwrap(), received("t1", &t1).unwrap()];
+        let m = merge("t1", &PriorModel::architecture(), &entries).unwrap();
+        let back = PriorModel::from_bytes(&m.model(2).unwrap().bytes).unwrap();
+        // Weights 30 and 10: (30 * 1 - 10) / 40 and 10 * 0.5 / 40.
+        assert!((back.weights[3] - 0.5).abs() < 1e-6, "{:?}", back.weights);
+        assert!((back.weights[6] - 0.125).abs() < 1e-6, "{:?}", back.weights);
+        assert_eq!(back.weights[0], 0.0);
+        assert_eq!(m.others, [("t2".to_owned(), 5)]);
+        // f32 exactly: what a team puts is what the others merge.
+        assert_eq!(entries[1].params.values[0][3], 1.0);
+    }
+
+    #[test]
+    fn a_malformed_team_prior_is_skipped_and_named() {
+        let good = team_prior(2, 8, None, &prior([0.25; 8])).unwrap().unwrap();
+        // A policy model put under the prior's name: decodes, but is not [1, 8].
+        let policy = TeamModel {
+            bytes: Arc::new(
+                QuantModel::f32(&ParamSet::zeros(arch(3)), ModelMeta::default())
+                    .unwrap()
+                    .to_bytes()
+                    .unwrap(),
+            ),
+            ..good.clone()
+        };
+        // A prior behind no labelled cell.
+        let empty = TeamModel {
+            samples: 0,
+            ..good.clone()
+        };
+        let entries = [
+            received("t1", &good).unwrap(),
+            received("t3", &policy).unwrap(),
+            received("t4", &empty).unwrap(),
+        ];
+        let m = merge("t1", &PriorModel::architecture(), &entries).unwrap();
+        assert_eq!(m.skipped, ["t3"]);
+        // The empty one is taken in with weight 0: it changes nothing.
+        assert_eq!(m.params.values[0], [0.25; 8]);
+        // Refused before the merge: bytes that are no model, metadata that does not parse.
+        let garbage = TeamModel {
+            bytes: Arc::new(b"not a model".to_vec()),
+            ..good.clone()
+        };
+        assert!(matches!(
+            received("t5", &garbage),
+            Err(ModelError::Decode(_))
+        ));
+        let mut meta = metadata(&good);
+        meta.insert("samples".into(), "many".into());
+        assert!(matches!(
+            parse_metadata(&meta),
+            Err(ModelError::Metadata("samples"))
+        ));
+        assert_eq!(Kind::Prior.object(), "team-prior");
+        assert_ne!(Kind::Prior.object(), Kind::Model.object());
     }
 
     #[test]
