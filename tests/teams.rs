@@ -12,6 +12,8 @@
 //! (known parameters), and each core must end on the Eq. 3 merge of both teams' models,
 //! weighted by samples x reliability; the cut team keeps closing its own rounds, a restart
 //! during the cut replays the same model, and after the link returns both merge the newest.
+//! Priors likewise: once both teams refitted, both cores hold the same region prior of both
+//! teams' adapted priors, and a restart keeps it without installing it again.
 //!
 //! Without `nats-server` (`XFACE_NATS_SERVER=/path`, else on PATH) the test says why and
 //! passes, unless `XFACE_EXTERNAL=require`, which makes a missing server a failure.
@@ -640,5 +642,53 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     assert!(
         converged < Duration::from_secs(10),
         "convergence took {converged:?}"
+    );
+
+    // Priors: each team scans on until its belief refits (every 64 scans), and both cores end
+    // on the same region prior: Eq. 3 over both teams' newest adapted priors.
+    let scanned = Instant::now();
+    for y in 2..5 {
+        a1.scan(&cells(0, SIDE, y), false);
+        a2.scan(&cells(0, SIDE, SIDE - 1 - y), false);
+    }
+    let prior_of = |core: &Core| core.get("/status").map(|s| s["region_prior"].clone());
+    let same_prior = || {
+        let (Some(r1), Some(r2)) = (prior_of(&core1), prior_of(&core2)) else {
+            return false;
+        };
+        let has = |r: &Value, id: &str, version: &Value| {
+            r["teams"]
+                .as_array()
+                .is_some_and(|t| t.iter().any(|t| t["id"] == id && &t["version"] == version))
+        };
+        r1["teams"].as_array().is_some_and(|t| t.len() == 2)
+            && r1["teams"] == r2["teams"]
+            && r1["weights"] == r2["weights"]
+            && has(&r1, "t1", &r1["team_prior_version"])
+            && has(&r1, "t2", &r2["team_prior_version"])
+    };
+    wait_for(limit, "both cores hold the same region prior", same_prior);
+    let region_prior = prior_of(&core2).expect("status");
+    assert!(
+        region_prior["teams"]
+            .as_array()
+            .is_some_and(|t| t.iter().all(|t| t["samples"].as_u64() > Some(40))),
+        "each team's own scanned cells: {region_prior}"
+    );
+    println!(
+        "same region prior on both cores {:.2} s after the scans began",
+        scanned.elapsed().as_secs_f64()
+    );
+    // A restart keeps it and does not install it again.
+    core2.kill();
+    core2 = teams.core(2, port2);
+    wait_for(limit, "restarted core 2 answers", || {
+        prior_of(&core2).is_some()
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(
+        prior_of(&core2).expect("status"),
+        region_prior,
+        "the region prior survives a restart, installed once"
     );
 }
