@@ -26,7 +26,8 @@
 //! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
 //! - [`outline`]: the polygons of a set of cells (sectors, scanned ground) for the exports.
 //! - [`teams`]: several teams' cores sharing maps over NATS JetStream (`--team`, `--nats`),
-//!   and their models ([`teams::models`]: team models in the object store, a region merge).
+//!   and their models and priors ([`teams::models`]: team objects in the object store, a
+//!   region merge of each).
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`http`]) is validated, sent to the
 //! [`writer`], folded into the heatmap by [`mission::Mission::apply_report`], journaled and

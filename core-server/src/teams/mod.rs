@@ -30,8 +30,9 @@
 //!   lag is removed and added back (an upstream defect can leave a source silently stalled),
 //!   at most once a minute.
 //!
-//! - **Models.** [`models`]: each team's model through the object store, and the region
-//!   merge of all teams' models installed as the next global version.
+//! - **Models.** [`models`]: each team's model and adapted prior through the object store;
+//!   the region merge of all teams' models is installed as the next global version, that of
+//!   their priors as the belief's anchor.
 //!
 //! The report path never waits for any of this: the task takes the same std lock as a read
 //! handler, for copies only, and all network IO happens outside it.
