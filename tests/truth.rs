@@ -57,14 +57,14 @@ fn robust_files_hide_their_truth_from_the_team() {
     }
 }
 
-/// Only `greedy-truth` asks for the truth.
+/// Only the evaluation ceilings `greedy-truth` and `greedy-revealed` ask for the truth.
 #[test]
 fn no_other_policy_asks_for_the_truth() {
     for name in BASELINES {
         let p = policy::baseline(name).unwrap();
         assert_eq!(
-            p.knowledge() == Knowledge::Truth,
-            name == "greedy-truth",
+            p.knowledge().reads_truth(),
+            matches!(name, "greedy-truth" | "greedy-revealed"),
             "{name}"
         );
     }

@@ -30,7 +30,7 @@ pub enum EvalError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     #[error(
-        "unknown policy `{0}` (expected random-walk, sweep, greedy, assigned, adaptive, greedy-truth or ddqn:PATH)"
+        "unknown policy `{0}` (expected random-walk, sweep, greedy, assigned, adaptive, greedy-truth, greedy-revealed, teams-* or ddqn:PATH)"
     )]
     UnknownPolicy(String),
     #[error(transparent)]

@@ -812,16 +812,45 @@ impl Belief {
             pd: pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
             fa: fa.clamp(1e-12, FA_RANGE.1),
         };
-        if prior.len() == b.prior.len() {
-            for ((o, p), &f) in b.prior.iter_mut().zip(prior).zip(&b.free) {
-                *o = if f && p.is_finite() {
-                    p.clamp(0.0, MAX_PRIOR)
-                } else {
-                    0.0
-                };
+        b.load_prior(&prior);
+        b
+    }
+
+    /// Replaces a fixed belief's prior (per cell; ignored unless one value per cell) and
+    /// rewrites the heat of every free unconfirmed cell in `pic`: an evaluation ceiling that
+    /// is told more of the truth during the mission (`greedy-revealed`). An adaptive belief
+    /// keeps its own prior (it is the fit's to change).
+    pub fn set_prior(&mut self, pic: &mut Picture, prior: &[f64]) {
+        if self.mode != Mode::Fixed || prior.len() != self.prior.len() {
+            return;
+        }
+        self.expected = prior.iter().sum();
+        self.load_prior(prior);
+        self.rewrite_heat(pic);
+    }
+
+    /// Copies `prior` (same length) into the free cells, clamped to a probability.
+    fn load_prior(&mut self, prior: &[f64]) {
+        if prior.len() != self.prior.len() {
+            return;
+        }
+        for ((o, &p), &f) in self.prior.iter_mut().zip(prior).zip(&self.free) {
+            *o = if f && p.is_finite() {
+                p.clamp(0.0, MAX_PRIOR)
+            } else {
+                0.0
+            };
+        }
+    }
+
+    /// Writes the posterior of every free unconfirmed cell into `pic`'s heat.
+    fn rewrite_heat(&self, pic: &mut Picture) {
+        let ratios = self.log_ratios();
+        for i in 0..self.prior.len() {
+            if self.free[i] && !pic.confirmed[i] {
+                pic.heat[i] = self.posterior(i, &ratios);
             }
         }
-        b
     }
 
     fn build(
@@ -1174,12 +1203,7 @@ impl Belief {
             }
         }
         self.refresh_prior();
-        let ratios = self.log_ratios();
-        for i in 0..self.prior.len() {
-            if self.free[i] && !pic.confirmed[i] {
-                pic.heat[i] = self.posterior(i, &ratios);
-            }
-        }
+        self.rewrite_heat(pic);
     }
 
     /// One damped Newton step of the prior weights on the scanned cells' posteriors.
@@ -1514,6 +1538,29 @@ mod tests {
         assert!(pic.heat[map.dims.index(c)] > 0.999_999, "fa 0: certain");
         assert!(!b.maybe_refit(&mut pic));
         assert_eq!(b.estimate().pd, [0.7, 0.6, 0.7]);
+    }
+
+    #[test]
+    fn a_new_fixed_prior_rewrites_the_heat_with_the_scans_kept() {
+        let (s, map, mut adaptive, _) = setup(0.0);
+        let n = map.dims.cells();
+        let mut b = Belief::fixed(&map, vec![0.05; n], [0.7, 0.6, 0.7], 0.0);
+        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut free = map.free_cells();
+        let (c, d) = (free.next().unwrap(), free.next().unwrap());
+        b.apply(&mut pic, c, AgentKind::Responder, false);
+        b.set_prior(&mut pic, &vec![0.5; n]);
+        let (i, j) = (map.dims.index(c), map.dims.index(d));
+        assert!((pic.heat[j] - 0.5).abs() < 1e-12);
+        // One miss at pd 0.7: 0.5 * 0.3 / (0.5 * 0.3 + 0.5).
+        assert!((pic.heat[i] - 0.15 / 0.65).abs() < 1e-9, "{}", pic.heat[i]);
+        assert!((b.expected() - 0.5 * n as f64).abs() < 1e-9);
+        // A wrong length is ignored; an adaptive belief keeps its prior.
+        b.set_prior(&mut pic, &[0.9]);
+        assert!((pic.heat[j] - 0.5).abs() < 1e-12);
+        let before = adaptive.prior().to_vec();
+        adaptive.set_prior(&mut pic, &vec![0.5; n]);
+        assert_eq!(adaptive.prior(), &before[..]);
     }
 
     #[test]

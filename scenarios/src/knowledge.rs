@@ -10,6 +10,10 @@
 //! - `Truth`: a fixed belief built from the world's truth, the ceiling for model mismatch
 //!   (`greedy-truth`, evaluation only). Only [`crate::mission`] can build it, from the world
 //!   it runs; the policy itself still sees nothing but the picture.
+//! - `Revealed`: the same, but each part of the placement (a hotspot, the rubble zone) is
+//!   told only once a survivor of it is detected, its survivors spread uniformly until then
+//!   (`greedy-revealed`, evaluation only): the ceiling of any learner that learns the
+//!   placement from finds, as it learns a hotspot's exact centre and width from one find.
 
 use std::sync::Arc;
 
@@ -31,6 +35,15 @@ pub enum Knowledge {
     },
     /// Evaluation only: see the module docs.
     Truth,
+    /// Evaluation only: see the module docs.
+    Revealed,
+}
+
+impl Knowledge {
+    /// Whether the world's truth is read for this knowledge (by [`crate::mission`] only).
+    pub fn reads_truth(&self) -> bool {
+        matches!(self, Knowledge::Truth | Knowledge::Revealed)
+    }
 }
 
 /// The team's shared knowledge.
@@ -39,6 +52,54 @@ pub struct TeamKnowledge {
     pub picture: Picture,
     false_alarm_prob: f64,
     belief: Option<Belief>,
+    reveal: Option<Reveal>,
+}
+
+/// `Knowledge::Revealed`'s view of the truth: the placement's parts, told one by one.
+#[derive(Clone, Debug)]
+pub(crate) struct Reveal {
+    /// Per part, expected survivors per cell.
+    pub parts: Vec<Vec<f64>>,
+    /// Per cell, the part of the survivor there.
+    pub part_of: Vec<Option<u32>>,
+    pub told: Vec<bool>,
+}
+
+impl Reveal {
+    /// The prior as of now: the told parts, plus the untold parts' survivors spread evenly
+    /// over the free cells, as the nominal prior spreads them.
+    fn prior(&self, free: &[bool]) -> Vec<f64> {
+        let untold: f64 = self
+            .parts
+            .iter()
+            .zip(&self.told)
+            .filter(|&(_, &t)| !t)
+            .map(|(p, _)| p.iter().sum::<f64>())
+            .sum();
+        let even = untold / free.iter().filter(|&&f| f).count().max(1) as f64;
+        let mut prior: Vec<f64> = free.iter().map(|&f| if f { even } else { 0.0 }).collect();
+        for (part, _) in self.parts.iter().zip(&self.told).filter(|&(_, &t)| t) {
+            for (o, p) in prior.iter_mut().zip(part) {
+                *o += p;
+            }
+        }
+        prior
+    }
+
+    /// Tells the part of the survivor at `cell` (none: an empty cell); `true` when it was not
+    /// told before.
+    fn tell(&mut self, cell: usize) -> bool {
+        let Some(j) = self.part_of.get(cell).copied().flatten() else {
+            return false;
+        };
+        match self.told.get_mut(j as usize) {
+            Some(t) if !*t => {
+                *t = true;
+                true
+            }
+            _ => false,
+        }
+    }
 }
 
 impl TeamKnowledge {
@@ -48,6 +109,7 @@ impl TeamKnowledge {
             picture: Picture::new(map, scenario.prior(), scenario.scan_requirement),
             false_alarm_prob: scenario.false_alarm_prob,
             belief: None,
+            reveal: None,
         }
     }
 
@@ -57,6 +119,7 @@ impl TeamKnowledge {
             picture: belief.picture(map, scenario.scan_requirement),
             false_alarm_prob: scenario.false_alarm_prob,
             belief: Some(belief),
+            reveal: None,
         }
     }
 
@@ -69,7 +132,7 @@ impl TeamKnowledge {
                 map,
                 Belief::adaptive(scenario, map, prior, *config),
             ),
-            Knowledge::Nominal | Knowledge::Truth => Self::new(scenario, map),
+            Knowledge::Nominal | Knowledge::Truth | Knowledge::Revealed => Self::new(scenario, map),
         }
     }
 
@@ -84,6 +147,21 @@ impl TeamKnowledge {
     ) -> Self {
         let belief = Belief::fixed(map, density.to_vec(), pd, fa);
         Self::with_belief(scenario, map, belief)
+    }
+
+    /// The find-driven ceiling: like [`TeamKnowledge::from_truth`], with the parts of the
+    /// placement told as their survivors are detected (see [`Knowledge::Revealed`]).
+    pub(crate) fn from_revealed(
+        scenario: &Scenario,
+        map: &Map,
+        reveal: Reveal,
+        pd: [f64; 3],
+        fa: f64,
+    ) -> Self {
+        let free: Vec<bool> = map.obstacles.iter().map(|&o| !o).collect();
+        let mut team = Self::from_truth(scenario, map, &reveal.prior(&free), pd, fa);
+        team.reveal = Some(reveal);
+        team
     }
 
     /// The belief behind the picture, when it is not the nominal rule.
@@ -101,6 +179,7 @@ impl TeamKnowledge {
 
     /// Folds a tick's scan events into the picture (the core does the same with reports).
     pub fn absorb(&mut self, events: &[Event], agents: &[AgentState]) {
+        let mut told = false;
         for e in events {
             if let Event::Scan {
                 agent,
@@ -111,6 +190,11 @@ impl TeamKnowledge {
                 match &mut self.belief {
                     Some(belief) => {
                         belief.apply(&mut self.picture, cell, agents[agent].kind, detected);
+                        // A detection of a survivor, not only its confirmation: a learner may
+                        // act on a pending find, so the ceiling does too.
+                        if detected && let Some(r) = &mut self.reveal {
+                            told |= r.tell(self.picture.dims.index(cell));
+                        }
                     }
                     None => {
                         let pd = agents[agent].detection_prob();
@@ -121,6 +205,9 @@ impl TeamKnowledge {
             }
         }
         if let Some(belief) = &mut self.belief {
+            if told && let Some(r) = &self.reveal {
+                belief.set_prior(&mut self.picture, &r.prior(belief.free()));
+            }
             belief.maybe_refit(&mut self.picture);
         }
     }

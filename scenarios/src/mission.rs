@@ -5,7 +5,7 @@ use xface_protocol::map::MapError;
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed;
 
-use crate::knowledge::{Knowledge, Observation, TeamKnowledge};
+use crate::knowledge::{Knowledge, Observation, Reveal, TeamKnowledge};
 use crate::metrics::{Curve, Metrics};
 use crate::policy::{MissionStart, Policy};
 use crate::truth::WorldTruth;
@@ -31,16 +31,33 @@ pub fn run_with_truth(
     run_in(&mut world, seed, policy)
 }
 
-/// The team knowledge `policy` asks for in `world` (the truth only for `Knowledge::Truth`).
+/// The team knowledge `policy` asks for in `world` (the truth only for the evaluation-only
+/// `Knowledge::Truth` and `Knowledge::Revealed`).
 pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
+    let t = world.world_truth();
+    let pd = AgentKind::ALL.map(|k| t.detection_prob_of(k));
     match policy.knowledge() {
-        Knowledge::Truth => {
-            let t = world.world_truth();
-            TeamKnowledge::from_truth(
+        Knowledge::Truth => TeamKnowledge::from_truth(
+            world.scenario(),
+            world.map(),
+            world.truth().density(),
+            pd,
+            t.false_alarm_prob,
+        ),
+        Knowledge::Revealed => {
+            let truth = world.truth();
+            let reveal = Reveal {
+                parts: truth.parts().to_vec(),
+                part_of: (0..world.map().dims.cells())
+                    .map(|i| truth.part_of(i))
+                    .collect(),
+                told: vec![false; truth.parts().len()],
+            };
+            TeamKnowledge::from_revealed(
                 world.scenario(),
                 world.map(),
-                world.truth().density(),
-                AgentKind::ALL.map(|k| t.detection_prob_of(k)),
+                reveal,
+                pd,
                 t.false_alarm_prob,
             )
         }

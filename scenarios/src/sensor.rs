@@ -28,6 +28,9 @@ pub struct Truth {
     count: usize,
     /// Expected survivors per cell under the placement that drew them (`greedy-truth`'s prior).
     density: Vec<f64>,
+    /// The placement's parts and, per cell, the part of its survivor (`greedy-revealed`).
+    parts: Vec<Vec<f64>>,
+    part_of: Vec<Option<u32>>,
 }
 
 impl Truth {
@@ -40,21 +43,33 @@ impl Truth {
     /// Places `n` survivors by `placement` (uniform draws exactly as [`Truth::place`]).
     pub fn place_with(map: &Map, n: usize, placement: &Placement, seed: u64) -> Self {
         let mut rng = seed::rng(seed, Stream::Survivors);
-        let (picked, density) = crate::truth::place(map, n, placement, &mut rng);
+        let placed = crate::truth::place(map, n, placement, &mut rng);
         let mut survivor = vec![false; map.dims.cells()];
-        for &i in &picked {
+        for &i in &placed.cells {
             survivor[i] = true;
         }
         Truth {
             survivor,
-            count: picked.len(),
-            density,
+            count: placed.cells.len(),
+            density: placed.density,
+            parts: placed.parts,
+            part_of: placed.part_of,
         }
     }
 
     /// Expected survivors per cell under the placement (row-major).
     pub fn density(&self) -> &[f64] {
         &self.density
+    }
+
+    /// The placement's parts (see [`crate::truth::Placed::parts`]).
+    pub fn parts(&self) -> &[Vec<f64>] {
+        &self.parts
+    }
+
+    /// The part of the survivor at row-major cell `i`, if one is there.
+    pub fn part_of(&self, i: usize) -> Option<u32> {
+        self.part_of.get(i).copied().flatten()
     }
 
     pub fn count(&self) -> usize {

@@ -247,3 +247,67 @@ fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
         "the cut holds: {a}, {b} of {total}"
     );
 }
+
+/// `greedy-revealed` plans on the uniform spread until a hotspot's survivor is detected, then
+/// on that hotspot's true density.
+#[test]
+fn greedy_revealed_is_told_a_hotspot_once_one_of_its_survivors_is_detected() {
+    let src = "name = \"h\"\nwidth = 20\nheight = 20\nhours = 4.0\nsurvivors = 20\n\
+        detection_prob = 0.7\nscan_requirement = 2\nscan_range = 2\nobstacle_ratio = 0.2\n\
+        [agents]\nresponder = 4\n[truth.placement]\nkind = \"hotspots\"\ncount = 3\nsigma = 2.0\n";
+    let (s, t) = crate::truth::WorldFile::parse(src, "h.toml")
+        .unwrap()
+        .resolve_seeded(3);
+    let mut p = policy::baseline("greedy-revealed").unwrap();
+    let mut world = World::with_truth(s, t, 3).unwrap();
+    let free = world.map().free_count() as f64;
+    let start = mission::knowledge_for(&world, p.as_ref());
+    let prior0 = start.belief().unwrap().prior();
+    let i0 = world
+        .map()
+        .free_cells()
+        .next()
+        .map(|c| world.map().dims.index(c));
+    assert!(
+        (prior0[i0.unwrap()] - 20.0 / free).abs() < 1e-9,
+        "uniform before any find"
+    );
+    let until = world.mission_ticks() / 4;
+    let team = mission::play(&mut world, 3, p.as_mut(), until);
+    let truth = world.truth();
+    let cells = world.map().dims.cells();
+    let told: Vec<bool> = (0..truth.parts().len() as u32)
+        .map(|j| {
+            // No false alarms: a detected survivor is pending (positives) or confirmed.
+            let seen = |i: usize| team.picture.confirmed[i] || team.picture.positives[i] > 0;
+            (0..cells).any(|i| seen(i) && truth.part_of(i) == Some(j))
+        })
+        .collect();
+    assert!(
+        told.iter().any(|&t| t),
+        "a quarter of the mission confirms someone"
+    );
+    let untold: f64 = truth
+        .parts()
+        .iter()
+        .zip(&told)
+        .filter(|(_, t)| !**t)
+        .map(|(p, _)| p.iter().sum::<f64>())
+        .sum();
+    let prior = team.belief().unwrap().prior();
+    for i in (0..cells).filter(|&i| !world.map().obstacles[i]) {
+        let told_mass: f64 = truth
+            .parts()
+            .iter()
+            .zip(&told)
+            .filter(|(_, t)| **t)
+            .map(|(p, _)| p[i])
+            .sum();
+        let want = (untold / free + told_mass).min(0.999);
+        assert!(
+            (prior[i] - want).abs() < 1e-9,
+            "cell {i}: {} vs {want}",
+            prior[i]
+        );
+    }
+}

@@ -231,31 +231,45 @@ pub fn rubble_zone(map: &Map, radius: u32, neighbours: u32) -> Vec<bool> {
     zone
 }
 
-/// Survivor cells (row-major indices, sorted) and the expected-survivor density that placed
-/// them (per cell, what `greedy-truth` takes as its prior).
-pub fn place(
-    map: &Map,
-    n: usize,
-    placement: &Placement,
-    rng: &mut impl Rng,
-) -> (Vec<usize>, Vec<f64>) {
+/// Survivors drawn by a [`Placement`], with the densities that drew them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Placed {
+    /// Survivor cells (row-major indices, sorted).
+    pub cells: Vec<usize>,
+    /// Expected survivors per cell (what `greedy-truth` takes as its prior): the parts'
+    /// sum, at most 0.999.
+    pub density: Vec<f64>,
+    /// The placement's parts, each its expected survivors per cell: one per hotspot; inside
+    /// and outside the rubble zone; one for a uniform placement. `greedy-revealed` learns a
+    /// part only once a survivor of it is detected.
+    pub parts: Vec<Vec<f64>>,
+    /// Per cell, the part whose draw put a survivor there (`None`: no survivor).
+    pub part_of: Vec<Option<u32>>,
+}
+
+/// Draws `n` survivors by `placement` (see [`Placed`]).
+pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> Placed {
     let dims = map.dims;
     let free: Vec<usize> = (0..dims.cells()).filter(|&i| !map.obstacles[i]).collect();
     let n = n.min(free.len());
-    let uniform_density = |cells: &[usize], k: usize, out: &mut Vec<f64>| {
+    let uniform_part = |cells: &[usize], k: usize| {
+        let mut part = vec![0.0; dims.cells()];
         if !cells.is_empty() {
             let p = k as f64 / cells.len() as f64;
             for &i in cells {
-                out[i] = p;
+                part[i] = p;
             }
         }
+        part
     };
-    let mut density = vec![0.0; dims.cells()];
-    match *placement {
+    let mut part_of = vec![None; dims.cells()];
+    let (cells, parts) = match *placement {
         Placement::Uniform => {
             let picked = crate::world::sample_from(&free, n, rng);
-            uniform_density(&free, n, &mut density);
-            (picked, density)
+            for &i in &picked {
+                part_of[i] = Some(0);
+            }
+            (picked, vec![uniform_part(&free, n)])
         }
         Placement::Rubble {
             share,
@@ -270,9 +284,11 @@ pub fn place(
             let mut picked = crate::world::sample_from(&inside, k_in, rng);
             picked.extend(crate::world::sample_from(&outside, k_out, rng));
             picked.sort_unstable();
-            uniform_density(&inside, k_in, &mut density);
-            uniform_density(&outside, k_out, &mut density);
-            (picked, density)
+            for &i in &picked {
+                part_of[i] = Some(u32::from(!zone[i]));
+            }
+            let parts = vec![uniform_part(&inside, k_in), uniform_part(&outside, k_out)];
+            (picked, parts)
         }
         Placement::Hotspots { count, sigma } => {
             let centres = crate::world::sample_from(&free, (count as usize).max(1), rng);
@@ -283,7 +299,8 @@ pub fn place(
             let mut taken = vec![false; dims.cells()];
             let mut picked = Vec::with_capacity(n);
             while picked.len() < n {
-                let w = &weights[rng.random_range(0..weights.len())];
+                let j = rng.random_range(0..weights.len());
+                let w = &weights[j];
                 // A survivor per cell: draw among the free cells not yet taken.
                 let total: f64 = free
                     .iter()
@@ -308,21 +325,43 @@ pub fn place(
                 }
                 let Some(i) = chosen else { break };
                 taken[i] = true;
+                part_of[i] = Some(j as u32);
                 picked.push(i);
             }
             picked.sort_unstable();
             let per_centre = n as f64 / weights.len() as f64;
-            for w in &weights {
-                let total: f64 = w.iter().sum();
-                for (&i, &wi) in free.iter().zip(w) {
-                    density[i] += per_centre * wi / total.max(1e-300);
-                }
-            }
-            for d in &mut density {
-                *d = d.min(0.999);
-            }
-            (picked, density)
+            let parts = weights
+                .iter()
+                .map(|w| {
+                    let total: f64 = w.iter().sum();
+                    let mut part = vec![0.0; dims.cells()];
+                    for (&i, &wi) in free.iter().zip(w) {
+                        part[i] = per_centre * wi / total.max(1e-300);
+                    }
+                    part
+                })
+                .collect();
+            (picked, parts)
         }
+    };
+    // Summed in part order from 0.0 (capped for overlapping hotspots only), so the density
+    // is bit-identical to the one drawn before parts were kept.
+    let mut density = vec![0.0; dims.cells()];
+    for part in &parts {
+        for (d, p) in density.iter_mut().zip(part) {
+            *d += p;
+        }
+    }
+    if matches!(placement, Placement::Hotspots { .. }) {
+        for d in &mut density {
+            *d = d.min(0.999);
+        }
+    }
+    Placed {
+        cells,
+        density,
+        parts,
+        part_of,
     }
 }
 
@@ -415,7 +454,11 @@ mod tests {
             neighbours: 5,
         };
         let mut rng = seed::rng(1, Stream::Survivors);
-        let (picked, density) = place(&map, 30, &p, &mut rng);
+        let Placed {
+            cells: picked,
+            density,
+            ..
+        } = place(&map, 30, &p, &mut rng);
         assert_eq!(picked.len(), 30);
         let inside = picked.iter().filter(|&&i| zone[i]).count();
         assert_eq!(inside, 21);
@@ -431,7 +474,11 @@ mod tests {
             sigma: 2.0,
         };
         let mut rng = seed::rng(2, Stream::Survivors);
-        let (picked, density) = place(&map, 30, &p, &mut rng);
+        let Placed {
+            cells: picked,
+            density,
+            ..
+        } = place(&map, 30, &p, &mut rng);
         assert_eq!(picked.len(), 30);
         let mut sorted = picked.clone();
         sorted.dedup();

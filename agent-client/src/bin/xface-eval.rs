@@ -21,7 +21,8 @@ struct Args {
     /// Scenario file(s) (TOML); comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     scenario: Vec<PathBuf>,
-    /// Policy name(s): random-walk, sweep, greedy, assigned, adaptive, greedy-truth, ddqn:PATH;
+    /// Policy name(s): random-walk, sweep, greedy, assigned, adaptive, greedy-truth,
+    /// greedy-revealed, teams-*, ddqn:PATH;
     /// comma-separated or repeated.
     #[arg(long, required = true, value_delimiter = ',')]
     policy: Vec<String>,

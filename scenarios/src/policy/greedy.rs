@@ -149,6 +149,15 @@ impl Greedy {
             ..Self::default()
         }
     }
+
+    /// Greedy planning on the truth as finds reveal it (`greedy-revealed`, evaluation only:
+    /// the ceiling of learning the placement from finds).
+    pub fn on_revealed() -> Self {
+        Self {
+            knowledge: Knowledge::Revealed,
+            ..Self::default()
+        }
+    }
 }
 
 /// The assigner's view of the agents.
@@ -176,6 +185,7 @@ impl Policy for Greedy {
         match (&self.knowledge, self.use_sectors) {
             (Knowledge::Belief { .. }, _) => "adaptive",
             (Knowledge::Truth, _) => "greedy-truth",
+            (Knowledge::Revealed, _) => "greedy-revealed",
             (Knowledge::Nominal, true) => "assigned",
             (Knowledge::Nominal, false) => "greedy",
         }

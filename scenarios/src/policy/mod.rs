@@ -4,7 +4,8 @@
 //! - [`Sweep`]: boustrophedon lanes over a balanced partition of the area.
 //! - [`Greedy`]: Bayesian search on the shared heatmap (`greedy`), or within the core's
 //!   sectors (`assigned`); on the shipped belief (`adaptive`, what the core assigns); on the
-//!   truth (`greedy-truth`, the evaluation ceiling).
+//!   truth (`greedy-truth`, the evaluation ceiling); on the truth as finds reveal it
+//!   (`greedy-revealed`, the ceiling of learning from finds).
 //! - [`Teams`]: two teams' cores in one world, single, sharing or isolated (`teams-*`).
 //!
 //! Policies see an [`Observation`] (the team's knowledge and the agents' own states), never the
@@ -58,13 +59,14 @@ pub trait Policy: Send {
 }
 
 /// The baseline names `by_name` knows.
-pub const BASELINES: [&str; 9] = [
+pub const BASELINES: [&str; 10] = [
     "random-walk",
     "sweep",
     "greedy",
     "assigned",
     "adaptive",
     "greedy-truth",
+    "greedy-revealed",
     "teams-single",
     "teams-shared",
     "teams-isolated",
@@ -83,6 +85,7 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
             Default::default(),
         ))),
         "greedy-truth" => Some(Box::new(Greedy::on_truth())),
+        "greedy-revealed" => Some(Box::new(Greedy::on_revealed())),
         "teams-single" | "teams-shared" | "teams-isolated" => Some(Box::new(Teams::new(
             teams::sharing_of(name)?,
             Default::default(),
