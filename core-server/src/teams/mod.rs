@@ -28,7 +28,9 @@
 //! - **Watchdog.** While the hub answers, the task checks the sources that run through the
 //!   hub: every [`WATCH_EVERY`] this team's in `REGION` (from the info the hub check fetched
 //!   anyway) and every [`HUB_PROBE_EVERY`], on the leaf (nothing crosses the radio link),
-//!   `VIEW_<team>`'s and the copies of the other teams' models. A
+//!   `VIEW_<team>`'s and the copies of the other teams' models; a stalled one there brings
+//!   the hub check forward, and nothing is restarted unless the hub answers (a cut link
+//!   silences sources too). A
 //!   source silent for [`SOURCE_SILENT`] (a healthy one hears a heartbeat every second) is
 //!   removed and added back (waiting from [`RESTART_MIN`], doubling up to [`RESTART_MAX`],
 //!   between restarts of a stream that stays stalled; a stream first seen gets one wait of
@@ -436,16 +438,19 @@ async fn session(
                 publish(&js, team, outbox, roster).await;
             }
             _ = watch_tick.tick() => {
-                // While the hub answers, the leaf's sources are judged every HUB_PROBE_EVERY
-                // (local requests: nothing crosses the radio link). A source is silent during
-                // a cut by nature, so not while the hub is away.
-                if !hub_away {
-                    watchdog.check_leaf(&js, &hub, team, roster).await;
-                }
+                // While the hub answers, the leaf's sources are looked at every
+                // HUB_PROBE_EVERY (local requests: nothing crosses the radio link). A stalled
+                // one may be a cut as well as a restarted hub, so the hub is looked for at
+                // once, and sources are restarted only if it answers.
+                let stalled = if hub_away {
+                    Vec::new()
+                } else {
+                    watchdog.stalled_leaf(&js, team).await
+                };
                 // While the hub is away, look for it every HUB_PROBE_EVERY (the request then
                 // ends at the own leaf); while it answers, every WATCH_EVERY.
                 since_check += HUB_PROBE_EVERY;
-                if !hub_away && since_check < WATCH_EVERY {
+                if !hub_away && stalled.is_empty() && since_check < WATCH_EVERY {
                     continue;
                 }
                 since_check = Duration::ZERO;
@@ -458,7 +463,14 @@ async fn session(
                         watchdog.restart_sources(&js, &hub, team, roster).await;
                     }
                     HubCheck::Up { region_source_silent } => {
-                        watchdog.check_hub(&hub, team, region_source_silent, roster).await;
+                        // A stalled VIEW means the hub restarted: our hub side is stalled too.
+                        let view_stalled = stalled.contains(&view_stream(team));
+                        watchdog
+                            .check_hub(&hub, team, region_source_silent || view_stalled, roster)
+                            .await;
+                        for name in &stalled {
+                            watchdog.restart(&js, name, team, roster).await;
+                        }
                     }
                     HubCheck::Away => {}
                 }
@@ -786,30 +798,20 @@ impl Watchdog {
         }
     }
 
-    /// Restarts each leaf stream with a stalled source. A stalled `VIEW` means the hub (or
-    /// the link to it) went away and came back, so the hub side is restarted with it rather
-    /// than at the next [`WATCH_EVERY`].
-    async fn check_leaf(
-        &mut self,
-        js: &jetstream::Context,
-        hub: &jetstream::Context,
-        team: &str,
-        roster: &Roster,
-    ) {
-        let view = view_stream(team);
+    /// The leaf streams with a stalled source that are due for a restart.
+    async fn stalled_leaf(&mut self, js: &jetstream::Context, team: &str) -> Vec<String> {
+        let mut stalled = Vec::new();
         for name in leaf_streams(js, team).await {
             let Ok(stream) = js.get_stream(&name).await else {
                 continue;
             };
-            let stalled = stream.cached_info().sources.iter().any(silent);
-            if self.due(&name, stalled) {
-                tracing::warn!(stream = %name, "a source is silent; restarting it");
-                self.restart(js, &name, team, roster).await;
-                if name == view {
-                    self.check_hub(hub, team, true, roster).await;
-                }
+            let silent = stream.cached_info().sources.iter().any(silent);
+            if self.due(&name, silent) {
+                tracing::warn!(stream = %name, "a source is silent; restarting it if the hub answers");
+                stalled.push(name);
             }
         }
+        stalled
     }
 }
 
