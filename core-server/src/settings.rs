@@ -55,6 +55,9 @@ pub struct Settings {
     pub teams: Option<crate::teams::TeamsConfig>,
     /// Seconds between two publishes to the other teams (with `--team`).
     pub share_every_s: f64,
+    /// Seconds another team's agents keep their seats in this core's sectors after that
+    /// team was last heard from (with `--team`).
+    pub remote_seat_ttl_s: f64,
 }
 
 impl Settings {
@@ -91,6 +94,7 @@ impl Settings {
             insecure_http: false,
             teams: None,
             share_every_s: 1.0,
+            remote_seat_ttl_s: crate::teams::REMOTE_SEAT_TTL.as_secs_f64(),
         }
     }
 
@@ -111,6 +115,7 @@ impl Settings {
         pos("request_timeout_s", self.request_timeout_s)?;
         pos("sector_period_s", self.sector_period_s)?;
         pos("share_every_s", self.share_every_s)?;
+        pos("remote_seat_ttl_s", self.remote_seat_ttl_s)?;
         pos("rate_burst", self.rate_burst)?;
         pos("cot_period_s", self.cot_period_s)?;
         if self.cot_period_s > 3600.0 {
@@ -324,6 +329,7 @@ pub struct FileSettings {
     pub tls_key: Option<PathBuf>,
     pub insecure_http: Option<bool>,
     pub share_every_s: Option<f64>,
+    pub remote_seat_ttl_s: Option<f64>,
 }
 
 impl FileSettings {
@@ -376,7 +382,8 @@ impl Cli {
             sector_period_s,
             exhausted_ratio,
             max_changes,
-            share_every_s
+            share_every_s,
+            remote_seat_ttl_s
         );
         s.token_file = self.token_file.or(file.token_file);
         s.model = self.model.or(file.model);
@@ -402,6 +409,15 @@ impl Cli {
                     SettingsError::Invalid(
                         "share_every_s",
                         format!("{} must be a positive number", s.share_every_s),
+                    )
+                })?;
+            teams.remote_seat_ttl = std::time::Duration::try_from_secs_f64(s.remote_seat_ttl_s)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| {
+                    SettingsError::Invalid(
+                        "remote_seat_ttl_s",
+                        format!("{} must be a positive number", s.remote_seat_ttl_s),
                     )
                 })?;
             s.teams = Some(teams);
@@ -447,6 +463,26 @@ mod tests {
         let mut all = vec!["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
         all.extend_from_slice(args);
         Cli::try_parse_from(all).unwrap().settings().unwrap()
+    }
+
+    #[test]
+    fn the_seat_ttl_of_other_teams_comes_from_the_file_and_must_be_positive() {
+        let dir = tempfile::tempdir().unwrap();
+        let conf = dir.path().join("core.toml");
+        let with = |body: &str| {
+            std::fs::write(&conf, body).unwrap();
+            let args = ["--config", conf.to_str().unwrap(), "--team", "a"];
+            let mut all = vec!["xface-core", "--data-dir", "d", "--scenario", "s.toml"];
+            all.extend_from_slice(&args);
+            all.extend_from_slice(&["--nats", "nats://127.0.0.1:4222"]);
+            Cli::try_parse_from(all).unwrap().settings()
+        };
+        let teams = with("").unwrap().teams.unwrap();
+        assert_eq!(teams.remote_seat_ttl, crate::teams::REMOTE_SEAT_TTL);
+        let teams = with("remote_seat_ttl_s = 0.6").unwrap().teams.unwrap();
+        assert_eq!(teams.remote_seat_ttl, std::time::Duration::from_millis(600));
+        let err = with("remote_seat_ttl_s = 0").unwrap_err().to_string();
+        assert!(err.contains("remote_seat_ttl_s"), "{err}");
     }
 
     #[test]

@@ -90,8 +90,8 @@ pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
 /// Most messages published per tick (the rest wait for the next).
 pub const MAX_PUBLISH_PER_TICK: usize = 2048;
 /// How long another team's agents keep their seats in this core's sectors after the team
-/// was last heard from: through a radio gap of a couple of minutes the plan holds; after a
-/// longer silence this team searches that ground again.
+/// was last heard from, by default (`remote_seat_ttl_s`): through a radio gap of a couple of
+/// minutes the plan holds; after a longer silence this team searches that ground again.
 pub const REMOTE_SEAT_TTL: Duration = Duration::from_secs(120);
 /// How often the team models are looked at (own put, others read, merge).
 pub const MODELS_EVERY: Duration = Duration::from_secs(1);
@@ -108,6 +108,9 @@ pub struct TeamsConfig {
     /// The hub's JetStream domain.
     pub hub_domain: String,
     pub publish_every: Duration,
+    /// How long another team's agents keep their seats after it was last heard from
+    /// (`remote_seat_ttl_s`, default [`REMOTE_SEAT_TTL`]).
+    pub remote_seat_ttl: Duration,
 }
 
 impl TeamsConfig {
@@ -117,6 +120,7 @@ impl TeamsConfig {
             url: url.into(),
             hub_domain: "hub".into(),
             publish_every: Duration::from_secs(1),
+            remote_seat_ttl: REMOTE_SEAT_TTL,
         }
     }
 }
@@ -158,10 +162,21 @@ pub struct Roster {
     pub published_bytes: AtomicU64,
     /// Sources re-created by the watchdog.
     pub sources_recreated: AtomicU64,
+    /// [`TeamsConfig::remote_seat_ttl`] in ms; 0 until the task starts: [`REMOTE_SEAT_TTL`].
+    seat_ttl_ms: AtomicU64,
 }
 
 impl Roster {
+    /// How long another team's seats count, in ms.
+    pub fn seat_ttl_ms(&self) -> u64 {
+        match self.seat_ttl_ms.load(Ordering::Relaxed) {
+            0 => REMOTE_SEAT_TTL.as_millis() as u64,
+            ms => ms,
+        }
+    }
+
     pub fn statuses(&self, now_ms: u64) -> Vec<TeamStatus> {
+        let ttl_ms = self.seat_ttl_ms();
         let rows = self.rows.lock().unwrap_or_else(|e| e.into_inner());
         rows.iter()
             .map(|r| TeamStatus {
@@ -170,9 +185,7 @@ impl Roster {
                 cells_scanned: r.cells_scanned,
                 confirmed: r.confirmed,
                 // As `Remote::seats` counts them.
-                agents: if now_ms.saturating_sub(r.last_heard_ms)
-                    <= REMOTE_SEAT_TTL.as_millis() as u64
-                {
+                agents: if now_ms.saturating_sub(r.last_heard_ms) <= ttl_ms {
                     r.agents
                 } else {
                     0
@@ -270,6 +283,11 @@ pub fn spawn(
     config: TeamsConfig,
     writer: tokio::sync::mpsc::Sender<crate::writer::Command>,
 ) -> tokio::task::JoinHandle<()> {
+    let ttl_ms = u64::try_from(config.remote_seat_ttl.as_millis()).unwrap_or(u64::MAX);
+    shared
+        .teams
+        .seat_ttl_ms
+        .store(ttl_ms.max(1), Ordering::Relaxed);
     tokio::spawn(async move {
         let cells = shared.lock().mission.picture().dims.cells();
         let mut remote = Remote::new(&config.team);
@@ -497,7 +515,7 @@ fn flush(shared: &Shared, remote: &mut Remote, rebuilds_seen: &mut u64, given: &
     let (scans, confirmed) = remote.take_changes();
     // Heartbeats move `last_heard` without changing cells: the roster follows every tick.
     shared.teams.set(remote);
-    let seats = remote.seats(now_ms(), REMOTE_SEAT_TTL.as_millis() as u64);
+    let seats = remote.seats(now_ms(), shared.teams.seat_ttl_ms());
     let seats_changed = seats != *given;
     if scans.is_empty() && confirmed.is_empty() && !seats_changed {
         return;
