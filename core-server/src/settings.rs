@@ -332,6 +332,15 @@ pub struct FileSettings {
     pub remote_seat_ttl_s: Option<f64>,
 }
 
+/// `secs` as a duration, or an error naming the setting: zero, negative, not finite or too
+/// large.
+fn positive_duration(name: &'static str, secs: f64) -> Result<std::time::Duration, SettingsError> {
+    std::time::Duration::try_from_secs_f64(secs)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| SettingsError::Invalid(name, format!("{secs} must be a positive number")))
+}
+
 impl FileSettings {
     pub fn load(path: &Path) -> Result<Self, SettingsError> {
         let name = path.display().to_string();
@@ -402,24 +411,8 @@ impl Cli {
                 ));
             }
             let mut teams = crate::teams::TeamsConfig::new(team, url);
-            teams.publish_every = std::time::Duration::try_from_secs_f64(s.share_every_s)
-                .ok()
-                .filter(|d| !d.is_zero())
-                .ok_or_else(|| {
-                    SettingsError::Invalid(
-                        "share_every_s",
-                        format!("{} must be a positive number", s.share_every_s),
-                    )
-                })?;
-            teams.remote_seat_ttl = std::time::Duration::try_from_secs_f64(s.remote_seat_ttl_s)
-                .ok()
-                .filter(|d| !d.is_zero())
-                .ok_or_else(|| {
-                    SettingsError::Invalid(
-                        "remote_seat_ttl_s",
-                        format!("{} must be a positive number", s.remote_seat_ttl_s),
-                    )
-                })?;
+            teams.publish_every = positive_duration("share_every_s", s.share_every_s)?;
+            teams.remote_seat_ttl = positive_duration("remote_seat_ttl_s", s.remote_seat_ttl_s)?;
             s.teams = Some(teams);
         }
         s.log_json = self.log_json || file.log_json.unwrap_or(false);

@@ -34,16 +34,25 @@ pub fn run_with_truth(
 /// The team knowledge `policy` asks for in `world` (the truth only for the evaluation-only
 /// `Knowledge::Truth` and `Knowledge::Revealed`).
 pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
-    let t = world.world_truth();
-    let pd = AgentKind::ALL.map(|k| t.detection_prob_of(k));
-    match policy.knowledge() {
-        Knowledge::Truth => TeamKnowledge::from_truth(
-            world.scenario(),
-            world.map(),
-            world.truth().density(),
-            pd,
+    // The true sensor, read only for the knowledge that is given the truth.
+    let sensor = || {
+        let t = world.world_truth();
+        (
+            AgentKind::ALL.map(|k| t.detection_prob_of(k)),
             t.false_alarm_prob,
-        ),
+        )
+    };
+    match policy.knowledge() {
+        Knowledge::Truth => {
+            let (pd, fa) = sensor();
+            TeamKnowledge::from_truth(
+                world.scenario(),
+                world.map(),
+                world.truth().density(),
+                pd,
+                fa,
+            )
+        }
         Knowledge::Revealed => {
             let truth = world.truth();
             let reveal = Reveal {
@@ -53,13 +62,8 @@ pub fn knowledge_for(world: &World, policy: &dyn Policy) -> TeamKnowledge {
                     .collect(),
                 told: vec![false; truth.parts().len()],
             };
-            TeamKnowledge::from_revealed(
-                world.scenario(),
-                world.map(),
-                reveal,
-                pd,
-                t.false_alarm_prob,
-            )
+            let (pd, fa) = sensor();
+            TeamKnowledge::from_revealed(world.scenario(), world.map(), reveal, pd, fa)
         }
         k => TeamKnowledge::for_policy(&k, world.scenario(), world.map()),
     }

@@ -487,7 +487,7 @@ async fn session(
                             .check_hub(&hub, team, region_source_silent || view_stalled, roster)
                             .await;
                         for name in &stalled {
-                            watchdog.restart(&js, name, team, roster).await;
+                            watchdog.restart(&js, name, roster).await;
                         }
                     }
                     HubCheck::Away => {}
@@ -718,11 +718,15 @@ async fn ensure_region(hub: &jetstream::Context, team: &str) -> HubCheck {
     }
 }
 
+/// The watchdog's key for this team's sources on the hub (its `REGION` source and its models'
+/// copy, restarted together).
+const HUB_SIDE: &str = "hub:REGION";
+
 /// Restarts stalled sources through the hub ([`SOURCE_SILENT`]), and every one of them when
 /// the hub comes back.
 #[derive(Debug, Default)]
 struct Watchdog {
-    /// Per stream (the hub's prefixed `hub:`): when it was first seen (a new source is silent
+    /// Per stream (this team's hub side as [`HUB_SIDE`]): when it was first seen (a new source is silent
     /// until set up, so it gets one [`RESTART_MIN`] of grace).
     seen: HashMap<String, Instant>,
     /// Per stream: when its sources were last restarted, and the wait before the next restart.
@@ -732,9 +736,9 @@ struct Watchdog {
 impl Watchdog {
     /// Restarts every source that runs through the hub (after the hub came back): every
     /// team's in the hub's `REGION`, this team's in the hub's copy of its models, `VIEW`'s of
-    /// `REGION`, and the leaf's copies of the other teams' models. Restarted sources resume where their streams
-    /// stand, and the fold and the object reads are idempotent, so a message arriving again is
-    /// harmless.
+    /// `REGION`, and the leaf's copies of the other teams' models. Restarted sources resume
+    /// where their streams stand, and the fold and the object reads are idempotent, so a
+    /// message arriving again is harmless.
     async fn restart_sources(
         &mut self,
         js: &jetstream::Context,
@@ -744,7 +748,7 @@ impl Watchdog {
     ) {
         self.restart_hub_side(hub, team, true, roster).await;
         for name in leaf_streams(js, team).await {
-            self.restart(js, &name, team, roster).await;
+            self.restart(js, &name, roster).await;
         }
     }
 
@@ -758,19 +762,21 @@ impl Watchdog {
         all: bool,
         roster: &Roster,
     ) {
-        let (map, ours) = (map_stream(team), models::bucket_stream(team));
+        let map = map_stream(team);
         let mut restarted = u64::from(restart_source(hub, REGION, |s| all || s.name == map).await);
-        restarted += u64::from(restart_source(hub, &ours, |s| s.name == ours).await);
-        self.restarted(format!("hub:{REGION}"));
+        // The copy's one source is the team's bucket.
+        restarted += u64::from(restart_source(hub, &models::bucket_stream(team), |_| true).await);
+        self.restarted(HUB_SIDE.to_owned());
         roster
             .sources_recreated
             .fetch_add(restarted, Ordering::Relaxed);
     }
 
-    async fn restart(&mut self, js: &jetstream::Context, name: &str, team: &str, roster: &Roster) {
+    /// Restarts a leaf stream's one source (`REGION` for `VIEW`, the hub's copy for a model
+    /// copy).
+    async fn restart(&mut self, js: &jetstream::Context, name: &str, roster: &Roster) {
         self.restarted(name.to_owned());
-        let source = name_of_source(name, team);
-        if restart_source(js, name, |s| s.name == source).await {
+        if restart_source(js, name, |_| true).await {
             roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -810,7 +816,7 @@ impl Watchdog {
         region_source_silent: bool,
         roster: &Roster,
     ) {
-        if self.due(&format!("hub:{REGION}"), region_source_silent) {
+        if self.due(HUB_SIDE, region_source_silent) {
             tracing::warn!("our source in the hub's REGION is silent; restarting the hub side");
             self.restart_hub_side(hub, team, false, roster).await;
         }
@@ -840,16 +846,6 @@ async fn leaf_streams(js: &jetstream::Context, team: &str) -> Vec<String> {
         names.push(models::bucket_stream(&t));
     }
     names
-}
-
-/// The stream a leaf stream of this team sources: `REGION` for `VIEW`, the hub's copy of the
-/// same name for a model copy.
-fn name_of_source(stream: &str, team: &str) -> String {
-    if stream == view_stream(team) {
-        REGION.to_owned()
-    } else {
-        stream.to_owned()
-    }
 }
 
 /// Removes the sources of `stream` that `which` picks and adds them back: the server then

@@ -142,6 +142,7 @@ impl Kind {
         }
     }
 }
+
 /// Largest model object read (the default model: 37 KB as shipped, AASQ; 217 KB as f32,
 /// RESULTS.md).
 pub const MAX_MODEL_BYTES: usize = 16 << 20;
