@@ -462,11 +462,13 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     });
 
     // A team may publish its own subjects only.
-    let answer = raw_publish(teams.leaves[0].client, "core", "core1", "sar.t2.scan.0");
-    assert!(
-        answer.contains("Permissions Violation"),
-        "team 1 published as team 2: {answer}"
-    );
+    for subject in ["sar.t2.scan.0", "sar-signal.t2.hub-back"] {
+        let answer = raw_publish(teams.leaves[0].client, "core", "core1", subject);
+        assert!(
+            answer.contains("Permissions Violation"),
+            "team 1 published {subject} as team 2: {answer}"
+        );
+    }
     let answer = raw_publish(
         teams.leaves[0].client,
         "core",

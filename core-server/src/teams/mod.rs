@@ -39,7 +39,11 @@
 //!   restarted, so this team's sources on the hub (in `REGION`, and the hub's copy of its
 //!   models) are restarted too. When the hub answers again after being away, every
 //!   source through it is restarted at once, every team's in `REGION` included (a core that
-//!   did not see the hub go away would find its own only at its next check).
+//!   did not see the hub go away would find its own only at its next check), and the others
+//!   are told ([`wire::hub_back_subject`], [`HUB_BACK_SIGNALS`] times): a core that did not
+//!   see the hub go restarts its own sources through it on the first such signal (not on its
+//!   repeats, nor when it restarted them itself a moment ago), instead of when they have been
+//!   silent for [`SOURCE_SILENT`].
 //!
 //! - **Models.** [`models`]: each team's model and adapted prior through the object store;
 //!   the region merge of all teams' models is installed as the next global version, that of
@@ -85,6 +89,15 @@ pub const SOURCE_SILENT: Duration = Duration::from_secs(3);
 pub const RESTART_MIN: Duration = Duration::from_secs(4);
 /// The longest wait between two restarts of one stream's sources.
 pub const RESTART_MAX: Duration = Duration::from_secs(64);
+/// How many times (at once, then one per [`HUB_PROBE_EVERY`]) a core that saw the hub come
+/// back tells the others ([`wire::hub_back_subject`]): a plain message is lost while a leaf
+/// is still reconnecting to the hub. The first to arrive is acted on, the repeats are not.
+pub const HUB_BACK_SIGNALS: u32 = 3;
+/// A core's signals closer together than this repeat one return of the hub.
+pub const HUB_BACK_REPEAT_GAP: Duration = Duration::from_millis(1500);
+/// Sources restarted through the hub this recently were set up with the hub back already:
+/// a signal then changes nothing. Short, so that a second return soon after is not missed.
+pub const HUB_BACK_FRESH: Duration = Duration::from_secs(1);
 /// Heartbeat period.
 pub const HEARTBEAT_EVERY: Duration = Duration::from_secs(5);
 /// Most messages published per tick (the rest wait for the next).
@@ -371,6 +384,10 @@ async fn session(
     let js = jetstream::new(client.clone());
     let hub = jetstream::with_domain(client.clone(), &cfg.hub_domain);
     let team = &cfg.team;
+    let mut hub_back = client
+        .subscribe(wire::hub_back_filter())
+        .await
+        .map_err(|e| TeamsError::Consumer(e.to_string()))?;
     js.create_or_update_stream(latest_only(
         map_stream(team),
         vec![format!("{}.{team}.>", wire::ROOT)],
@@ -416,6 +433,11 @@ async fn session(
     // The first tick checks at once.
     let mut since_check = WATCH_EVERY;
     let mut hub_away = false;
+    let mut hub_back_signals_left = 0;
+    // When this core last restarted its sources for a return of the hub, and when each
+    // other core last signalled one.
+    let mut hub_back_acted: Option<Instant> = None;
+    let mut hub_back_heard: HashMap<String, Instant> = HashMap::new();
     let mut models_tick = tokio::time::interval(MODELS_EVERY);
     for t in [
         &mut fold_tick,
@@ -450,12 +472,37 @@ async fn session(
                     roster.rejected.fetch_add(1, Ordering::Relaxed);
                 }
             }
+            Some(signal) = hub_back.next() => {
+                // Another core saw the hub come back. This one may not have seen it go (its
+                // link stayed up, or the hub was away between two of its checks), and its
+                // sources through the hub then wait out the servers' back-off: restart them
+                // now rather than when the watchdog finds them silent. Several cores, or
+                // repeats, signal one return, and this core may have seen it too: act once.
+                let Some(from) = wire::hub_back_team(signal.subject.as_str())
+                    .filter(|&t| t != team.as_str())
+                else {
+                    continue;
+                };
+                let repeat = hub_back_heard
+                    .insert(from.to_owned(), Instant::now())
+                    .is_some_and(|t| t.elapsed() < HUB_BACK_REPEAT_GAP);
+                let fresh = hub_back_acted.is_some_and(|t| t.elapsed() < HUB_BACK_FRESH);
+                if !hub_away && !repeat && !fresh {
+                    hub_back_acted = Some(Instant::now());
+                    tracing::info!(subject = %signal.subject, "another core saw the hub come back; restarting the sources");
+                    watchdog.restart_sources(&js, &hub, team, false, roster).await;
+                }
+            }
             _ = fold_tick.tick() => flush(shared, remote, &mut rebuilds_seen, &mut seats_given),
             _ = publish_tick.tick() => {
                 outbox.collect(shared);
                 publish(&js, team, outbox, roster).await;
             }
             _ = watch_tick.tick() => {
+                if hub_back_signals_left > 0 {
+                    hub_back_signals_left -= 1;
+                    signal_hub_back(&client, team).await;
+                }
                 // While the hub answers, the leaf's sources are looked at every
                 // HUB_PROBE_EVERY (local requests: nothing crosses the radio link). A stalled
                 // one may be a cut as well as a restarted hub, so the hub is looked for at
@@ -478,7 +525,11 @@ async fn session(
                         // Sources through a hub that came back resume only after their retry
                         // back-off (tens of seconds): restart ours now.
                         tracing::info!("the hub answers again; restarting the sources");
-                        watchdog.restart_sources(&js, &hub, team, roster).await;
+                        watchdog.restart_sources(&js, &hub, team, true, roster).await;
+                        signal_hub_back(&client, team).await;
+                        hub_back_signals_left = HUB_BACK_SIGNALS - 1;
+                        // The others' signals of this same return change nothing now.
+                        hub_back_acted = Some(Instant::now());
                     }
                     HubCheck::Up { region_source_silent } => {
                         // A stalled VIEW means the hub restarted: our hub side is stalled too.
@@ -499,6 +550,18 @@ async fn session(
             }
             _ = models_tick.tick() => models.tick(&js, shared, team, writer).await,
         }
+    }
+}
+
+/// Tells the other cores that this one saw the hub come back (a plain message: nothing keeps
+/// it for a core not listening now).
+async fn signal_hub_back(client: &async_nats::Client, team: &str) {
+    let payload = now_ms().to_string().into_bytes();
+    if let Err(e) = client
+        .publish(wire::hub_back_subject(team), payload.into())
+        .await
+    {
+        tracing::debug!(error = %e, "cannot signal the hub's return");
     }
 }
 
@@ -734,19 +797,20 @@ struct Watchdog {
 }
 
 impl Watchdog {
-    /// Restarts every source that runs through the hub (after the hub came back): every
-    /// team's in the hub's `REGION`, this team's in the hub's copy of its models, `VIEW`'s of
-    /// `REGION`, and the leaf's copies of the other teams' models. Restarted sources resume
-    /// where their streams stand, and the fold and the object reads are idempotent, so a
-    /// message arriving again is harmless.
+    /// Restarts every source that runs through the hub (after the hub came back): this
+    /// team's in the hub's `REGION` (every team's with `all`), this team's in the hub's copy
+    /// of its models, `VIEW`'s of `REGION`, and the leaf's copies of the other teams' models.
+    /// Restarted sources resume where their streams stand, and the fold and the object reads
+    /// are idempotent, so a message arriving again is harmless.
     async fn restart_sources(
         &mut self,
         js: &jetstream::Context,
         hub: &jetstream::Context,
         team: &str,
+        all: bool,
         roster: &Roster,
     ) {
-        self.restart_hub_side(hub, team, true, roster).await;
+        self.restart_hub_side(hub, team, all, roster).await;
         for name in leaf_streams(js, team).await {
             self.restart(js, &name, roster).await;
         }

@@ -17,12 +17,21 @@
 //! - `sar.<team>.hb`: a heartbeat (payload the sender's Unix ms), so a quiet team is still
 //!   heard from.
 //!
+//! Outside every stream, as plain messages (lost when nobody listens, never replayed):
+//!
+//! - `sar-signal.<team>.hub-back`: the team's core saw the hub answer again after it was away
+//!   (payload the sender's Unix ms). A core that did not see the hub go (its link was up, it
+//!   looked between two checks) learns from it that its sources through the hub are stalled.
+//!
 //! Text payloads: they are a few bytes either way, and a capture stays readable.
 
 use xface_protocol::belief::CellCounts;
 
 /// Subject prefix of everything shared.
 pub const ROOT: &str = "sar";
+
+/// Subject prefix of the plain signals between cores (no stream captures it).
+pub const SIGNAL_ROOT: &str = "sar-signal";
 
 /// Longest team id (it becomes a subject token and part of stream names).
 pub const MAX_TEAM_LEN: usize = 32;
@@ -165,6 +174,26 @@ fn decode_seat(payload: &[u8], cells: usize) -> Option<Option<SeatMsg>> {
 
 pub fn heartbeat_subject(team: &str) -> String {
     format!("{ROOT}.{team}.hb")
+}
+
+/// The signal that `team` saw the hub come back.
+pub fn hub_back_subject(team: &str) -> String {
+    format!("{SIGNAL_ROOT}.{team}.hub-back")
+}
+
+/// What a core subscribes to for the other cores' hub-back signals.
+pub fn hub_back_filter() -> String {
+    format!("{SIGNAL_ROOT}.*.hub-back")
+}
+
+/// The team a hub-back signal came from, if `subject` is a well-formed one.
+pub fn hub_back_team(subject: &str) -> Option<&str> {
+    let mut tokens = subject.split('.');
+    if tokens.next() != Some(SIGNAL_ROOT) {
+        return None;
+    }
+    let team = tokens.next().filter(|t| valid_team(t))?;
+    (tokens.next() == Some("hub-back") && tokens.next().is_none()).then_some(team)
 }
 
 /// `p0,p1,p2,n0,n1,n2`.
@@ -365,5 +394,22 @@ mod tests {
         assert!(!valid_team(""));
         assert!(!valid_team("a.b"));
         assert!(!valid_team(&"a".repeat(33)));
+    }
+
+    #[test]
+    fn hub_back_signals_name_their_team() {
+        assert_eq!(hub_back_team(&hub_back_subject("t2")), Some("t2"));
+        for subject in [
+            "sar.t2.hub-back",
+            "sar-signal.T2.hub-back",
+            "sar-signal.t2.hub-back.x",
+            "sar-signal.t2.hb",
+            "sar-signal.t2",
+            "sar-signal",
+        ] {
+            assert_eq!(hub_back_team(subject), None, "{subject}");
+        }
+        // What the filter matches is what the parse accepts.
+        assert!(hub_back_filter().starts_with(SIGNAL_ROOT));
     }
 }
