@@ -46,6 +46,8 @@ pub enum EvalError {
     NoRuns,
     #[error("--belief: {0}")]
     Belief(String),
+    #[error("--paired {0}: not among the --policy values")]
+    UnknownBaseline(String),
 }
 
 /// Belief tunables from `KEY=VALUE,...` (the fields of [`BeliefConfig`]; others keep their
@@ -202,6 +204,68 @@ pub struct Report {
     /// Decisions taken by all agents over all runs.
     pub agent_steps: u64,
     pub wall_s: f64,
+    /// With `--paired BASELINE`: this policy's `audc_2h` against the baseline's on the same
+    /// missions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paired: Option<Paired>,
+    /// `audc_2h` of each run, in run order (not serialized: [`pair`] reads it).
+    #[serde(skip)]
+    pub audc_2h_runs: Vec<f64>,
+}
+
+/// A policy's `audc_2h` against a baseline's, run by run. Run `k` of a scenario file has the
+/// same mission seed (the same world, survivors and sensor draws up to the policy's first
+/// different choice) under every policy, so the difference of each pair is free of the
+/// spread between worlds, and its interval is much narrower than the two means' intervals.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Paired {
+    pub baseline: String,
+    /// Policy minus baseline, mean over the runs and its 95 % CI half-width.
+    pub diff: Stat,
+    /// The policy's mean over the baseline's.
+    pub ratio: f64,
+}
+
+/// Fills every report's [`Report::paired`] against the report of policy `baseline` (its name
+/// in the reports, or as the table shortens it) on the same scenario file (the baseline's
+/// own included: a difference of zero).
+pub fn pair(reports: &mut [Report], baseline: &str) -> Result<(), EvalError> {
+    let is_baseline = |r: &Report| r.policy == baseline || short_policy_name(&r.policy) == baseline;
+    if !reports.iter().any(is_baseline) {
+        return Err(EvalError::UnknownBaseline(baseline.to_owned()));
+    }
+    let bases: Vec<(String, Vec<f64>, f64)> = reports
+        .iter()
+        .filter(|r| is_baseline(r))
+        .map(|r| {
+            (
+                r.scenario_file.clone(),
+                r.audc_2h_runs.clone(),
+                r.audc_2h.mean,
+            )
+        })
+        .collect();
+    for r in reports.iter_mut() {
+        let Some((_, base, base_mean)) = bases.iter().find(|(f, ..)| *f == r.scenario_file) else {
+            continue;
+        };
+        let diffs: Vec<f64> = r
+            .audc_2h_runs
+            .iter()
+            .zip(base)
+            .map(|(a, b)| a - b)
+            .collect();
+        r.paired = Some(Paired {
+            baseline: baseline.to_owned(),
+            diff: Stat::of(&diffs),
+            ratio: if *base_mean > 0.0 {
+                r.audc_2h.mean / base_mean
+            } else {
+                f64::NAN
+            },
+        });
+    }
+    Ok(())
 }
 
 impl Report {
@@ -231,6 +295,8 @@ impl Report {
             coverage: col(|m| m.coverage),
             agent_steps: runs.iter().map(|m| m.agent_steps).sum(),
             wall_s,
+            paired: None,
+            audc_2h_runs: runs.iter().map(|m| m.audc_2h).collect(),
         }
     }
 }
@@ -375,12 +441,92 @@ pub fn table(reports: &[Report]) -> String {
             cell(&r.coverage, 3),
         );
     }
+    let paired: Vec<(&Report, &Paired)> = reports
+        .iter()
+        .filter_map(|r| r.paired.as_ref().map(|p| (r, p)))
+        .filter(|(r, p)| r.policy != p.baseline && short_policy_name(&r.policy) != p.baseline)
+        .collect();
+    if let Some((_, first)) = paired.first() {
+        let _ = writeln!(
+            out,
+            "\naudc_2h against {} on the same missions (policy - baseline, mean ±95 % CI; ratio of means):",
+            short_policy_name(&first.baseline)
+        );
+        for (r, p) in paired {
+            let _ = writeln!(
+                out,
+                "{:<9} {:<16} {:>+8.4} ±{:.4}   {:>6.1} %",
+                r.scenario,
+                short_policy_name(&r.policy),
+                p.diff.mean,
+                p.diff.ci95,
+                100.0 * p.ratio
+            );
+        }
+    }
     out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn report(file: &str, policy: &str, audc_2h: &[f64]) -> Report {
+        let zero = Stat::of(&[0.0]);
+        Report {
+            scenario: file.into(),
+            scenario_file: file.into(),
+            policy: policy.into(),
+            runs: audc_2h.len(),
+            seed: 7,
+            audc: zero,
+            audc_2h: Stat::of(audc_2h),
+            ttfd_h: zero,
+            ttfd_censored: 0,
+            t90_h: zero,
+            survivors_found: zero,
+            false_confirmations: zero,
+            survivors_total: 0.0,
+            coverage: zero,
+            agent_steps: 0,
+            wall_s: 0.0,
+            paired: None,
+            audc_2h_runs: audc_2h.to_vec(),
+        }
+    }
+
+    #[test]
+    fn paired_differences_are_taken_run_by_run_per_file() {
+        let mut reports = vec![
+            report("C", "adaptive", &[0.5, 0.7, 0.6]),
+            report("C", "ddqn:models/default.xfm", &[0.49, 0.69, 0.59]),
+            report("D", "adaptive", &[0.3, 0.5]),
+            report("D", "ddqn:models/default.xfm", &[0.35, 0.55]),
+        ];
+        // The runs' spread is wide, the pairs' is nil: a tight difference.
+        pair(&mut reports, "adaptive").unwrap();
+        let c = reports[1].paired.as_ref().unwrap();
+        assert!((c.diff.mean + 0.01).abs() < 1e-12);
+        assert!(c.diff.ci95 < 1e-9);
+        assert!(reports[1].audc_2h.ci95 > 0.1);
+        assert!((c.ratio - 0.59 / 0.6).abs() < 1e-12);
+        let d = reports[3].paired.as_ref().unwrap();
+        assert!((d.diff.mean - 0.05).abs() < 1e-12);
+        assert_eq!(reports[0].paired.as_ref().unwrap().diff.mean, 0.0);
+        // A ddqn baseline by its short name; an unknown one is an error.
+        pair(&mut reports, "ddqn:default").unwrap();
+        assert!((reports[0].paired.as_ref().unwrap().diff.mean - 0.01).abs() < 1e-12);
+        assert!(matches!(
+            pair(&mut reports, "greedy"),
+            Err(EvalError::UnknownBaseline(_))
+        ));
+        let table = table(&reports);
+        assert!(table.contains("against ddqn:default"), "{table}");
+        // The JSON carries the comparison, not the runs.
+        let json = serde_json::to_value(&reports[0]).unwrap();
+        assert_eq!(json["paired"]["baseline"], "ddqn:default");
+        assert!(json.get("audc_2h_runs").is_none());
+    }
 
     #[test]
     fn ci95_matches_student_t() {

@@ -50,6 +50,11 @@ struct Args {
     /// Also write Fig. 4-style bar charts (one per metric, 95 % CI bars) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Compare every policy's `audc_2h` with this one's (one of the --policy values, as the
+    /// table names it, e.g. `adaptive` or `ddqn:default`), run by run on the same missions:
+    /// the mean difference with its 95 % CI (the JSON's `paired`).
+    #[arg(long)]
+    paired: Option<String>,
 }
 
 fn main() {
@@ -97,6 +102,9 @@ fn run() -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    if let Some(baseline) = &args.paired {
+        eval::pair(&mut reports, baseline)?;
+    }
     if let Some(dir) = &args.plot {
         for path in eval::plot(&reports, dir)? {
             eprintln!("plot: {}", path.display());
