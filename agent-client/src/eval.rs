@@ -230,7 +230,8 @@ pub struct Paired {
 /// in the reports, or as the table shortens it) on the same scenario file (the baseline's
 /// own included: a difference of zero).
 pub fn pair(reports: &mut [Report], baseline: &str) -> Result<(), EvalError> {
-    let is_baseline = |r: &Report| r.policy == baseline || short_policy_name(&r.policy) == baseline;
+    let names = display_names(reports);
+    let is_baseline = |r: &Report| r.policy == baseline || names[&r.policy] == baseline;
     if !reports.iter().any(is_baseline) {
         return Err(EvalError::UnknownBaseline(baseline.to_owned()));
     }
@@ -400,6 +401,32 @@ pub fn plot(reports: &[Report], dir: &Path) -> Result<Vec<PathBuf>, crate::plot:
 }
 
 /// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends.
+/// How the table names each policy of `reports`: [`short_policy_name`], or the full name
+/// where two policies would share a short one (two models both called `model.xfm`).
+fn display_names(reports: &[Report]) -> std::collections::HashMap<String, String> {
+    let mut by_short: std::collections::HashMap<String, Vec<&str>> = Default::default();
+    for r in reports {
+        let users = by_short.entry(short_policy_name(&r.policy)).or_default();
+        if !users.contains(&r.policy.as_str()) {
+            users.push(&r.policy);
+        }
+    }
+    by_short
+        .into_iter()
+        .flat_map(|(short, users)| {
+            let unique = users.len() == 1;
+            users.into_iter().map(move |full| {
+                let name = if unique {
+                    short.clone()
+                } else {
+                    full.to_owned()
+                };
+                (full.to_owned(), name)
+            })
+        })
+        .collect()
+}
+
 fn short_policy_name(name: &str) -> String {
     match name.strip_prefix("ddqn:") {
         Some(path) => {
@@ -422,6 +449,7 @@ pub fn table(reports: &[Report]) -> String {
         "scenario", "policy", "runs", "audc", "audc_2h", "ttfd_h", "t90_h", "found", "coverage"
     );
     let cell = |s: &Stat, prec: usize| format!("{:.p$} ±{:.p$}", s.mean, s.ci95, p = prec);
+    let names = display_names(reports);
     for r in reports {
         let found = format!(
             "{:.1}/{:.0} ±{:.1}",
@@ -431,7 +459,7 @@ pub fn table(reports: &[Report]) -> String {
             out,
             "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
             r.scenario,
-            short_policy_name(&r.policy),
+            names[&r.policy],
             r.runs,
             cell(&r.audc, 3),
             cell(&r.audc_2h, 3),
@@ -444,20 +472,20 @@ pub fn table(reports: &[Report]) -> String {
     let paired: Vec<(&Report, &Paired)> = reports
         .iter()
         .filter_map(|r| r.paired.as_ref().map(|p| (r, p)))
-        .filter(|(r, p)| r.policy != p.baseline && short_policy_name(&r.policy) != p.baseline)
+        .filter(|(r, p)| r.policy != p.baseline && names[&r.policy] != p.baseline)
         .collect();
     if let Some((_, first)) = paired.first() {
         let _ = writeln!(
             out,
             "\naudc_2h against {} on the same missions (policy - baseline, mean ±95 % CI; ratio of means):",
-            short_policy_name(&first.baseline)
+            first.baseline
         );
         for (r, p) in paired {
             let _ = writeln!(
                 out,
                 "{:<9} {:<16} {:>+8.4} ±{:.4}   {:>6.1} %",
                 r.scenario,
-                short_policy_name(&r.policy),
+                names[&r.policy],
                 p.diff.mean,
                 p.diff.ci95,
                 100.0 * p.ratio
@@ -520,8 +548,21 @@ mod tests {
             pair(&mut reports, "greedy"),
             Err(EvalError::UnknownBaseline(_))
         ));
-        let table = table(&reports);
-        assert!(table.contains("against ddqn:default"), "{table}");
+        let text = table(&reports);
+        assert!(text.contains("against ddqn:default"), "{text}");
+        // Two models with one file name are told apart by their paths.
+        let mut two = vec![
+            report("C", "adaptive", &[0.5, 0.6]),
+            report("C", "ddqn:a/model.xfm", &[0.5, 0.6]),
+            report("C", "ddqn:b/model.xfm", &[0.4, 0.6]),
+        ];
+        pair(&mut two, "ddqn:b/model.xfm").unwrap();
+        let t = table(&two);
+        assert!(
+            t.contains("ddqn:a/model.xfm") && !t.contains("ddqn:model "),
+            "{t}"
+        );
+        assert!((two[1].paired.as_ref().unwrap().diff.mean - 0.05).abs() < 1e-12);
         // The JSON carries the comparison, not the runs.
         let json = serde_json::to_value(&reports[0]).unwrap();
         assert_eq!(json["paired"]["baseline"], "ddqn:default");
