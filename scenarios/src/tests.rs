@@ -248,6 +248,45 @@ fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
     );
 }
 
+/// Sharing teams federate their adapted priors as the cores do: each core ends on the Eq. 3
+/// merge of both teams' priors as its belief's anchor, moved off the shipped weights by what
+/// both teams learnt of the rubble; isolated cores, and the ablation that shares maps only,
+/// never install one.
+#[test]
+fn sharing_teams_install_a_region_prior_of_both_teams() {
+    use crate::policy::teams::Sharing;
+    use crate::policy::{Policy, Teams};
+    let src = "name = \"r\"\nwidth = 24\nheight = 24\nhours = 2.0\nsurvivors = 20\n\
+        detection_prob = 0.85\nscan_requirement = 2\nscan_range = 2\nobstacle_ratio = 0.3\n\
+        [agents]\nresponder = 6\n[truth.placement]\nkind = \"rubble\"\nshare = 0.8\n";
+    let (s, truth) = crate::truth::WorldFile::parse(src, "r.toml")
+        .unwrap()
+        .resolve_seeded(4);
+    let run = |sharing| {
+        let mut world = World::with_truth(s.clone(), truth, 4).unwrap();
+        world.reset(4).unwrap();
+        let mut teams = Teams::new(sharing, Default::default(), Default::default());
+        let starts = teams.starts(&s, world.map()).unwrap();
+        world.place_agents(&starts);
+        // Until the cut: both teams' newest priors have reached the other.
+        let until = (f64::from(world.mission_ticks()) * 0.25) as u32;
+        mission::play(&mut world, 4, &mut teams, until);
+        teams
+    };
+    let shared = run(Sharing::Shared);
+    let (versions, anchor) = shared.region_prior(0).expect("team 0 merged");
+    let (other_versions, other_anchor) = shared.region_prior(1).expect("team 1 merged");
+    assert!(versions.0 > 0 && versions.1 > 0, "{versions:?}");
+    assert!(other_versions.0 > 0 && other_versions.1 > 0);
+    let shipped = xface_protocol::belief::PriorModel::default().weights;
+    assert_ne!(anchor, shipped, "the merge moved the anchor");
+    assert!(anchor.iter().chain(&other_anchor).all(|w| w.is_finite()));
+    for alone in [Sharing::Isolated, Sharing::SharedMaps] {
+        let teams = run(alone);
+        assert!(teams.region_prior(0).is_none() && teams.region_prior(1).is_none());
+    }
+}
+
 /// `greedy-revealed` plans on the uniform spread until a hotspot's survivor is detected, then
 /// on that hotspot's true density.
 #[test]

@@ -59,7 +59,7 @@ pub trait Policy: Send {
 }
 
 /// The baseline names `by_name` knows.
-pub const BASELINES: [&str; 10] = [
+pub const BASELINES: [&str; 11] = [
     "random-walk",
     "sweep",
     "greedy",
@@ -69,6 +69,7 @@ pub const BASELINES: [&str; 10] = [
     "greedy-revealed",
     "teams-single",
     "teams-shared",
+    "teams-shared-maps",
     "teams-isolated",
 ];
 
@@ -86,11 +87,13 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
         ))),
         "greedy-truth" => Some(Box::new(Greedy::on_truth())),
         "greedy-revealed" => Some(Box::new(Greedy::on_revealed())),
-        "teams-single" | "teams-shared" | "teams-isolated" => Some(Box::new(Teams::new(
-            teams::sharing_of(name)?,
-            Default::default(),
-            Default::default(),
-        ))),
+        "teams-single" | "teams-shared" | "teams-shared-maps" | "teams-isolated" => {
+            Some(Box::new(Teams::new(
+                teams::sharing_of(name)?,
+                Default::default(),
+                Default::default(),
+            )))
+        }
         _ => None,
     }
 }

@@ -13,7 +13,12 @@
 //!   [`SHARE_DELAY_TICKS`] (publish, stream, fold), stored and forwarded through a cut link
 //!   (from [`CUT`]`.0` to `.1` of the mission nothing arrives, then everything does); the other
 //!   team's seats take part in the sector allocation, and its targets are claimed as
-//!   teammates' are, for [`SEAT_TTL_TICKS`] after it was last heard from;
+//!   teammates' are, for [`SEAT_TTL_TICKS`] after it was last heard from; and, as the cores'
+//!   team priors go through the object store, each team's adapted prior weights (sent at each
+//!   refit, rounded to f32 like the `.xfm` object) reach the other, and each core installs the
+//!   Eq. 3 merge of both teams' newest priors (weighted by their labelled cells) as its
+//!   belief's anchor whenever either is new;
+//! - `teams-shared-maps`: as `teams-shared` without the priors (an ablation);
 //! - `teams-isolated`: two cores that know nothing of each other.
 //!
 //! The world still confirms a survivor when the scan requirement is met by any agents, so an
@@ -24,7 +29,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, PriorModel};
+use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
 use xface_protocol::grid::{Action, Cell};
 use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
@@ -50,6 +55,9 @@ const REMOTE_SEAT_BASE: u32 = 1 << 31;
 pub enum Sharing {
     Single,
     Shared,
+    /// As [`Sharing::Shared`] without the priors: the ablation that measures what the
+    /// federated prior adds.
+    SharedMaps,
     Isolated,
 }
 
@@ -58,6 +66,7 @@ impl Sharing {
         match self {
             Sharing::Single => "teams-single",
             Sharing::Shared => "teams-shared",
+            Sharing::SharedMaps => "teams-shared-maps",
             Sharing::Isolated => "teams-isolated",
         }
     }
@@ -68,6 +77,7 @@ pub fn sharing_of(name: &str) -> Option<Sharing> {
     match name {
         "teams-single" => Some(Sharing::Single),
         "teams-shared" => Some(Sharing::Shared),
+        "teams-shared-maps" => Some(Sharing::SharedMaps),
         "teams-isolated" => Some(Sharing::Isolated),
         _ => None,
     }
@@ -80,6 +90,34 @@ enum Message {
     Confirmed(Cell),
     /// Each agent's seat and current target.
     Seats(Vec<(Seat, Option<Cell>)>),
+    /// The team's adapted prior after a refit.
+    Prior(TeamPrior),
+}
+
+/// One team's adapted prior as published: refit count, labelled cells (its Eq. 3 samples;
+/// reliability 1) and weights.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TeamPrior {
+    version: u64,
+    samples: u64,
+    weights: [f64; FEATURES],
+}
+
+/// Eq. 3 over the teams' priors: the mean of the weights, each team's weighted by its
+/// labelled cells (`core-server`'s `teams::models::merge` with reliability 1). `None` when no
+/// team has labelled a cell.
+fn merge_priors(priors: &[TeamPrior]) -> Option<[f64; FEATURES]> {
+    let total: f64 = priors.iter().map(|p| p.samples as f64).sum();
+    if total <= 0.0 {
+        return None;
+    }
+    let mut merged = [0.0; FEATURES];
+    for p in priors {
+        for (m, w) in merged.iter_mut().zip(p.weights) {
+            *m += p.samples as f64 / total * w;
+        }
+    }
+    Some(merged)
 }
 
 /// One core: its belief and picture, its assigner and its agents' plans.
@@ -97,6 +135,29 @@ struct Core {
     last_sectors: Option<u32>,
     /// Messages for this core, with the tick they arrive.
     inbox: VecDeque<(u32, Message)>,
+    /// This team's prior as last published, and the other team's as last received.
+    own_prior: Option<TeamPrior>,
+    other_prior: Option<TeamPrior>,
+    /// The (own, other) prior versions of the merge installed last.
+    merged_priors: Option<(u64, u64)>,
+}
+
+impl Core {
+    /// Installs the merge of both teams' newest priors as the belief's anchor, when either
+    /// changed since the last install (the cores' rule: any input, own included, newer).
+    fn install_region_prior(&mut self) {
+        let (Some(own), Some(other)) = (self.own_prior, self.other_prior) else {
+            return;
+        };
+        let inputs = (own.version, other.version);
+        if self.merged_priors == Some(inputs) {
+            return;
+        }
+        if let Some(weights) = merge_priors(&[own, other]) {
+            self.belief.set_anchor(&mut self.picture, weights);
+            self.merged_priors = Some(inputs);
+        }
+    }
 }
 
 /// See the module docs.
@@ -150,7 +211,7 @@ impl Teams {
 
     /// Sends `msg` from team `from` to every other team (nothing when not sharing).
     fn send(&mut self, from: usize, msg: Message) {
-        if self.sharing != Sharing::Shared {
+        if !matches!(self.sharing, Sharing::Shared | Sharing::SharedMaps) {
             return;
         }
 
@@ -180,6 +241,10 @@ impl Teams {
                     Message::Confirmed(cell) => {
                         core.belief.confirm_remote(&mut core.picture, cell);
                     }
+                    Message::Prior(prior) => {
+                        core.other_prior = Some(prior);
+                        core.install_region_prior();
+                    }
                     Message::Seats(seats) => {
                         if seats.len() != core.remote_seats.len() {
                             // A change in who is there reallocates at the next sweep.
@@ -204,6 +269,14 @@ impl Teams {
 }
 
 impl Teams {
+    /// The region prior team `t`'s core installed last: the (own, other) prior versions it
+    /// merged and the anchor its belief now pulls to (for tests and reports).
+    pub fn region_prior(&self, t: usize) -> Option<((u64, u64), [f64; FEATURES])> {
+        let core = self.cores.get(t)?;
+        core.merged_priors
+            .map(|v| (v, core.belief.prior_model().1.weights))
+    }
+
     /// Scans team `t`'s core has folded, own and shared (for tests and reports).
     pub fn known_scans(&self, t: usize) -> u64 {
         self.cores
@@ -256,6 +329,9 @@ impl Policy for Teams {
                 remote_heard: None,
                 last_sectors: None,
                 inbox: VecDeque::new(),
+                own_prior: None,
+                other_prior: None,
+                merged_priors: None,
             }
         };
         self.cores = (0..teams)
@@ -279,7 +355,7 @@ impl Policy for Teams {
                 .filter(|&&i| obs.agents[i].active)
                 .map(|&i| Self::seat(obs, &self.cores[t], i))
                 .collect();
-            if self.sharing == Sharing::Shared {
+            if matches!(self.sharing, Sharing::Shared | Sharing::SharedMaps) {
                 let with_targets = own
                     .iter()
                     .map(|s| (*s, self.targets[s.id as usize]))
@@ -366,6 +442,29 @@ impl Policy for Teams {
         for t in 0..self.cores.len() {
             let core = &mut self.cores[t];
             core.belief.maybe_refit(&mut core.picture);
+            let refits = core.belief.refits();
+            let published = if self.sharing == Sharing::Shared
+                && core.own_prior.is_none_or(|p| p.version != refits)
+                && refits > 0
+            {
+                let prior = TeamPrior {
+                    version: refits,
+                    samples: core.belief.labelled_cells(),
+                    // The object holds f32 weights.
+                    weights: core
+                        .belief
+                        .prior_model()
+                        .0
+                        .weights
+                        .map(|w| f64::from(w as f32)),
+                };
+                core.own_prior = Some(prior);
+                core.install_region_prior();
+                Some(prior)
+            } else {
+                None
+            };
+            let core = &mut self.cores[t];
             let dims = core.picture.dims;
             let counts: Vec<(Cell, CellCounts)> = changed[t]
                 .iter()
@@ -377,6 +476,26 @@ impl Policy for Teams {
             for &cell in &confirmed[t] {
                 self.send(t, Message::Confirmed(cell));
             }
+            if let Some(prior) = published {
+                self.send(t, Message::Prior(prior));
+            }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_region_prior_weights_each_team_by_its_labelled_cells() {
+        let prior = |samples, w: f64| TeamPrior {
+            version: 1,
+            samples,
+            weights: [w; FEATURES],
+        };
+        let merged = merge_priors(&[prior(30, 1.0), prior(10, -1.0)]).unwrap();
+        assert!(merged.iter().all(|&m| (m - 0.5).abs() < 1e-12));
+        assert_eq!(merge_priors(&[prior(0, 1.0), prior(0, 2.0)]), None);
     }
 }
