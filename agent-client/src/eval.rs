@@ -400,7 +400,6 @@ pub fn plot(reports: &[Report], dir: &Path) -> Result<Vec<PathBuf>, crate::plot:
         .collect()
 }
 
-/// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends.
 /// How the table names each policy of `reports`: [`short_policy_name`], or the full name
 /// where two policies would share a short one (two models both called `model.xfm`).
 fn display_names(reports: &[Report]) -> std::collections::HashMap<String, String> {
@@ -427,6 +426,7 @@ fn display_names(reports: &[Report]) -> std::collections::HashMap<String, String
         .collect()
 }
 
+/// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends.
 fn short_policy_name(name: &str) -> String {
     match name.strip_prefix("ddqn:") {
         Some(path) => {

@@ -409,7 +409,7 @@ mod tests {
         ] {
             assert_eq!(hub_back_team(subject), None, "{subject}");
         }
-        // What the filter matches is what the parse accepts.
-        assert!(hub_back_filter().starts_with(SIGNAL_ROOT));
+        // The filter is the subject with the team a wildcard: it matches what the parse accepts.
+        assert_eq!(hub_back_filter().replace('*', "t2"), hub_back_subject("t2"));
     }
 }

@@ -87,13 +87,8 @@ pub fn baseline(name: &str) -> Option<Box<dyn Policy>> {
         ))),
         "greedy-truth" => Some(Box::new(Greedy::on_truth())),
         "greedy-revealed" => Some(Box::new(Greedy::on_revealed())),
-        "teams-single" | "teams-shared" | "teams-shared-maps" | "teams-isolated" => {
-            Some(Box::new(Teams::new(
-                teams::sharing_of(name)?,
-                Default::default(),
-                Default::default(),
-            )))
-        }
-        _ => None,
+        _ => teams::sharing_of(name).map(|sharing| {
+            Box::new(Teams::new(sharing, Default::default(), Default::default())) as Box<dyn Policy>
+        }),
     }
 }

@@ -143,6 +143,29 @@ struct Core {
 }
 
 impl Core {
+    /// After a refit, this team's adapted prior as its core publishes it (and takes it as the
+    /// merge's own input); `None` when there was no refit since the last.
+    fn publish_prior(&mut self) -> Option<TeamPrior> {
+        let refits = self.belief.refits();
+        if refits == 0 || self.own_prior.is_some_and(|p| p.version == refits) {
+            return None;
+        }
+        let prior = TeamPrior {
+            version: refits,
+            samples: self.belief.labelled_cells(),
+            // The object holds f32 weights.
+            weights: self
+                .belief
+                .prior_model()
+                .0
+                .weights
+                .map(|w| f64::from(w as f32)),
+        };
+        self.own_prior = Some(prior);
+        self.install_region_prior();
+        Some(prior)
+    }
+
     /// Installs the merge of both teams' newest priors as the belief's anchor, when either
     /// changed since the last install (the cores' rule: any input, own included, newer).
     fn install_region_prior(&mut self) {
@@ -442,29 +465,11 @@ impl Policy for Teams {
         for t in 0..self.cores.len() {
             let core = &mut self.cores[t];
             core.belief.maybe_refit(&mut core.picture);
-            let refits = core.belief.refits();
-            let published = if self.sharing == Sharing::Shared
-                && core.own_prior.is_none_or(|p| p.version != refits)
-                && refits > 0
-            {
-                let prior = TeamPrior {
-                    version: refits,
-                    samples: core.belief.labelled_cells(),
-                    // The object holds f32 weights.
-                    weights: core
-                        .belief
-                        .prior_model()
-                        .0
-                        .weights
-                        .map(|w| f64::from(w as f32)),
-                };
-                core.own_prior = Some(prior);
-                core.install_region_prior();
-                Some(prior)
+            let published = if self.sharing == Sharing::Shared {
+                core.publish_prior()
             } else {
                 None
             };
-            let core = &mut self.cores[t];
             let dims = core.picture.dims;
             let counts: Vec<(Cell, CellCounts)> = changed[t]
                 .iter()
