@@ -136,9 +136,10 @@ print("coverage %.1f%%, confirmed survivors %d/%s, federation rounds %d, global 
 b = d.get("belief")
 if b:
     pd = b["detection_prob"]
-    print("belief: false alarms %.4f (file %.4f), detection responder %.2f drone %.2f robot %.2f, prior v%d, %d refits" % (
+    share = b.get("learned_prior_share")  # absent from a core older than the weighing
+    print("belief: false alarms %.4f (file %.4f), detection responder %.2f drone %.2f robot %.2f, prior v%d (learned share %s), %d refits" % (
         b["false_alarm_prob"], b["nominal_false_alarm_prob"], pd["responder"], pd["drone"], pd["robot"],
-        b["prior_version"], b["refits"]))
+        b["prior_version"], "-" if share is None else "%.2f" % share, b["refits"]))
 EOF
 status() { get /status 2>/dev/null || echo '{}'; }
 progress() { python3 "$RUN_DIR/progress.py" "$SURVIVORS"; }

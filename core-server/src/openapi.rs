@@ -409,7 +409,8 @@ fn small_schemas(d: Dims) -> Map<String, Value> {
             "prior_version": count("version of the shipped (federated) prior model in use; 0 for the uniform prior (--prior none)"),
             "prior_weights": {"type": "array", "items": {"type": "number", "format": "double"}, "minItems": FEATURES, "maxItems": FEATURES,
                 "description": format!("the prior's weights as adapted online, one per feature: {}", FEATURE_NAMES.join(", "))},
-            "refits": count("EM refits so far")
+            "refits": count("EM refits so far"),
+            "learned_prior_share": prob("the learned prior's share of the prior in use, the rest the nominal (uniform) one: the posterior probability, given the team's scans, that the learned prior describes the area")
         }),
     ));
     s.insert(

@@ -141,7 +141,9 @@ pub enum StoreError {
 /// federation snapshot holds the team model and the last region merge.
 /// 7: `RegionPriorMerged` is new, and the mission snapshot holds the last region prior (a
 /// format 6 journal would still decode, but its snapshots would not).
-pub const FORMAT: u32 = 7;
+/// 8: the belief in the mission snapshot holds the learned prior's share (its weighing against
+/// the nominal prior).
+pub const FORMAT: u32 = 8;
 
 const FORMAT_FILE: &str = "FORMAT";
 

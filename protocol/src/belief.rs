@@ -45,6 +45,15 @@
 //! feature says. It is off by default: on the hotspot file it gained 0.7 pt of `audc_2h`, and
 //! lost up to 1.6 pt elsewhere (RESULTS.md, "A find-driven prior").
 //!
+//! # Departing from the nominal model only as far as the scans bear out
+//!
+//! The prior in use is a mixture, `alpha pi_learned + (1 - alpha) E / free cells`: the learned
+//! prior above weighed against the nominal (uniform) prior of the scenario file. `alpha` is
+//! recomputed at every refit as the posterior probability of the learned prior given the
+//! team's own scans (their likelihood under each prior, the weights fitted online charged
+//! the BIC; [`Belief::learned_share`]), so a uniform world returns to the nominal prior and a
+//! clustered one keeps what was learnt ([`BeliefConfig::weigh_nominal`]).
+//!
 //! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
 //! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
 
@@ -134,6 +143,14 @@ pub struct BeliefConfig {
     /// last refit (0: only every `refit_every`), so that a find reshapes the prior while the
     /// team is still near it.
     pub refit_on_find: u32,
+    /// Whether the learned prior is weighed against the nominal (uniform) one by the evidence
+    /// of the team's scans ([`Belief::learned_share`]); `false`: the learned prior alone.
+    pub weigh_nominal: bool,
+    /// Log odds of the learned prior against the nominal one before any scan.
+    pub learned_log_odds: f64,
+    /// Evidence charged per weight fitted online, in units of `ln(scanned cells) / 2` nats
+    /// (1: the BIC), so a fit to a uniform world's noise does not pass for structure.
+    pub fit_penalty: f64,
 }
 
 impl Default for BeliefConfig {
@@ -157,6 +174,12 @@ impl Default for BeliefConfig {
             cluster_min: 0.05,
             cluster_sigma: 0.0,
             refit_on_find: 0,
+            // Both chosen on the tuning seeds 999 and 4242 (400 runs, RESULTS.md "Weighing the
+            // learned prior"): even odds or the full BIC gave the rubble file back 10 pt of
+            // its gain; this pair keeps it and most of the nominal files' recovery.
+            weigh_nominal: true,
+            learned_log_odds: 2.0,
+            fit_penalty: 0.5,
         }
     }
 }
@@ -474,6 +497,17 @@ fn solve_spd(
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
+/// `ln(1 - p + p e^llr)`: the log-likelihood of a cell's scans under prior `p`, less that of
+/// an empty cell (stable for large ratios of either sign).
+fn log_mixture(p: f64, llr: f64) -> f64 {
+    let p = p.clamp(1e-300, 1.0 - 1e-12);
+    if llr > 0.0 {
+        llr + (p + (1.0 - p) * (-llr).exp()).ln()
+    } else {
+        (p * llr.exp_m1()).ln_1p()
+    }
+}
+
 /// Widths (cells) the find-driven component may take; the data choose one at every refit
 /// (training hotspots range over 2-5 cells).
 pub const CLUSTER_SIGMAS: [f64; 3] = [2.0, 3.0, 4.5];
@@ -724,6 +758,8 @@ pub struct Belief {
     /// A cell got its first positive since the last refit (not serialised, as `cluster`).
     #[serde(skip)]
     new_find: bool,
+    /// The learned prior's share of `prior` against the nominal one, as last weighed.
+    learned_share: f64,
 }
 
 /// One cell's scan counts by agent kind: what a team shares of its map.
@@ -887,6 +923,7 @@ impl Belief {
             remote: Vec::new(),
             cluster: ClusterFit::default(),
             new_find: false,
+            learned_share: 1.0,
         }
     }
 
@@ -945,6 +982,14 @@ impl Belief {
     /// The find-driven component of the prior (share 0: none).
     pub fn cluster(&self) -> ClusterFit {
         self.cluster
+    }
+
+    /// The learned prior's share of the prior in use, the rest being the nominal (uniform)
+    /// prior: the posterior probability, given the team's scans, that the learned prior and not
+    /// the nominal one describes the area ([`BeliefConfig::weigh_nominal`]). 1 for a fixed
+    /// belief or with the weighing off.
+    pub fn learned_share(&self) -> f64 {
+        self.learned_share
     }
 
     /// Refits so far.
@@ -1023,6 +1068,13 @@ impl Belief {
         if p <= 0.0 {
             return 0.0;
         }
+        let logit = (p / (1.0 - p)).ln() + self.llr_by(i, hit, miss);
+        1.0 / (1.0 + (-logit).exp())
+    }
+
+    /// The log-likelihood ratio of cell `i`'s scans, survivor against none:
+    /// `sum_k pos_ik hit(k) + neg_ik miss(k)`.
+    fn llr_by(&self, i: usize, hit: impl Fn(usize) -> f64, miss: impl Fn(usize) -> f64) -> f64 {
         let mut llr = 0.0;
         let remote = self.remote.get(i).copied().unwrap_or_default();
         for k in 0..3 {
@@ -1037,8 +1089,7 @@ impl Belief {
                 llr += f64::from(neg) * miss(k);
             }
         }
-        let logit = (p / (1.0 - p)).ln() + llr;
-        1.0 / (1.0 + (-logit).exp())
+        llr
     }
 
     /// Folds one scanned cell into the belief and `pic` (whose counts and confirmations follow
@@ -1324,6 +1375,57 @@ impl Belief {
             }
         }
         self.prior = prior;
+        self.weigh_against_nominal();
+    }
+
+    /// Mixes the nominal prior (uniform, expecting `E`) into the learned one in `prior`, each
+    /// weighed by the evidence of the team's own scans ([`Belief::learned_share`]).
+    ///
+    /// The learned prior is a hypothesis about the area; the nominal model is the other. A
+    /// prior that departs from uniform costs search time wherever the world is uniform (on
+    /// D, 1.3 pt of `audc_2h` in 400 paired runs, RESULTS.md), so the team departs only as far
+    /// as its scans bear out: the share is the posterior probability of the learned prior,
+    /// `sigmoid(log odds + ln L(learned) - ln L(nominal) - penalty)`, with `L` the likelihood
+    /// of every own-scanned cell's counts under that prior (per cell `pi A + (1 - pi) B`) and
+    /// the BIC penalty for the weights fitted online. Both likelihoods use the same sensor
+    /// estimates, so the sensor's own term cancels.
+    fn weigh_against_nominal(&mut self) {
+        if !self.config.weigh_nominal {
+            self.learned_share = 1.0;
+            return;
+        }
+        let free = self.free.iter().filter(|&&f| f).count();
+        if free == 0 {
+            return;
+        }
+        let uniform = (self.expected.max(0.0) / free as f64).min(MAX_PRIOR);
+        let ratios = self.log_ratios();
+        let (mut delta, mut cells) = (0.0, 0u32);
+        for &i in &self.scanned {
+            let i = i as usize;
+            if !self.free[i] {
+                continue;
+            }
+            let llr = self.llr_by(i, |k| ratios[k].0, |k| ratios[k].1);
+            delta += log_mixture(self.prior[i], llr) - log_mixture(uniform, llr);
+            cells += 1;
+        }
+        let online = if self.config.adapt_prior {
+            (self.config.adapt_mask & ((1 << FEATURES) - 1)).count_ones()
+        } else {
+            0
+        };
+        let fitted = online + if self.config.cluster { 2 } else { 0 };
+        let penalty =
+            self.config.fit_penalty * f64::from(fitted) * f64::from(cells.max(1)).ln() / 2.0;
+        let z = self.config.learned_log_odds + delta - penalty;
+        let share = 1.0 / (1.0 + (-z).exp());
+        self.learned_share = share;
+        for (p, &f) in self.prior.iter_mut().zip(&self.free) {
+            if f {
+                *p = share * *p + (1.0 - share) * uniform;
+            }
+        }
     }
 
     /// The scanned cells with their posteriors; the sources of the kernel density are those
@@ -1561,6 +1663,106 @@ mod tests {
         let near = left[1];
         let far = map.free_cells().find(|c| c.x == 10).unwrap();
         assert!(b.prior()[map.dims.index(near)] > b.prior()[map.dims.index(far)]);
+    }
+
+    /// A belief on a prior model that says "near the base" (weights on the base distance
+    /// only, fixed), after every free cell was scanned three times in a world whose survivors
+    /// are `near_base` or spread evenly.
+    fn weighed(near_base: bool, config: BeliefConfig) -> (Map, Belief, Picture) {
+        use rand::{RngExt, SeedableRng};
+        let (s, map, _, _) = setup(0.0);
+        let mut model = PriorModel::default();
+        model.weights[6] = -6.0;
+        let mut b = Belief::adaptive(&s, &map, &model, config);
+        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let cells: Vec<Cell> = map.free_cells().collect();
+        let base = map.base;
+        for &c in &cells {
+            let chance = if near_base {
+                if c.manhattan(base) < 8 { 0.3 } else { 0.0 }
+            } else {
+                0.06
+            };
+            let survivor = rng.random_bool(chance);
+            for _ in 0..3 {
+                let detected = survivor && rng.random_bool(0.7);
+                b.apply(&mut pic, c, AgentKind::Responder, detected);
+            }
+        }
+        b.refit(&mut pic);
+        (map, b, pic)
+    }
+
+    #[test]
+    fn the_scans_decide_between_the_learned_prior_and_the_nominal_one() {
+        let fixed = BeliefConfig {
+            adapt_prior: false,
+            ..BeliefConfig::default()
+        };
+        // Before any scan: the prior odds.
+        let (s, map, _, _) = setup(0.0);
+        let fresh = Belief::adaptive(&s, &map, &PriorModel::default(), fixed);
+        let odds = fixed.learned_log_odds;
+        assert!((fresh.learned_share() - 1.0 / (1.0 + (-odds).exp())).abs() < 1e-12);
+        let (_, clustered, _) = weighed(true, fixed);
+        let (_, uniform, _) = weighed(false, fixed);
+        let (c, u) = (clustered.learned_share(), uniform.learned_share());
+        assert!(c > 0.99, "a world like the learned prior keeps it: {c}");
+        assert!(
+            u < 0.01,
+            "a uniform world returns to the nominal prior: {u}"
+        );
+        // The prior in use is the mixture, and still expects E survivors.
+        let (map, alone, _) = weighed(
+            false,
+            BeliefConfig {
+                weigh_nominal: false,
+                ..fixed
+            },
+        );
+        assert_eq!(alone.learned_share(), 1.0);
+        let free = map.free_cells().count() as f64;
+        let nominal = alone.expected() / free;
+        for c in map.free_cells() {
+            let i = map.dims.index(c);
+            let mixed = u * alone.prior()[i] + (1.0 - u) * nominal;
+            assert!((uniform.prior()[i] - mixed).abs() < 1e-12);
+        }
+        let total: f64 = uniform.prior().iter().sum();
+        assert!((total - uniform.expected()).abs() < 1e-6, "{total}");
+    }
+
+    #[test]
+    fn a_fitted_weight_pays_for_itself_in_evidence() {
+        // With the base-distance weight free, a uniform world's noise could be fitted; the
+        // penalty keeps the share lower than without it.
+        let free = BeliefConfig {
+            adapt_mask: 1 << 6,
+            ..BeliefConfig::default()
+        };
+        let (_, charged, _) = weighed(false, free);
+        let (_, uncharged, _) = weighed(
+            false,
+            BeliefConfig {
+                fit_penalty: 0.0,
+                ..free
+            },
+        );
+        let (a, b) = (charged.learned_share(), uncharged.learned_share());
+        assert!(a < b, "{a} {b}");
+    }
+
+    #[test]
+    fn the_log_mixture_is_exact_and_finite() {
+        for p in [1e-6, 0.04, 0.5, 0.999] {
+            for llr in [-30.0, -2.0, 0.0, 1.5, 40.0] {
+                let naive = (1.0 - p + p * f64::exp(llr)).ln();
+                assert!((log_mixture(p, llr) - naive).abs() < 1e-9, "{p} {llr}");
+            }
+        }
+        assert!(log_mixture(0.0, 800.0).is_finite());
+        assert!(log_mixture(1.0, -800.0).is_finite());
     }
 
     #[test]

@@ -255,6 +255,16 @@ pub struct BeliefStatus {
     pub prior_weights: Vec<f64>,
     /// Refits (EM passes) so far.
     pub refits: u64,
+    /// The learned prior's share of the prior in use against the nominal (uniform) one: the
+    /// posterior probability, given the team's scans, that the learned prior describes the
+    /// area (`Belief::learned_share`). A core without the weighing sends none: its prior was
+    /// the learned one alone, 1.
+    #[serde(default = "whole_share")]
+    pub learned_prior_share: f64,
+}
+
+fn whole_share() -> f64 {
+    1.0
 }
 
 /// One number per agent kind.
@@ -290,6 +300,7 @@ impl BeliefStatus {
             prior_version: shipped.version,
             prior_weights: model.weights.to_vec(),
             refits: b.refits(),
+            learned_prior_share: b.learned_share(),
         }
     }
 }

@@ -1036,6 +1036,7 @@ mod tests {
             prior_version: 1,
             prior_weights: vec![0.0; xface_protocol::belief::FEATURES],
             refits: 2,
+            learned_prior_share: 0.5,
         }
     }
 
