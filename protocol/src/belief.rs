@@ -50,9 +50,9 @@
 //! The prior in use is a mixture, `alpha pi_learned + (1 - alpha) E / free cells`: the learned
 //! prior above weighed against the nominal (uniform) prior of the scenario file. `alpha` is
 //! recomputed at every refit as the posterior probability of the learned prior given the
-//! team's own scans (their likelihood under each prior, the weights fitted online charged
-//! the BIC; [`Belief::learned_share`]), so a uniform world returns to the nominal prior and a
-//! clustered one keeps what was learnt ([`BeliefConfig::weigh_nominal`]).
+//! team's own scans (their likelihood under each prior, the weights fitted online charged a
+//! share of the BIC; [`Belief::learned_share`]), so a uniform world returns to the nominal
+//! prior and a clustered one keeps what was learnt ([`BeliefConfig::weigh_nominal`]).
 //!
 //! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
 //! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
@@ -1387,8 +1387,8 @@ impl Belief {
     /// as its scans bear out: the share is the posterior probability of the learned prior,
     /// `sigmoid(log odds + ln L(learned) - ln L(nominal) - penalty)`, with `L` the likelihood
     /// of every own-scanned cell's counts under that prior (per cell `pi A + (1 - pi) B`) and
-    /// the BIC penalty for the weights fitted online. Both likelihoods use the same sensor
-    /// estimates, so the sensor's own term cancels.
+    /// a BIC-style penalty for the weights fitted online ([`BeliefConfig::fit_penalty`]). Both
+    /// likelihoods use the same sensor estimates, so the sensor's own term cancels.
     fn weigh_against_nominal(&mut self) {
         if !self.config.weigh_nominal {
             self.learned_share = 1.0;
@@ -1665,6 +1665,13 @@ mod tests {
         assert!(b.prior()[map.dims.index(near)] > b.prior()[map.dims.index(far)]);
     }
 
+    fn base_distance() -> usize {
+        FEATURE_NAMES
+            .iter()
+            .position(|&n| n == "base_distance")
+            .unwrap()
+    }
+
     /// A belief on a prior model that says "near the base" (weights on the base distance
     /// only, fixed), after every free cell was scanned three times in a world whose survivors
     /// are `near_base` or spread evenly.
@@ -1672,7 +1679,7 @@ mod tests {
         use rand::{RngExt, SeedableRng};
         let (s, map, _, _) = setup(0.0);
         let mut model = PriorModel::default();
-        model.weights[6] = -6.0;
+        model.weights[base_distance()] = -6.0;
         let mut b = Belief::adaptive(&s, &map, &model, config);
         let mut pic = b.picture(&map, s.scan_requirement);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
@@ -1738,7 +1745,7 @@ mod tests {
         // With the base-distance weight free, a uniform world's noise could be fitted; the
         // penalty keeps the share lower than without it.
         let free = BeliefConfig {
-            adapt_mask: 1 << 6,
+            adapt_mask: 1 << base_distance(),
             ..BeliefConfig::default()
         };
         let (_, charged, _) = weighed(false, free);
