@@ -174,9 +174,10 @@ impl Default for BeliefConfig {
             cluster_min: 0.05,
             cluster_sigma: 0.0,
             refit_on_find: 0,
-            // Both chosen on the tuning seeds 999 and 4242 (400 runs, RESULTS.md "Weighing the
-            // learned prior"): even odds or the full BIC gave the rubble file back 10 pt of
-            // its gain; this pair keeps it and most of the nominal files' recovery.
+            // Both chosen on the tuning seeds 999 and 4242 (200-400 runs, RESULTS.md "Weighing
+            // the learned prior"): even odds cost the rubble file 11-12 pt of the gap it
+            // closes, odds 2 with the full BIC about 4 pt; this pair keeps the rubble gain and most
+            // of the nominal files' recovery.
             weigh_nominal: true,
             learned_log_odds: 2.0,
             fit_penalty: 0.5,
@@ -495,6 +496,11 @@ fn solve_spd(
         x[i] = s / a[i * n + i];
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// `1 / (1 + e^-z)`: a probability from its log odds.
+fn logistic(z: f64) -> f64 {
+    1.0 / (1.0 + (-z).exp())
 }
 
 /// `ln(1 - p + p e^llr)`: the log-likelihood of a cell's scans under prior `p`, less that of
@@ -1069,7 +1075,7 @@ impl Belief {
             return 0.0;
         }
         let logit = (p / (1.0 - p)).ln() + self.llr_by(i, hit, miss);
-        1.0 / (1.0 + (-logit).exp())
+        logistic(logit)
     }
 
     /// The log-likelihood ratio of cell `i`'s scans, survivor against none:
@@ -1419,7 +1425,7 @@ impl Belief {
         let penalty =
             self.config.fit_penalty * f64::from(fitted) * f64::from(cells.max(1)).ln() / 2.0;
         let z = self.config.learned_log_odds + delta - penalty;
-        let share = 1.0 / (1.0 + (-z).exp());
+        let share = logistic(z);
         self.learned_share = share;
         for (p, &f) in self.prior.iter_mut().zip(&self.free) {
             if f {
@@ -1711,7 +1717,7 @@ mod tests {
         let (s, map, _, _) = setup(0.0);
         let fresh = Belief::adaptive(&s, &map, &PriorModel::default(), fixed);
         let odds = fixed.learned_log_odds;
-        assert!((fresh.learned_share() - 1.0 / (1.0 + (-odds).exp())).abs() < 1e-12);
+        assert!((fresh.learned_share() - logistic(odds)).abs() < 1e-12);
         let (_, clustered, _) = weighed(true, fixed);
         let (_, uniform, _) = weighed(false, fixed);
         let (c, u) = (clustered.learned_share(), uniform.learned_share());
