@@ -37,7 +37,9 @@ use crate::grid::{Cell, Footprint};
 use crate::map::Map;
 use crate::picture::Picture;
 
-/// The default [`AssignConfig::sector_preference`], chosen by evaluation (see RESULTS.md).
+/// The default [`AssignConfig::sector_preference`]. Measured against 1.0, 1.25 and 2.0 in
+/// RESULTS.md ("After the weighing"): below it the nominal files gain up to 0.25 pt of
+/// `audc_2h`, inside the intervals; 2.0 costs 0.7-0.8 pt.
 pub const SECTOR_PREFERENCE: f64 = 1.5;
 
 /// Balancing iterations of the sector allocation (times three).
