@@ -689,9 +689,9 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         map_back.as_secs_f64(),
         after_hub.as_secs_f64()
     );
-    // Typically 2.3-3 s (RESULTS.md), printed above. The bound catches a core left to the
-    // servers' retry back-off (tens of seconds), with room for a loaded machine: in one CI
-    // run, with a cargo build taking both cores, it took 10.9 s.
+    // Typically 2.8-3 s (RESULTS.md), printed above. The bound catches a core left to the
+    // servers' retry back-off (tens of seconds, `core-server/src/teams`), with room for a loaded
+    // machine: in one CI run, with the test helper's cargo build beside it, it took 10.9 s.
     assert!(
         after_hub < Duration::from_secs(20),
         "after the hub restart it took {after_hub:?}"
