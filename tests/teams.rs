@@ -690,8 +690,8 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         after_hub.as_secs_f64()
     );
     // Typically 2.8-3 s (RESULTS.md), printed above. The bound catches a core left to the
-    // servers' retry back-off (tens of seconds, `core-server/src/teams`), with room for a loaded
-    // machine: in one CI run, with the test helper's cargo build beside it, it took 10.9 s.
+    // servers' retry back-off (tens of seconds, `core-server/src/teams`). In two of five full
+    // runs it was missed: 10.9 s once, the wait's 20 s once; the cause is not found yet.
     assert!(
         after_hub < Duration::from_secs(20),
         "after the hub restart it took {after_hub:?}"
