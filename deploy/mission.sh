@@ -41,7 +41,7 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 
 echo "building (release)..."
-cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent
+cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent --bin xface-eval
 if [[ ! -f "$MODEL" ]]; then
   echo "no model at $MODEL: training a quick one (a few minutes)..."
   cargo build --release --quiet -p xface-agent --bin xface-train
@@ -50,7 +50,6 @@ if [[ ! -f "$MODEL" ]]; then
 fi
 
 AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[1], 'rb'))['agents'].values()))" "$SCENARIO")"
-SURVIVORS="$(python3 -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['survivors'])" "$SCENARIO")"
 
 # The mission's startup kits: KIT/ca.pem (the mission CA), KIT/core/{core.pem,core.key,tokens},
 # KIT/agent-N/{token,ca.pem}.
@@ -111,8 +110,9 @@ if not d:
     print("  (core not answering)")
     sys.exit()
 h = d.get("sim_time_s", 0) / 3600
-print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d/%s  rounds %d  model v%s  agents active %d" % (
-    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), sys.argv[1], d.get("rounds", 0),
+pending = sum(1 for f in d.get("finds", []) if f.get("state") == "pending")
+print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d  pending %2d  rounds %d  model v%s  agents active %d" % (
+    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), pending, d.get("rounds", 0),
     d.get("model_version"), d.get("agents_active", 0)))
 EOF
 cat >"$RUN_DIR/summary.py" <<'EOF'
@@ -131,8 +131,16 @@ for a in d.get("agents", []):
         a["id"], a["kind"], a["reports"], s.get("acked_scans", 0), a["battery"], 100 * ok,
         s.get("bytes_per_mission_hour", 0) / 1024, s.get("model_version")))
 print()
-print("coverage %.1f%%, confirmed survivors %d/%s, federation rounds %d, global model v%s, mission time %.1f h" % (
-    100 * d["coverage_ratio"], d["confirmed_survivors"], sys.argv[2], d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+finds = d.get("finds", [])
+pending = [f for f in finds if f.get("state") == "pending"]
+print("coverage %.1f%%, confirmed %d, pending finds %d, federation rounds %d, global model v%s, mission time %.1f h" % (
+    100 * d["coverage_ratio"], d["confirmed_survivors"], len(pending), d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+try:
+    j = json.load(open(os.path.join(run, "judged.json")))
+    print("of the %d confirmed: %d hold a survivor, %d do not (judged by the simulated world, which the core never sees; %d survivors placed)" % (
+        j["confirmed"], j["true_confirmations"], j["false_confirmations"], j["survivors"]))
+except Exception:
+    print("(the simulated world's judgement of the confirmations is missing: see %s/judge.log)" % run)
 b = d.get("belief")
 if b:
     pd = b["detection_prob"]
@@ -142,7 +150,7 @@ if b:
         b["prior_version"], "-" if share is None else "%.2f" % share, b["refits"]))
 EOF
 status() { get /status 2>/dev/null || echo '{}'; }
-progress() { python3 "$RUN_DIR/progress.py" "$SURVIVORS"; }
+progress() { python3 "$RUN_DIR/progress.py"; }
 while true; do
   running=0
   for pid in "${AGENT_PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && running=$((running + 1)); done
@@ -156,7 +164,11 @@ for pid in "${AGENT_PIDS[@]}"; do wait "$pid" || failed=$((failed + 1)); done
 
 echo
 echo "mission over ($failed agent(s) failed)"
-status | python3 "$RUN_DIR/summary.py" "$RUN_DIR" "$SURVIVORS"
+# Which confirmations are true: only the simulated world knows (xface-eval --judge rebuilds it
+# from the scenario and seed, as the agents' sensors do; the core never links it).
+get /coverage 2>/dev/null | "$TARGET/release/xface-eval" --judge - --scenario "$SCENARIO" --seed "$SEED" \
+  >"$RUN_DIR/judged.json" 2>"$RUN_DIR/judge.log" || true
+status | python3 "$RUN_DIR/summary.py" "$RUN_DIR"
 echo
 echo "live map: $URL/?token=$VIEW_TOKEN  (certificate: the mission CA in $CA)"
 echo "exports:  $URL/v1/export/geojson  $URL/v1/export/gpx  $URL/v1/export/kml"

@@ -57,7 +57,27 @@ fn json_follows_the_contract_and_is_deterministic() {
     }
     assert_eq!(a["scenario"], "A");
     assert_eq!(a["policy"], "greedy");
-    assert_eq!(a["runs"], 6);
+    assert_eq!(a["run_count"], 6);
+    let runs = a["runs"].as_array().expect("runs: one record per run");
+    assert_eq!(runs.len(), 6);
+    for r in runs {
+        for key in [
+            "seed",
+            "audc_2h",
+            "ttfd_h",
+            "t90_h",
+            "survivors_found",
+            "false_confirmations",
+        ] {
+            assert!(r[key].is_number(), "runs[].{key}");
+        }
+    }
+    let mean = runs
+        .iter()
+        .map(|r| r["audc_2h"].as_f64().unwrap())
+        .sum::<f64>()
+        / 6.0;
+    assert!((mean - a["audc_2h"]["mean"].as_f64().unwrap()).abs() < 1e-9);
     let mut b: Value = serde_json::from_slice(&eval(&args).stdout).expect("json");
     a.as_object_mut().map(|o| o.remove("wall_s"));
     b.as_object_mut().map(|o| o.remove("wall_s"));

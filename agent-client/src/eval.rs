@@ -48,13 +48,87 @@ pub enum EvalError {
     Belief(String),
     #[error("--paired {0}: not among the --policy values")]
     UnknownBaseline(String),
+    #[error("--judge: {0}")]
+    Judge(String),
 }
 
 /// Belief tunables from `KEY=VALUE,...` (the fields of [`BeliefConfig`]; others keep their
 /// defaults), e.g. `prior_pull=2,adapt_mask=255`.
 pub fn parse_belief(s: &str) -> Result<BeliefConfig, EvalError> {
-    let doc = s.split(',').map(str::trim).collect::<Vec<_>>().join("\n");
+    parse_belief_layers(&[s])
+}
+
+/// Belief tunables from several `KEY=VALUE,...` layers, a later layer's key replacing an
+/// earlier one's (`--belief`, then a policy's own `[...]`).
+pub fn parse_belief_layers(layers: &[&str]) -> Result<BeliefConfig, EvalError> {
+    let mut pairs: Vec<(String, String)> = Vec::new();
+    for layer in layers {
+        for item in layer.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (key, value) = item
+                .split_once('=')
+                .ok_or_else(|| EvalError::Belief(format!("`{item}` is not KEY=VALUE")))?;
+            let key = key.trim().to_owned();
+            match pairs.iter_mut().find(|(k, _)| *k == key) {
+                Some(p) => p.1 = value.trim().to_owned(),
+                None => pairs.push((key, value.trim().to_owned())),
+            }
+        }
+    }
+    let doc: String = pairs.iter().map(|(k, v)| format!("{k} = {v}\n")).collect();
     toml::from_str(&doc).map_err(|e| EvalError::Belief(e.message().trim().to_string()))
+}
+
+/// Splits a `--policy` list at the commas outside brackets: `adaptive[prior_pull=2,
+/// adapt_mask=255],greedy` is two policies.
+pub fn split_policies(s: &str) -> Vec<String> {
+    let (mut out, mut cur, mut depth) = (Vec::new(), String::new(), 0i32);
+    for ch in s.chars() {
+        match ch {
+            '[' => depth += 1,
+            ']' => depth -= 1,
+            ',' if depth <= 0 => {
+                out.push(std::mem::take(&mut cur).trim().to_owned());
+                continue;
+            }
+            _ => {}
+        }
+        cur.push(ch);
+    }
+    out.push(cur.trim().to_owned());
+    out.retain(|p| !p.is_empty());
+    out
+}
+
+/// A `--policy` value split into the policy and its own belief settings: `NAME[KEY=VALUE,...]`
+/// (e.g. `adaptive[prior_pull=2]`, `ddqn:default[confirm=...]`); `None` without brackets.
+pub fn split_settings(s: &str) -> Result<(&str, Option<&str>), EvalError> {
+    let s = s.trim();
+    match s.find('[') {
+        None => Ok((s, None)),
+        Some(open) if s.ends_with(']') => Ok((&s[..open], Some(&s[open + 1..s.len() - 1]))),
+        Some(_) => Err(EvalError::Belief(format!(
+            "`{s}`: settings go in brackets at the end, as adaptive[prior_pull=2]"
+        ))),
+    }
+}
+
+/// A `--policy` value loaded: `NAME` or `NAME[KEY=VALUE,...]`, the settings layered over
+/// `global` (`--belief`). Returns the policy and the name its reports carry (the value as
+/// given, settings included, so two settings of one policy stay apart).
+pub fn load_policy_arg(
+    arg: &str,
+    prior: &Arc<PriorModel>,
+    global: Option<&str>,
+) -> Result<(LoadedPolicy, String), EvalError> {
+    let (name, own) = split_settings(arg)?;
+    let layers: Vec<&str> = global.into_iter().chain(own).collect();
+    let belief = parse_belief_layers(&layers)?;
+    let loaded = PolicySpec::parse(name)?.load(prior, belief)?;
+    let label = match own {
+        Some(own) => format!("{}[{}]", loaded.name(), own),
+        None => loaded.name(),
+    };
+    Ok((loaded, label))
 }
 
 /// A parsed `--policy` value.
@@ -145,6 +219,52 @@ impl PolicySpec {
     }
 }
 
+/// A live mission's confirmations judged against the simulated world's truth (the core never
+/// knows which are true; the world does). `xface-eval --judge`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Judgement {
+    /// Cells the core confirmed.
+    pub confirmed: usize,
+    /// Of those, the cells that hold a survivor.
+    pub true_confirmations: usize,
+    pub false_confirmations: usize,
+    /// Survivors placed in the world.
+    pub survivors: usize,
+}
+
+/// Judges `confirmed` (row-major, the core's `/coverage` `confirmed`) against the world that
+/// scenario file `path` and mission `seed` give (as `xface-agent --seed` builds its sensor).
+pub fn judge(path: &Path, seed: u64, confirmed: &[bool]) -> Result<Judgement, EvalError> {
+    let file = WorldFile::load(path)?;
+    let (scenario, truth) = file.resolve_seeded(seed);
+    let world =
+        xface_scenarios::World::with_truth(scenario, truth, seed).map_err(|e| EvalError::Run {
+            file: path.display().to_string(),
+            run: 0,
+            seed,
+            reason: e.to_string(),
+        })?;
+    let cells = world.map().dims.cells();
+    if confirmed.len() != cells {
+        return Err(EvalError::Judge(format!(
+            "{} cells confirmed-or-not, but {} has {cells}",
+            confirmed.len(),
+            path.display()
+        )));
+    }
+    let truth = world.truth();
+    let true_confirmations = (0..cells)
+        .filter(|&i| confirmed[i] && truth.has_survivor(i))
+        .count();
+    let all = confirmed.iter().filter(|&&c| c).count();
+    Ok(Judgement {
+        confirmed: all,
+        true_confirmations,
+        false_confirmations: all - true_confirmations,
+        survivors: truth.count(),
+    })
+}
+
 /// Mean and 95 % confidence half-width over runs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Stat {
@@ -182,13 +302,30 @@ impl Stat {
     }
 }
 
-/// The `xface-eval --json` object (DESIGN.md contract, extended).
+/// One run of a report: what outside checks pair run by run (the same `seed` is the same
+/// mission under every policy).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunRecord {
+    /// The mission seed of this run.
+    pub seed: u64,
+    pub audc_2h: f64,
+    pub ttfd_h: f64,
+    pub t90_h: f64,
+    pub survivors_found: u32,
+    /// Cells confirmed where nobody was, over the whole mission.
+    pub false_confirmations: u32,
+}
+
+/// The `xface-eval --json` object (the documented contract, extended).
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub scenario: String,
     pub scenario_file: String,
     pub policy: String,
-    pub runs: usize,
+    /// Number of runs (`runs` is the list of them).
+    pub run_count: usize,
+    /// Each run, in run order.
+    pub runs: Vec<RunRecord>,
     pub seed: u64,
     pub audc: Stat,
     pub audc_2h: Stat,
@@ -275,15 +412,29 @@ impl Report {
         scenario_file: String,
         policy: String,
         seed: u64,
-        runs: &[Metrics],
+        runs: &[(u64, Metrics)],
         wall_s: f64,
     ) -> Report {
+        let records = runs
+            .iter()
+            .map(|(s, m)| RunRecord {
+                seed: *s,
+                audc_2h: m.audc_2h,
+                ttfd_h: m.ttfd_h,
+                t90_h: m.t90_h,
+                survivors_found: m.survivors_found,
+                false_confirmations: m.false_confirmations,
+            })
+            .collect();
+        let runs: Vec<Metrics> = runs.iter().map(|(_, m)| m.clone()).collect();
+        let runs = runs.as_slice();
         let col = |f: fn(&Metrics) -> f64| Stat::of(&runs.iter().map(f).collect::<Vec<_>>());
         Report {
             scenario,
             scenario_file,
             policy,
-            runs: runs.len(),
+            run_count: runs.len(),
+            runs: records,
             seed,
             audc: col(|m| m.audc),
             audc_2h: col(|m| m.audc_2h),
@@ -337,13 +488,26 @@ pub fn evaluate(
     plan: SeedPlan,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Report, EvalError> {
+    evaluate_named(path, spec, &spec.name(), runs, seed, plan, progress)
+}
+
+/// [`evaluate`], the report naming the policy `name` (as [`load_policy_arg`] labels it).
+pub fn evaluate_named(
+    path: &Path,
+    spec: &LoadedPolicy,
+    name: &str,
+    runs: usize,
+    seed: u64,
+    plan: SeedPlan,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Report, EvalError> {
     if runs == 0 {
         return Err(EvalError::NoRuns);
     }
     let file = WorldFile::load(path)?;
-    let name = spec.name();
+    let name = name.to_owned();
     let started = Instant::now();
-    let results: Result<Vec<Metrics>, EvalError> = (0..runs)
+    let results: Result<Vec<(u64, Metrics)>, EvalError> = (0..runs)
         .into_par_iter()
         .map(|k| {
             let s = plan.seed(seed, k);
@@ -358,7 +522,7 @@ pub fn evaluate(
                 }
             })?;
             progress();
-            Ok(m)
+            Ok((s, m))
         })
         .collect();
     let results = results?;
@@ -426,8 +590,11 @@ fn display_names(reports: &[Report]) -> std::collections::HashMap<String, String
         .collect()
 }
 
-/// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends.
+/// `ddqn:path/to/default.xfm` -> `ddqn:default`, for legends (settings in brackets kept).
 fn short_policy_name(name: &str) -> String {
+    if let Ok((base, Some(own))) = split_settings(name) {
+        return format!("{}[{own}]", short_policy_name(base));
+    }
     match name.strip_prefix("ddqn:") {
         Some(path) => {
             let stem = Path::new(path)
@@ -445,8 +612,17 @@ pub fn table(reports: &[Report]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
-        "scenario", "policy", "runs", "audc", "audc_2h", "ttfd_h", "t90_h", "found", "coverage"
+        "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
+        "scenario",
+        "policy",
+        "runs",
+        "audc",
+        "audc_2h",
+        "ttfd_h",
+        "t90_h",
+        "found",
+        "false conf",
+        "coverage"
     );
     let cell = |s: &Stat, prec: usize| format!("{:.p$} ±{:.p$}", s.mean, s.ci95, p = prec);
     let names = display_names(reports);
@@ -457,15 +633,16 @@ pub fn table(reports: &[Report]) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>15}",
+            "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
             r.scenario,
             names[&r.policy],
-            r.runs,
+            r.run_count,
             cell(&r.audc, 3),
             cell(&r.audc_2h, 3),
             cell(&r.ttfd_h, 2),
             cell(&r.t90_h, 2),
             found,
+            cell(&r.false_confirmations, 2),
             cell(&r.coverage, 3),
         );
     }
@@ -505,7 +682,8 @@ mod tests {
             scenario: file.into(),
             scenario_file: file.into(),
             policy: policy.into(),
-            runs: audc_2h.len(),
+            run_count: audc_2h.len(),
+            runs: Vec::new(),
             seed: 7,
             audc: zero,
             audc_2h: Stat::of(audc_2h),
@@ -567,6 +745,37 @@ mod tests {
         let json = serde_json::to_value(&reports[0]).unwrap();
         assert_eq!(json["paired"]["baseline"], "ddqn:default");
         assert!(json.get("audc_2h_runs").is_none());
+    }
+
+    #[test]
+    fn policy_settings_in_brackets_layer_over_the_global_ones() {
+        assert_eq!(
+            split_policies("adaptive[prior_pull=2, adapt_mask=255],greedy, ddqn:m.xfm"),
+            [
+                "adaptive[prior_pull=2, adapt_mask=255]",
+                "greedy",
+                "ddqn:m.xfm"
+            ]
+        );
+        assert_eq!(split_settings("greedy").unwrap(), ("greedy", None));
+        assert_eq!(
+            split_settings("adaptive[prior_pull=2]").unwrap(),
+            ("adaptive", Some("prior_pull=2"))
+        );
+        assert!(split_settings("adaptive[prior_pull=2").is_err());
+        let c = parse_belief_layers(&["prior_pull=3,adapt_mask=255", "prior_pull=2"]).unwrap();
+        assert_eq!((c.prior_pull, c.adapt_mask), (2.0, 255));
+        assert!(parse_belief_layers(&["prior_pull"]).is_err());
+        let prior = Arc::new(PriorModel::default());
+        let (p, label) = load_policy_arg("adaptive[prior_pull=2]", &prior, None).unwrap();
+        assert_eq!(label, "adaptive[prior_pull=2]");
+        assert!(matches!(p, LoadedPolicy::Adaptive(_, c) if c.prior_pull == 2.0));
+        let e = load_policy_arg("adaptive[prior_pul=2]", &prior, None).unwrap_err();
+        assert!(e.to_string().contains("prior_pul"), "{e}");
+        assert_eq!(
+            short_policy_name("ddqn:a/default.xfm[prior_pull=2]"),
+            "ddqn:default[prior_pull=2]"
+        );
     }
 
     #[test]

@@ -40,7 +40,7 @@ use tokio::sync::mpsc::error::TrySendError;
 use tokio::task::JoinHandle;
 use xface_protocol::grid::Cell;
 use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{AgentStatus, Confirmation};
+use xface_protocol::wire::{AgentStatus, Confirmation, Find, FindState};
 
 use crate::geo::{GeoFrame, LatLonDeg};
 use crate::metrics::Metrics;
@@ -562,6 +562,50 @@ pub fn survivor_event(
     )
 }
 
+/// A pending find's posterior moves by this much (per mille) before it is sent again.
+const PENDING_RESEND_PERMILLE: i64 = 50;
+/// Pending finds: amber, short-lived (an update or a delete follows while the core streams).
+const PENDING_ARGB: u32 = 0xFFFF_A000;
+pub const PENDING_STALE_MS: u64 = 3_600_000;
+
+/// A pending find: an amber spot marker under the uid its confirmation will take (so the
+/// marker turns red when confirmed), labelled with its posterior, `how="m-f"` (fused from
+/// sensor readings, not yet confirmed).
+pub fn pending_event(ctx: &EventContext<'_>, find: &Find) -> Result<String, CotError> {
+    let frame = ctx.frame;
+    let c = find.cell;
+    let uid = survivor_uid(ctx.scenario, c);
+    let callsign = format!("Possible survivor P {:.0}%", 100.0 * find.posterior);
+    let remarks = format!(
+        "Pending find (not confirmed): P(survivor) {:.1} % from {} positive(s) in {} scan(s), \
+         first at mission time {}; at {} (cell {},{}). Rescan to settle it.",
+        100.0 * find.posterior,
+        find.positives,
+        find.scans,
+        hms(find.first_s),
+        frame.mgrs(c).unwrap_or_else(|| "(no MGRS)".into()),
+        c.x,
+        c.y
+    );
+    let colour = argb_value(PENDING_ARGB);
+    let icon = format!("COT_MAPPING_SPOTMAP/b-m-p-s-m/{colour}");
+    event(
+        &uid,
+        "b-m-p-s-m",
+        "m-f",
+        ctx,
+        PENDING_STALE_MS,
+        frame.cell_centre(c),
+        cell_ce(frame),
+        |w| {
+            empty(w, "contact", &[("callsign", &callsign)])?;
+            empty(w, "color", &[("argb", &colour)])?;
+            empty(w, "usericon", &[("iconsetpath", &icon)])?;
+            text(w, "remarks", &remarks)
+        },
+    )
+}
+
 /// The area centroid of a closed ring in grid coordinates (its vertex mean if degenerate).
 fn ring_centroid(ring: &[(f64, f64)]) -> (f64, f64) {
     let (mut a2, mut cx, mut cy) = (0.0, 0.0, 0.0);
@@ -723,6 +767,8 @@ pub struct Planner {
     agents: HashMap<u32, (AgentPrint, u64)>,
     survivors: BTreeSet<Cell>,
     survivors_all_ms: Option<u64>,
+    /// Pending finds on TAK maps, with the posterior (per mille) last sent.
+    pending: BTreeMap<Cell, i64>,
     sectors: BTreeMap<u32, SectorSent>,
 }
 
@@ -736,6 +782,7 @@ impl Planner {
             agents: HashMap::new(),
             survivors: BTreeSet::new(),
             survivors_all_ms: None,
+            pending: BTreeMap::new(),
             sectors: BTreeMap::new(),
         }
     }
@@ -784,6 +831,39 @@ impl Planner {
             if all_survivors || !self.survivors.contains(&c.cell) {
                 push(survivor_event(&ctx, i + 1, c, view.wall_ms(c.time_s)));
                 self.survivors.insert(c.cell);
+                // The find's marker (same uid) turns from pending to confirmed.
+                self.pending.remove(&c.cell);
+            }
+        }
+        // Pending finds: sent when new or when their posterior moved by 5 points, deleted
+        // once dismissed (a confirmation replaces the marker itself).
+        let mut still_pending = BTreeSet::new();
+        for f in &view.status.finds {
+            if f.state != FindState::Pending || self.survivors.contains(&f.cell) {
+                continue;
+            }
+            still_pending.insert(f.cell);
+            let permille = (f.posterior * 1000.0).round() as i64;
+            let due = resync
+                || self
+                    .pending
+                    .get(&f.cell)
+                    .is_none_or(|&sent| (sent - permille).abs() >= PENDING_RESEND_PERMILLE);
+            if due {
+                push(pending_event(&ctx, f));
+                self.pending.insert(f.cell, permille);
+            }
+        }
+        let dismissed: Vec<Cell> = self
+            .pending
+            .keys()
+            .filter(|c| !still_pending.contains(c))
+            .copied()
+            .collect();
+        for c in dismissed {
+            self.pending.remove(&c);
+            if !self.survivors.contains(&c) {
+                push(delete_event(&ctx, &survivor_uid(&scenario, c)));
             }
         }
         let sectors = view.sectors();
@@ -1403,6 +1483,7 @@ mod tests {
             cell: Cell::new(2, 9),
             time_s: 5025.0,
             agents: vec![1, 3],
+            posterior: 0.999,
         };
         let xml = survivor_event(&ctx, 3, &c, NOW - 60_000).unwrap();
         let e = envelope(&xml, "b-m-p-s-m", "h-e");
@@ -1508,6 +1589,7 @@ hours = 6.0
 survivors = 5
 detection_prob = 0.8
 scan_requirement = 2
+confirm_posterior = 0.9
 scan_range = 1
 obstacle_ratio = 0.0
 base = [0, 0]

@@ -36,7 +36,7 @@ use time::OffsetDateTime;
 use time::format_description::well_known::Rfc3339;
 use xface_protocol::grid::{Cell, Dims};
 use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::AgentStatus;
+use xface_protocol::wire::{AgentStatus, FindState};
 
 use crate::geo::{GeoFrame, LatLonDeg};
 use crate::outline::{GridPolygon, outline};
@@ -89,6 +89,8 @@ struct Survivor {
 struct Pending {
     cell: Cell,
     positives: u32,
+    /// The find's posterior now (above 0.5: below it a cell is no find).
+    posterior: f64,
     at: LatLonDeg,
     mgrs: Option<String>,
 }
@@ -174,18 +176,17 @@ impl Layers {
             .collect();
 
         let confirmed = |i: usize| cov.confirmed.get(i).copied().unwrap_or(false);
-        let pending = (0..n)
-            .filter_map(|i| {
-                let positives = view.positives.get(i).copied().unwrap_or(0);
-                (positives > 0 && !confirmed(i)).then(|| {
-                    let cell = dims.cell(i);
-                    Pending {
-                        cell,
-                        positives,
-                        at: frame.cell_centre(cell),
-                        mgrs: frame.mgrs(cell),
-                    }
-                })
+        let pending = view
+            .status
+            .finds
+            .iter()
+            .filter(|f| f.state == FindState::Pending && dims.contains(f.cell))
+            .map(|f| Pending {
+                cell: f.cell,
+                positives: f.positives,
+                posterior: f.posterior,
+                at: frame.cell_centre(f.cell),
+                mgrs: frame.mgrs(f.cell),
             })
             .collect();
 
@@ -536,6 +537,8 @@ pub fn geojson(view: &MissionView, frame: &GeoFrame) -> String {
                 "cell": p.cell,
                 "positives": p.positives,
                 "needed": view.scan_requirement,
+                "posterior": p.posterior,
+                "confirm_posterior": view.confirm_posterior,
                 "mgrs": p.mgrs,
                 "marker-color": "#ffa000",
             }),
@@ -890,14 +893,20 @@ pub fn kml(view: &MissionView, frame: &GeoFrame) -> Result<String, ExportError> 
             placemark(
                 format!("Pending {}", p.cell),
                 format!(
-                    "{} positive detection(s) of {} needed. MGRS {}.",
+                    "Pending find: P(survivor) {:.0} %, {} positive detection(s); confirmation \
+                     needs {} and {:.1} %. MGRS {}.",
+                    100.0 * p.posterior,
                     p.positives,
                     view.scan_requirement,
+                    100.0 * view.confirm_posterior,
                     p.mgrs.as_deref().unwrap_or("n/a")
                 ),
                 None,
                 None,
-                &[("positives", p.positives.to_string())],
+                &[
+                    ("positives", p.positives.to_string()),
+                    ("posterior", format!("{:.4}", p.posterior)),
+                ],
                 kml_point(p.at),
             )
         })
@@ -989,7 +998,8 @@ mod tests {
     use xface_protocol::map::Map;
     use xface_protocol::scenario::{Geo, ScenarioFile};
     use xface_protocol::wire::{
-        Confirmation, CoverageResponse, JoinRequest, ReportRequest, ScanReport, StatusResponse,
+        Confirmation, CoverageResponse, Find, JoinRequest, ReportRequest, ScanReport,
+        StatusResponse,
     };
 
     use super::*;
@@ -1005,6 +1015,7 @@ hours = 6.0
 survivors = 3
 detection_prob = 0.8
 scan_requirement = 2
+confirm_posterior = 0.9
 scan_range = 1
 obstacle_ratio = 0.0
 base = [0, 0]
@@ -1282,16 +1293,20 @@ rotation_deg = 12.5
             assert_eq!(prop(f, "mgrs").as_str(), frame.mgrs(conf.cell).as_deref());
         }
 
-        let pending: Vec<usize> = (0..dims.cells())
-            .filter(|&i| view.positives[i] > 0 && !view.coverage.confirmed[i])
+        let pending: Vec<&Find> = view
+            .status
+            .finds
+            .iter()
+            .filter(|f| f.state == FindState::Pending)
             .collect();
         let features = layers.get("pending").cloned().unwrap_or_default();
         assert_eq!(features.len(), pending.len());
-        for (&i, f) in pending.iter().zip(&features) {
-            let c = dims.cell(i);
+        for (find, f) in pending.iter().zip(&features) {
+            let c = find.cell;
             let (lon, lat) = point_of(f);
             assert!(close(frame.cell_centre(c), lon, lat));
-            assert_eq!(prop(f, "positives"), view.positives[i]);
+            assert_eq!(prop(f, "positives"), find.positives);
+            assert!(near(prop(f, "posterior"), find.posterior));
             assert_eq!(prop(f, "cell"), &serde_json::json!([c.x, c.y]));
         }
 
@@ -1467,8 +1482,11 @@ rotation_deg = 12.5
             };
             assert!(close(frame.cell_centre(c), pt.coord.x, pt.coord.y));
         }
-        let pending = (0..view.positives.len())
-            .filter(|&i| view.positives[i] > 0 && !view.coverage.confirmed[i])
+        let pending = view
+            .status
+            .finds
+            .iter()
+            .filter(|f| f.state == FindState::Pending)
             .count();
         assert_eq!(folders["Pending"].len(), pending);
         let tracks: Vec<&Vec<TrackPoint>> =
@@ -1621,6 +1639,24 @@ rotation_deg = 12.5
                 teams: Vec::new(),
                 region_model: Default::default(),
                 region_prior: Default::default(),
+                finds: vec![
+                    Find {
+                        cell: Cell::new(2, 3),
+                        state: FindState::Confirmed,
+                        posterior: 0.999,
+                        positives: 2,
+                        scans: 3,
+                        first_s: 20.0,
+                    },
+                    Find {
+                        cell: Cell::new(0, 4),
+                        state: FindState::Pending,
+                        posterior: 0.62,
+                        positives: 1,
+                        scans: 1,
+                        first_s: 30.0,
+                    },
+                ],
             },
             coverage: CoverageResponse {
                 width: w,
@@ -1634,6 +1670,7 @@ rotation_deg = 12.5
                     cell: Cell::new(2, 3),
                     time_s: 40.0,
                     agents: vec![3, 0],
+                    posterior: 0.999,
                 }],
                 map_version: 4,
             },
@@ -1645,6 +1682,7 @@ rotation_deg = 12.5
             },
             prior: vec![0.02; n],
             scan_requirement: 2,
+            confirm_posterior: 0.995,
             tracks,
             cell_m: 50.0,
             tick_s: 10.0,
@@ -1741,6 +1779,7 @@ rotation_deg = 12.5
         view.coverage.scans.clear();
         view.coverage.confirmed.truncate(2);
         view.coverage.confirmations.clear();
+        view.status.finds.clear();
         view.positives.clear();
         view.prior.clear();
         view.captured_ms = u64::MAX;

@@ -57,8 +57,9 @@ use xface_protocol::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::wire::{
-    AgentStatus, Assignment, BeliefStatus, CellChange, Confirmation, CoverageResponse, JoinRequest,
-    ReportRequest, ReportResponse, sector_fingerprint,
+    AgentStatus, Assignment, BeliefStatus, CellChange, Confirmation, CoverageResponse, Find,
+    FindState, JoinRequest, PENDING_FIND_POSTERIOR, ReportRequest, ReportResponse,
+    sector_fingerprint,
 };
 
 use crate::federation::RegionMerge;
@@ -183,6 +184,9 @@ pub struct MissionSnapshot {
     pub agents: BTreeMap<u32, AgentRecord>,
     pub confirmations: Vec<Confirmation>,
     pub pending_agents: BTreeMap<u32, Vec<u32>>,
+    /// Per cell with a positive of this team's agents, the mission time of the first one:
+    /// the cells `/status` lists as finds.
+    pub first_positive_s: BTreeMap<u32, f64>,
     pub reports_total: u64,
     pub scans_total: u64,
     pub max_step: u64,
@@ -270,7 +274,7 @@ impl Mission {
     /// ([`PriorModel::default`]: uniform).
     pub fn new(scenario: Scenario, map: Map, prior: &PriorModel, config: MissionConfig) -> Self {
         let belief = Belief::adaptive(&scenario, &map, prior, BeliefConfig::default());
-        let picture = belief.picture(&map, scenario.scan_requirement);
+        let picture = belief.picture(&map, scenario.confirm_rule());
         let n = map.dims.cells();
         let state = MissionSnapshot {
             sent_heat: picture.heat.clone(),
@@ -281,6 +285,7 @@ impl Mission {
             agents: BTreeMap::new(),
             confirmations: Vec::new(),
             pending_agents: BTreeMap::new(),
+            first_positive_s: BTreeMap::new(),
             reports_total: 0,
             scans_total: 0,
             max_step: 0,
@@ -389,6 +394,46 @@ impl Mission {
         &self.state.confirmations
     }
 
+    /// The team's finds: every cell its agents detected that is confirmed, or unconfirmed
+    /// with a posterior above [`PENDING_FIND_POSTERIOR`], in order of the first positive.
+    pub fn finds(&self) -> Vec<Find> {
+        let st = &self.state;
+        let pic = &st.picture;
+        let posterior_at_confirmation: BTreeMap<usize, f64> = st
+            .confirmations
+            .iter()
+            .filter(|c| pic.dims.contains(c.cell))
+            .map(|c| (pic.dims.index(c.cell), c.posterior))
+            .collect();
+        let mut finds: Vec<Find> = st
+            .first_positive_s
+            .iter()
+            .filter_map(|(&key, &first_s)| {
+                let i = key as usize;
+                let cell = pic.dims.cell(i);
+                let (state, posterior) = if pic.confirmed[i] {
+                    let p = posterior_at_confirmation.get(&i).copied().unwrap_or(1.0);
+                    (FindState::Confirmed, p)
+                } else if pic.heat[i] > PENDING_FIND_POSTERIOR {
+                    (FindState::Pending, pic.heat[i])
+                } else {
+                    return None;
+                };
+                let counts = st.belief.local_counts(i);
+                Some(Find {
+                    cell,
+                    state,
+                    posterior,
+                    positives: counts.pos.iter().sum(),
+                    scans: pic.scans[i],
+                    first_s,
+                })
+            })
+            .collect();
+        finds.sort_by(|a, b| a.first_s.total_cmp(&b.first_s));
+        finds
+    }
+
     pub fn sim_time_s(&self) -> f64 {
         self.state.max_step as f64 * self.scenario.tick_s()
     }
@@ -483,6 +528,9 @@ impl Mission {
                 self.change_log.push((st.version, i as u32));
             }
             let key = i as u32;
+            if scan.detected {
+                st.first_positive_s.entry(key).or_insert(time_s);
+            }
             match effect {
                 ScanEffect::Pending(_) => st.pending_agents.entry(key).or_default().push(id),
                 ScanEffect::Confirmed => {
@@ -492,6 +540,7 @@ impl Mission {
                         cell: scan.cell,
                         time_s,
                         agents,
+                        posterior: st.belief.posterior_at(i),
                     });
                     confirmed.push(scan.cell);
                 }
@@ -922,6 +971,7 @@ hours = 6.0
 survivors = 5
 detection_prob = 0.8
 scan_requirement = 2
+confirm_posterior = 0.9
 scan_range = 1
 obstacle_ratio = 0.0
 base = [0, 0]
@@ -1144,6 +1194,40 @@ responder = 2
         assert_eq!(r.assignment.next_target, Some(t1));
         assert_eq!(m.target_of(1), Some(t1));
         assert_eq!(m.agent_statuses(0)[0].next_target, Some(t1));
+    }
+
+    /// `/status` finds: a positive makes a pending find with its posterior, the rule's
+    /// confirmation turns it confirmed, and negatives dismiss a lone positive.
+    #[test]
+    fn finds_are_pending_then_confirmed_or_dismissed() {
+        let mut m = mission(MissionConfig::default());
+        join(&mut m, 1, 0);
+        let (a, b) = (Cell::new(3, 3), Cell::new(5, 4));
+        for c in [a, b] {
+            assert!(m.map.is_free(c));
+        }
+        report(&mut m, 1, 1, a, &[(a, true), (b, true)]);
+        let finds = m.finds();
+        assert_eq!(finds.len(), 2, "{finds:?}");
+        assert!(
+            finds
+                .iter()
+                .all(|f| f.state == FindState::Pending && f.posterior > 0.5)
+        );
+        assert_eq!((finds[0].positives, finds[0].scans), (1, 1));
+        report(
+            &mut m,
+            1,
+            2,
+            a,
+            &[(a, true), (b, false), (b, false), (b, false)],
+        );
+        let finds = m.finds();
+        assert_eq!(finds.len(), 1, "b dismissed: {finds:?}");
+        assert_eq!((finds[0].cell, finds[0].state), (a, FindState::Confirmed));
+        assert!(finds[0].posterior >= 0.9);
+        assert_eq!(m.confirmations()[0].posterior, finds[0].posterior);
+        assert!(finds[0].first_s > 0.0);
     }
 
     #[test]

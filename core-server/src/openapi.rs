@@ -247,7 +247,9 @@ fn status_schema() -> Value {
             "teams": {"type": "array", "items": schema_ref("TeamStatus"),
                       "description": "other teams whose shared maps this core folds in (--team/--nats; empty without)"},
             "region_model": described(schema_ref("RegionModel"), "the hierarchical federation (--team/--nats): the team's own model and the last region merge"),
-            "region_prior": described(schema_ref("RegionPrior"), "the same for the survivor prior (--team/--nats): the team's own adapted prior and the last region merge of all teams' priors, the belief's anchor")
+            "region_prior": described(schema_ref("RegionPrior"), "the same for the survivor prior (--team/--nats): the team's own adapted prior and the last region merge of all teams' priors, the belief's anchor"),
+            "finds": {"type": "array", "items": schema_ref("Find"),
+                      "description": "cells this team's agents detected that are confirmed, or unconfirmed with a posterior above 0.5 (pending finds), in order of their first positive"}
         }),
     )
 }
@@ -395,7 +397,20 @@ fn small_schemas(d: Dims) -> Map<String, Value> {
         answer(
             "one confirmed survivor",
             json!({"cell": cell(d), "time_s": seconds("mission time of the confirming report"),
-                   "agents": {"type": "array", "items": uint(u64::from(u32::MAX), "uint32"), "description": "agents whose positives confirmed it, in order"}}),
+                   "agents": {"type": "array", "items": uint(u64::from(u32::MAX), "uint32"), "description": "agents whose positives confirmed it, in order"},
+                   "posterior": prob("P(survivor | the cell's scans) when it was confirmed (at least the scenario's confirm_posterior)")}),
+        ),
+    );
+    s.insert(
+        "Find".into(),
+        answer(
+            "a cell that may hold a survivor",
+            json!({"cell": cell(d),
+                   "state": {"type": "string", "enum": ["pending", "confirmed"], "description": "confirmed: scan_requirement positives and the posterior at confirm_posterior; pending: unconfirmed with a posterior above 0.5, worth a rescan"},
+                   "posterior": prob("P(survivor | the cell's scans) under the current sensor model; for a confirmed cell, when it was confirmed"),
+                   "positives": uint(u64::from(u32::MAX), "uint32"),
+                   "scans": uint(u64::from(u32::MAX), "uint32"),
+                   "first_s": seconds("mission time of its first positive")}),
         ),
     );
     let kinds = |what: &str| described(schema_ref("KindValues"), what);

@@ -143,7 +143,9 @@ pub enum StoreError {
 /// format 6 journal would still decode, but its snapshots would not).
 /// 8: the belief in the mission snapshot holds the learned prior's share (its weighing against
 /// the nominal prior).
-pub const FORMAT: u32 = 8;
+/// 9: confirmation on the posterior: the picture holds `confirm_posterior`, a confirmation its
+/// posterior, and the mission snapshot each find's first positive time.
+pub const FORMAT: u32 = 9;
 
 const FORMAT_FILE: &str = "FORMAT";
 

@@ -35,6 +35,8 @@ pub struct MissionView {
     pub prior: Vec<f64>,
     /// Scans a cell needs to count as covered (and positives to confirm).
     pub scan_requirement: u32,
+    /// The posterior a confirmation needs as well.
+    pub confirm_posterior: f64,
     /// Each agent's track, oldest point first.
     pub tracks: BTreeMap<u32, Vec<TrackPoint>>,
     pub cell_m: f64,
@@ -66,6 +68,7 @@ impl MissionView {
             positives: m.picture().positives.clone(),
             prior: m.belief().prior().to_vec(),
             scan_requirement: m.picture().scan_requirement,
+            confirm_posterior: m.picture().confirm_posterior,
             tracks: m
                 .tracks()
                 .iter()
@@ -193,5 +196,6 @@ pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
         teams: Vec::new(),
         region_model: region_status(&core.fed),
         region_prior: region_prior_status(m),
+        finds: m.finds(),
     }
 }

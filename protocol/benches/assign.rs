@@ -18,7 +18,7 @@ fn bench(c: &mut Criterion) {
         .expect("scenario D")
         .resolve_seeded(7);
     let map = Map::generate(&scenario, 7).expect("map");
-    let picture = Picture::new(&map, scenario.prior(), scenario.scan_requirement);
+    let picture = Picture::new(&map, scenario.prior(), scenario.confirm_rule());
     let footprint = Footprint::new(scenario.scan_range);
     let mut assigner = Assigner::new(
         &map,

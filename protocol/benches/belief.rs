@@ -36,7 +36,7 @@ fn bench(c: &mut Criterion) {
     };
     for (suffix, config) in [("", BeliefConfig::default()), ("_cluster", cluster)] {
         let mut belief = Belief::adaptive(&scenario, &map, &prior, config);
-        let mut pic = belief.picture(&map, scenario.scan_requirement);
+        let mut pic = belief.picture(&map, scenario.confirm_rule());
         let footprint = Footprint::new(scenario.scan_range);
         let free: Vec<_> = map.free_cells().collect();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

@@ -565,6 +565,7 @@ impl Regions {
 mod tests {
     use super::*;
     use crate::grid::Dims;
+    use crate::picture::ConfirmRule;
 
     fn seat(id: u32, x: u16, y: u16) -> Seat {
         Seat {
@@ -579,7 +580,7 @@ mod tests {
     #[test]
     fn two_agents_split_an_open_grid_evenly() {
         let map = Map::open(Dims::new(20, 20), Cell::new(0, 0));
-        let pic = Picture::new(&map, 0.01, 2);
+        let pic = Picture::new(&map, 0.01, ConfirmRule::new(2, 0.995));
         let strict = AssignConfig {
             sector_preference: f64::INFINITY,
             ..AssignConfig::default()
@@ -597,7 +598,7 @@ mod tests {
     #[test]
     fn a_team_entering_together_still_fans_out() {
         let map = Map::open(Dims::new(20, 20), Cell::new(0, 0));
-        let pic = Picture::new(&map, 0.05, 2);
+        let pic = Picture::new(&map, 0.05, ConfirmRule::new(2, 0.995));
         let mut a = Assigner::new(&map, 0.05, 2, 6, AssignConfig::default());
         let seats: Vec<Seat> = (1..=4).map(|id| seat(id, 0, 0)).collect();
         a.allocate(&map, &pic, &seats);
@@ -610,7 +611,7 @@ mod tests {
     #[test]
     fn targets_do_not_overlap_and_pending_detections_attract() {
         let map = Map::open(Dims::new(12, 12), Cell::new(0, 0));
-        let mut pic = Picture::new(&map, 0.05, 3);
+        let mut pic = Picture::new(&map, 0.05, ConfirmRule::new(3, 0.995));
         pic.apply(Cell::new(8, 8), true, 0.8, 0.0);
         let cfg = AssignConfig {
             use_sectors: false,
@@ -710,7 +711,7 @@ mod tests {
             for i in 1..dims.cells() {
                 map.obstacles[i] = rng.random_range(0..100) < obstacle_pct;
             }
-            let mut pic = Picture::new(&map, 0.02, 2);
+            let mut pic = Picture::new(&map, 0.02, ConfirmRule::new(2, 0.995));
             let cfg = AssignConfig {
                 use_sectors,
                 sector_preference: preference,
@@ -755,7 +756,7 @@ mod tests {
     #[test]
     fn nothing_open_means_no_target() {
         let map = Map::open(Dims::new(4, 4), Cell::new(0, 0));
-        let pic = Picture::new(&map, 0.0, 2);
+        let pic = Picture::new(&map, 0.0, ConfirmRule::new(2, 0.995));
         let mut a = Assigner::new(&map, 0.0, 1, 6, AssignConfig::default());
         a.allocate(&map, &pic, &[seat(1, 0, 0)]);
         assert_eq!(a.next_target(&map, &pic, &seat(1, 0, 0)), None);

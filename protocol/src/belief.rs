@@ -65,7 +65,7 @@ use crate::grid::{Cell, Dims};
 use crate::map::Map;
 use crate::model::{ModelMeta, QuantModel};
 use crate::params::{Architecture, ParamSet, TensorSpec};
-use crate::picture::{Picture, ScanEffect};
+use crate::picture::{ConfirmRule, Picture, ScanEffect};
 use crate::scenario::{AgentKind, Scenario};
 
 /// Number of prior features per cell.
@@ -151,6 +151,12 @@ pub struct BeliefConfig {
     /// Evidence charged per weight fitted online, in units of `ln(scanned cells) / 2` nats
     /// (1: the BIC), so a fit to a uniform world's noise does not pass for structure.
     pub fit_penalty: f64,
+    /// Confirmation judges a cell's scans under a false-alarm rate this many standard
+    /// deviations above its estimate (the estimate's Beta posterior): early in a mission, and
+    /// wherever the data are few, the estimate is mostly its prior, and a confirmation that
+    /// sends a crew to dig should not rest on it. 0: the point estimate. The heat (planning)
+    /// always uses the point estimate.
+    pub confirm_fa_z: f64,
 }
 
 impl Default for BeliefConfig {
@@ -181,6 +187,7 @@ impl Default for BeliefConfig {
             weigh_nominal: true,
             learned_log_odds: 2.0,
             fit_penalty: 0.5,
+            confirm_fa_z: 2.0,
         }
     }
 }
@@ -766,6 +773,8 @@ pub struct Belief {
     new_find: bool,
     /// The learned prior's share of `prior` against the nominal one, as last weighed.
     learned_share: f64,
+    /// The false-alarm rate confirmation judges by ([`BeliefConfig::confirm_fa_z`]).
+    fa_confirm: f64,
 }
 
 /// One cell's scan counts by agent kind: what a team shares of its map.
@@ -836,8 +845,16 @@ impl Belief {
                 .max(config.fa_floor)
                 .clamp(FA_RANGE.0, FA_RANGE.1),
         };
+        b.fa_confirm = b.upper_fa(b.estimate.fa, config.fa_strength);
         b.refresh_prior();
         b
+    }
+
+    /// `fa` raised by [`BeliefConfig::confirm_fa_z`] standard deviations of a Beta posterior
+    /// with `looks` (pseudo-)looks behind it.
+    fn upper_fa(&self, fa: f64, looks: f64) -> f64 {
+        let sd = (fa * (1.0 - fa) / (looks.max(0.0) + 1.0)).sqrt();
+        (fa + self.config.confirm_fa_z.max(0.0) * sd).clamp(FA_RANGE.0, FA_RANGE.1)
     }
 
     /// A belief that keeps `prior` (per cell) and the sensor values `pd` (per kind) and `fa`.
@@ -854,6 +871,8 @@ impl Belief {
             pd: pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
             fa: fa.clamp(1e-12, FA_RANGE.1),
         };
+        // A fixed belief is told its sensor: nothing to be uncertain about.
+        b.fa_confirm = b.estimate.fa;
         b.load_prior(&prior);
         b
     }
@@ -930,12 +949,13 @@ impl Belief {
             cluster: ClusterFit::default(),
             new_find: false,
             learned_share: 1.0,
+            fa_confirm: nominal.fa,
         }
     }
 
-    /// A fresh picture whose heat is this belief's prior.
-    pub fn picture(&self, map: &Map, scan_requirement: u32) -> Picture {
-        let mut pic = Picture::new(map, 0.0, scan_requirement);
+    /// A fresh picture whose heat is this belief's prior, confirming by `rule`.
+    pub fn picture(&self, map: &Map, rule: ConfirmRule) -> Picture {
+        let mut pic = Picture::new(map, 0.0, rule);
         pic.heat.clone_from(&self.prior);
         pic
     }
@@ -1098,8 +1118,9 @@ impl Belief {
         llr
     }
 
-    /// Folds one scanned cell into the belief and `pic` (whose counts and confirmations follow
-    /// the team rule of [`Picture::apply`]; its heat becomes the posterior).
+    /// Folds one scanned cell into the belief and `pic`: the picture counts the scan, its heat
+    /// becomes this belief's posterior, and the cell is confirmed when the picture's
+    /// [`ConfirmRule`] holds for that posterior (the sensor model as estimated now).
     pub fn apply(
         &mut self,
         pic: &mut Picture,
@@ -1108,11 +1129,9 @@ impl Belief {
         detected: bool,
     ) -> ScanEffect {
         let k = kind_index(kind);
-        let effect = pic.apply(cell, detected, self.estimate.pd[k], self.estimate.fa);
-        if effect == ScanEffect::Ignored {
-            return effect;
-        }
-        let i = self.dims.index(cell);
+        let Some(i) = pic.record(cell, detected) else {
+            return ScanEffect::Ignored;
+        };
         if self.pos[i] == [0; 3] && self.neg[i] == [0; 3] {
             self.scanned.push(i as u32);
         }
@@ -1122,16 +1141,39 @@ impl Belief {
         } else {
             self.neg[i][k] = self.neg[i][k].saturating_add(1);
         }
-        match effect {
-            ScanEffect::Confirmed => {
-                if self.mode == Mode::Adaptive {
-                    self.add_near_confirmed(cell);
-                }
-            }
-            _ => pic.heat[i] = self.posterior_of(i),
+        let effect = pic.settle_with(i, detected, self.posterior_of(i), self.confirm_posterior(i));
+        if effect == ScanEffect::Confirmed && self.mode == Mode::Adaptive {
+            self.add_near_confirmed(cell);
         }
         self.since_refit += 1;
         effect
+    }
+
+    /// The posterior of cell `i` under the current estimates (the heat).
+    pub fn posterior_at(&self, i: usize) -> f64 {
+        if i >= self.prior.len() || !self.free[i] {
+            return 0.0;
+        }
+        self.posterior_of(i)
+    }
+
+    /// The posterior confirmation compares with [`ConfirmRule::posterior`]: cell `i`'s scans
+    /// under the cautious false-alarm rate ([`BeliefConfig::confirm_fa_z`]).
+    pub fn confirm_posterior(&self, i: usize) -> f64 {
+        if i >= self.prior.len() || !self.free[i] {
+            return 0.0;
+        }
+        let (pd, fa) = (self.estimate.pd, self.fa_confirm.max(self.estimate.fa));
+        self.posterior_by(
+            i,
+            |k| (pd[k] / fa).ln(),
+            |k| ((1.0 - pd[k]) / (1.0 - fa)).ln(),
+        )
+    }
+
+    /// The false-alarm rate confirmations are judged by (at least the estimate).
+    pub fn confirm_false_alarm_prob(&self) -> f64 {
+        self.fa_confirm.max(self.estimate.fa)
     }
 
     /// This team's own scan counts of cell `i` (row-major), what it shares with other teams.
@@ -1288,6 +1330,7 @@ impl Belief {
             }
             let fa = (s_fa * fa0 + false_pos) / (s_fa + empty_looks);
             self.estimate.fa = fa.clamp(FA_RANGE.0, FA_RANGE.1);
+            self.fa_confirm = self.upper_fa(self.estimate.fa, s_fa + empty_looks);
         }
         self.refresh_near(pic);
         if self.config.adapt_prior {
@@ -1476,7 +1519,7 @@ mod tests {
         let s = scenario(fa);
         let map = Map::generate(&s, 5).unwrap();
         let b = Belief::adaptive(&s, &map, &PriorModel::default(), BeliefConfig::default());
-        let pic = b.picture(&map, s.scan_requirement);
+        let pic = b.picture(&map, s.confirm_rule());
         (s, map, b, pic)
     }
 
@@ -1647,7 +1690,7 @@ mod tests {
             ..BeliefConfig::default()
         };
         let mut b = Belief::adaptive(&s, &map, &PriorModel::default(), config);
-        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut pic = b.picture(&map, s.confirm_rule());
         let left: Vec<Cell> = map.free_cells().filter(|c| c.x < 4).collect();
         for (n, c) in left.iter().enumerate().take(12) {
             if n % 2 == 0 {
@@ -1687,7 +1730,7 @@ mod tests {
         let mut model = PriorModel::default();
         model.weights[base_distance()] = -6.0;
         let mut b = Belief::adaptive(&s, &map, &model, config);
-        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut pic = b.picture(&map, s.confirm_rule());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let cells: Vec<Cell> = map.free_cells().collect();
         let base = map.base;
@@ -1813,7 +1856,7 @@ mod tests {
         assert!(!b.set_anchor(&mut pic, w));
         assert_eq!(b, before);
         let mut fixed = Belief::fixed(&map, vec![0.05; map.dims.cells()], [0.7; 3], 0.0);
-        let mut fixed_pic = fixed.picture(&map, s.scan_requirement);
+        let mut fixed_pic = fixed.picture(&map, s.confirm_rule());
         assert!(!fixed.set_anchor(&mut fixed_pic, [0.0; FEATURES]));
         assert_eq!(b.labelled_cells(), 1);
     }
@@ -1823,7 +1866,7 @@ mod tests {
         let (s, map, _, _) = setup(0.0);
         let prior = vec![0.05; map.dims.cells()];
         let mut b = Belief::fixed(&map, prior, [0.7, 0.6, 0.7], 0.0);
-        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut pic = b.picture(&map, s.confirm_rule());
         let c = map.free_cells().nth(3).unwrap();
         b.apply(&mut pic, c, AgentKind::Responder, true);
         assert!(pic.heat[map.dims.index(c)] > 0.999_999, "fa 0: certain");
@@ -1836,7 +1879,7 @@ mod tests {
         let (s, map, mut adaptive, _) = setup(0.0);
         let n = map.dims.cells();
         let mut b = Belief::fixed(&map, vec![0.05; n], [0.7, 0.6, 0.7], 0.0);
-        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut pic = b.picture(&map, s.confirm_rule());
         let mut free = map.free_cells();
         let (c, d) = (free.next().unwrap(), free.next().unwrap());
         b.apply(&mut pic, c, AgentKind::Responder, false);
@@ -1969,7 +2012,7 @@ mod tests {
             ..BeliefConfig::default()
         };
         let mut b = Belief::adaptive(&s, &map, &PriorModel::default(), config);
-        let mut pic = b.picture(&map, s.scan_requirement);
+        let mut pic = b.picture(&map, s.confirm_rule());
         let centre = Cell::new(6, 6);
         for c in map.free_cells() {
             let d = c.manhattan(centre);

@@ -11,8 +11,16 @@
 //!   `p0 (1-pd)^k / (1 - p0 + p0 (1-pd)^k)`), with a false-alarm term when `fa > 0`:
 //!   `p <- p (1 - pd) / (p (1 - pd) + (1 - p)(1 - fa))`;
 //! - positive: `p <- p pd / (p pd + (1 - p) fa)` (1 when `fa = 0`);
-//! - `scan_requirement` positives from any agents confirm the cell; a confirmed cell has found
-//!   its survivor and drops to `p = 0`; further scans of it change nothing.
+//! - a cell is confirmed when its posterior reaches [`ConfirmRule::posterior`] and it has at
+//!   least [`ConfirmRule::scan_requirement`] positives from any agents (negatives count
+//!   against it through the posterior); a confirmed cell has found its survivor and drops to
+//!   `p = 0`; further scans of it change nothing. With no false alarms one positive makes
+//!   `p = 1`, so the rule is then the count alone.
+//!
+//! Why the posterior: under a correct sensor model the posterior is a martingale, so the
+//! expected share of empty cells among those confirmed at `P >= c` is at most `1 - c`; a
+//! count alone confirms an empty cell once enough rescans of it come back positive, which
+//! after full coverage they keep doing.
 
 use serde::{Deserialize, Serialize};
 
@@ -33,15 +41,45 @@ pub fn positive_update(p: f64, pd: f64, fa: f64) -> f64 {
     if denom <= 0.0 { p } else { hit / denom }
 }
 
+/// Default [`ConfirmRule::posterior`] (the scenario key `confirm_posterior`).
+pub const DEFAULT_CONFIRM_POSTERIOR: f64 = 0.995;
+
+/// When the team calls a cell confirmed (DESIGN.md, "Confirmation").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConfirmRule {
+    /// Positive detections needed, from any agents (at least 1).
+    pub scan_requirement: u32,
+    /// Posterior P(survivor | the cell's scans) needed, in (0.5, 1).
+    pub posterior: f64,
+}
+
+impl ConfirmRule {
+    pub fn new(scan_requirement: u32, posterior: f64) -> Self {
+        Self {
+            scan_requirement: scan_requirement.max(1),
+            posterior: if posterior.is_finite() {
+                posterior.clamp(0.5, 1.0)
+            } else {
+                DEFAULT_CONFIRM_POSTERIOR
+            },
+        }
+    }
+
+    /// Whether a cell with `positives` and posterior `p` is confirmed.
+    pub fn holds(&self, positives: u32, p: f64) -> bool {
+        positives >= self.scan_requirement && p >= self.posterior
+    }
+}
+
 /// What one scanned cell did to the picture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ScanEffect {
     /// Obstacle, off the grid, or already confirmed: nothing changed.
     Ignored,
     Negative,
-    /// A positive that leaves the cell pending with this many positives so far.
+    /// A positive that leaves the cell unconfirmed with this many positives so far.
     Pending(u32),
-    /// This positive completed the confirmation.
+    /// This positive completed the confirmation (count and posterior).
     Confirmed,
 }
 
@@ -55,18 +93,21 @@ pub struct Picture {
     pub heat: Vec<f64>,
     /// Team scans per cell.
     pub scans: Vec<u32>,
-    /// Positive detections per cell not yet confirmed.
+    /// Positive detections per cell (kept once confirmed; a remote confirmation sets 0).
     pub positives: Vec<u32>,
     pub confirmed: Vec<bool>,
     pub scan_requirement: u32,
+    /// The posterior a confirmation needs ([`ConfirmRule::posterior`]).
+    pub confirm_posterior: f64,
     scanned_cells: usize,
     free_cells: usize,
     confirmed_count: usize,
 }
 
 impl Picture {
-    /// A fresh picture: every free cell at `prior`.
-    pub fn new(map: &Map, prior: f64, scan_requirement: u32) -> Self {
+    /// A fresh picture: every free cell at `prior`, confirming by `rule`.
+    pub fn new(map: &Map, prior: f64, rule: ConfirmRule) -> Self {
+        let rule = ConfirmRule::new(rule.scan_requirement, rule.posterior);
         let heat = map
             .obstacles
             .iter()
@@ -80,39 +121,83 @@ impl Picture {
             scans: vec![0; n],
             positives: vec![0; n],
             confirmed: vec![false; n],
-            scan_requirement: scan_requirement.max(1),
+            scan_requirement: rule.scan_requirement,
+            confirm_posterior: rule.posterior,
             scanned_cells: 0,
             free_cells: map.free_count(),
             confirmed_count: 0,
         }
     }
 
-    /// Folds one scanned cell into the picture.
+    /// The rule this picture confirms by.
+    pub fn rule(&self) -> ConfirmRule {
+        ConfirmRule {
+            scan_requirement: self.scan_requirement,
+            posterior: self.confirm_posterior,
+        }
+    }
+
+    /// Folds one scanned cell into the picture with the sequential Bayes update under `pd`
+    /// and `fa` (the nominal rule; a [`crate::belief::Belief`] computes the posterior itself
+    /// and calls [`Picture::record`] and [`Picture::settle`]).
     pub fn apply(&mut self, cell: Cell, detected: bool, pd: f64, fa: f64) -> ScanEffect {
-        if !self.dims.contains(cell) {
+        let Some(i) = self.record(cell, detected) else {
             return ScanEffect::Ignored;
+        };
+        let p = if detected {
+            positive_update(self.heat[i], pd, fa)
+        } else {
+            negative_update(self.heat[i], pd, fa)
+        };
+        self.settle(i, detected, p)
+    }
+
+    /// Counts one scan of `cell` (coverage, scans, positives) and returns its index, or
+    /// `None` for an obstacle, an off-grid or an already confirmed cell (nothing changes).
+    /// The caller then settles the cell with its posterior.
+    pub fn record(&mut self, cell: Cell, detected: bool) -> Option<usize> {
+        if !self.dims.contains(cell) {
+            return None;
         }
         let i = self.dims.index(cell);
         if self.obstacles[i] || self.confirmed[i] {
-            return ScanEffect::Ignored;
+            return None;
         }
         if self.scans[i] == 0 {
             self.scanned_cells += 1;
         }
         self.scans[i] = self.scans[i].saturating_add(1);
-        if !detected {
-            self.heat[i] = negative_update(self.heat[i], pd, fa);
-            return ScanEffect::Negative;
+        if detected {
+            self.positives[i] = self.positives[i].saturating_add(1);
         }
-        self.positives[i] += 1;
-        if self.positives[i] >= self.scan_requirement {
+        Some(i)
+    }
+
+    /// Writes the posterior `p` of cell `i`, just scanned ([`Picture::record`]), and confirms
+    /// it when the rule holds.
+    pub fn settle(&mut self, i: usize, detected: bool, p: f64) -> ScanEffect {
+        self.settle_with(i, detected, p, p)
+    }
+
+    /// [`Picture::settle`] with the rule judged on `confirm_p`, a posterior under a more
+    /// cautious sensor model than the heat's `p` (the belief's, when its estimates are
+    /// uncertain).
+    pub fn settle_with(&mut self, i: usize, detected: bool, p: f64, confirm_p: f64) -> ScanEffect {
+        if self.rule().holds(self.positives[i], confirm_p.min(p)) {
             self.confirmed[i] = true;
             self.confirmed_count += 1;
             self.heat[i] = 0.0;
-            ScanEffect::Confirmed
+            return ScanEffect::Confirmed;
+        }
+        self.heat[i] = if p.is_finite() {
+            p.clamp(0.0, 1.0)
         } else {
-            self.heat[i] = positive_update(self.heat[i], pd, fa);
+            0.0
+        };
+        if detected {
             ScanEffect::Pending(self.positives[i])
+        } else {
+            ScanEffect::Negative
         }
     }
 
@@ -164,7 +249,7 @@ impl Picture {
         self.dims.contains(cell) && !self.obstacles[self.dims.index(cell)]
     }
 
-    /// Cells with positives still awaiting confirmation.
+    /// Cells with positives, not confirmed (whatever their posterior now).
     pub fn pending(&self) -> impl Iterator<Item = Cell> + '_ {
         (0..self.dims.cells())
             .filter(|&i| self.positives[i] > 0 && !self.confirmed[i])
@@ -178,6 +263,30 @@ mod tests {
     use proptest::prelude::*;
 
     proptest! {
+        /// Under a correct sensor model, cells confirmed at posterior >= c are empty at most
+        /// a share 1 - c of the time (the posterior is a martingale): simulated here on a
+        /// sample of cells whose survivors are drawn from the prior.
+        #[test]
+        fn confirmed_cells_are_rarely_empty(seed in 0u64..8) {
+            use rand::{RngExt, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (prior, pd, fa, c) = (0.1, 0.6, 0.05, 0.95);
+            let map = Map::open(Dims::new(100, 100), Cell::new(0, 0));
+            let mut pic = Picture::new(&map, prior, ConfirmRule::new(1, c));
+            let truth: Vec<bool> = (0..10_000).map(|_| rng.random::<f64>() < prior).collect();
+            for _ in 0..60 {
+                for (i, &t) in truth.iter().enumerate() {
+                    let hit = rng.random::<f64>() < if t { pd } else { fa };
+                    pic.apply(map.dims.cell(i), hit, pd, fa);
+                }
+            }
+            let confirmed = pic.confirmed.iter().filter(|&&x| x).count();
+            let empty = pic.confirmed.iter().zip(&truth).filter(|&(&x, &t)| x && !t).count();
+            prop_assert!(confirmed > 800);
+            prop_assert!((empty as f64) <= (1.0 - c) * confirmed as f64 + 3.0 * (confirmed as f64 * (1.0 - c)).sqrt(),
+                "{} empty of {}", empty, confirmed);
+        }
+
         /// The closed form: after k misses, p_k = p0 (1-q)^k / (1 - p0 + p0 (1-q)^k).
         #[test]
         fn k_misses_match_closed_form(p0 in 0.0f64..1.0, q in 0.0f64..1.0, k in 0u32..40) {
@@ -201,7 +310,7 @@ mod tests {
     #[test]
     fn confirmation_needs_the_required_positives() {
         let map = Map::open(Dims::new(3, 3), Cell::new(0, 0));
-        let mut pic = Picture::new(&map, 0.1, 3);
+        let mut pic = Picture::new(&map, 0.1, ConfirmRule::new(3, 0.995));
         let c = Cell::new(1, 1);
         assert_eq!(pic.apply(c, true, 0.8, 0.0), ScanEffect::Pending(1));
         assert_eq!(pic.apply(c, false, 0.8, 0.0), ScanEffect::Negative);
@@ -217,11 +326,35 @@ mod tests {
         assert!((pic.coverage() - 1.0 / 9.0).abs() < 1e-12);
     }
 
+    /// With false alarms the count is not enough: negatives between positives hold the
+    /// posterior under the threshold, and the cell waits for more evidence.
+    #[test]
+    fn confirmation_needs_the_posterior_too() {
+        let map = Map::open(Dims::new(3, 3), Cell::new(0, 0));
+        let mut pic = Picture::new(&map, 0.02, ConfirmRule::new(2, 0.995));
+        let c = Cell::new(1, 1);
+        let (pd, fa) = (0.6, 0.02);
+        assert_eq!(pic.apply(c, true, pd, fa), ScanEffect::Pending(1));
+        assert_eq!(pic.apply(c, false, pd, fa), ScanEffect::Negative);
+        assert_eq!(pic.apply(c, false, pd, fa), ScanEffect::Negative);
+        // Two positives, two negatives: logit 0.02 + 2 ln 30 + 2 ln(0.4/0.98) < logit 0.995.
+        assert_eq!(pic.apply(c, true, pd, fa), ScanEffect::Pending(2));
+        assert!(pic.heat[4] < 0.995 && pic.heat[4] > 0.5, "{}", pic.heat[4]);
+        // Three and two: logit 0.989, still short; a fourth positive settles it.
+        assert_eq!(pic.apply(c, true, pd, fa), ScanEffect::Pending(3));
+        assert_eq!(pic.apply(c, true, pd, fa), ScanEffect::Confirmed);
+        // A high posterior alone does not confirm: the count is needed as well.
+        let mut strict = Picture::new(&map, 0.5, ConfirmRule::new(3, 0.9));
+        assert_eq!(strict.apply(c, true, 0.9, 0.001), ScanEffect::Pending(1));
+        assert!(strict.heat[4] > 0.99);
+        assert_eq!(strict.confirmed_count(), 0);
+    }
+
     #[test]
     fn set_cell_takes_another_picture_state_and_keeps_the_counts() {
         let mut map = Map::open(Dims::new(3, 3), Cell::new(0, 0));
         map.obstacles[8] = true;
-        let mut pic = Picture::new(&map, 0.1, 3);
+        let mut pic = Picture::new(&map, 0.1, ConfirmRule::new(3, 0.995));
         let c = Cell::new(1, 1);
         pic.set_cell(c, 4, 2, 0.7, false);
         assert_eq!((pic.scans[4], pic.positives[4], pic.heat[4]), (4, 2, 0.7));

@@ -279,6 +279,10 @@ pub struct Geo {
     pub rotation_deg: f64,
 }
 
+fn default_confirm_posterior() -> f64 {
+    crate::picture::DEFAULT_CONFIRM_POSTERIOR
+}
+
 fn default_building_cells() -> [u32; 2] {
     [3, 6]
 }
@@ -306,6 +310,9 @@ pub struct ScenarioFile {
     #[serde(default = "default_false_alarm")]
     pub false_alarm_prob: Param<f64>,
     pub scan_requirement: Param<u32>,
+    /// The posterior a confirmation needs besides `scan_requirement` positives, in (0.5, 1).
+    #[serde(default = "default_confirm_posterior")]
+    pub confirm_posterior: f64,
     pub scan_range: Param<u32>,
     #[serde(default = "default_scan_s")]
     pub scan_s: Param<f64>,
@@ -345,6 +352,8 @@ pub struct Scenario {
     pub detection_prob: f64,
     pub false_alarm_prob: f64,
     pub scan_requirement: u32,
+    /// See [`ScenarioFile::confirm_posterior`].
+    pub confirm_posterior: f64,
     pub scan_range: u32,
     pub scan_s: f64,
     pub obstacle_ratio: f64,
@@ -404,6 +413,11 @@ impl Scenario {
     /// The detection probability of one scan by an agent of `kind`.
     pub fn detection_prob_of(&self, kind: AgentKind) -> f64 {
         (self.detection_prob * self.kind_params(kind).detection_mult).clamp(0.0, 1.0)
+    }
+
+    /// When the team calls a cell confirmed.
+    pub fn confirm_rule(&self) -> crate::picture::ConfirmRule {
+        crate::picture::ConfirmRule::new(self.scan_requirement, self.confirm_posterior)
     }
 
     /// Hours to ticks, for metrics.
@@ -496,6 +510,7 @@ impl ScenarioFile {
             detection_prob: self.detection_prob.draw(rng),
             false_alarm_prob: self.false_alarm_prob.draw(rng),
             scan_requirement: self.scan_requirement.draw(rng),
+            confirm_posterior: self.confirm_posterior,
             scan_range: self.scan_range.draw(rng),
             scan_s: self.scan_s.draw(rng),
             obstacle_ratio: self.obstacle_ratio.draw(rng),
@@ -577,6 +592,13 @@ impl ScenarioFile {
         float("detection_prob", self.detection_prob, 0.0, 1.0, true)?;
         float("false_alarm_prob", self.false_alarm_prob, 0.0, 0.5, false)?;
         int("scan_requirement", self.scan_requirement, 1, 50)?;
+        let c = self.confirm_posterior;
+        if !(c.is_finite() && c > 0.5 && c < 1.0) {
+            return Err(fail(
+                "confirm_posterior",
+                format!("must lie in (0.5, 1), got {c}"),
+            ));
+        }
         int("scan_range", self.scan_range, 0, 10)?;
         float("scan_s", self.scan_s, 0.0, 3600.0, false)?;
         float("obstacle_ratio", self.obstacle_ratio, 0.0, 0.7, false)?;
@@ -825,6 +847,31 @@ responder = 4
         let (line, field, _) = err(&src);
         assert_eq!(field, "agents.medic");
         assert_eq!(line, 19);
+    }
+
+    #[test]
+    fn confirmation_keys_out_of_range_are_named() {
+        for bad in ["0.5", "1.0", "0.3", "nan"] {
+            let src = A.replace(
+                "scan_s = 120.0",
+                &format!("scan_s = 120.0\nconfirm_posterior = {bad}"),
+            );
+            let (_, field, reason) = err(&src);
+            assert_eq!(field, "confirm_posterior", "{bad}");
+            assert!(reason.contains("(0.5, 1)"), "{reason}");
+        }
+        let src = A.replace("scan_requirement = 2", "scan_requirement = 0");
+        assert_eq!(err(&src).1, "scan_requirement");
+        let ok = A.replace(
+            "scan_s = 120.0",
+            "scan_s = 120.0\nconfirm_posterior = 0.999",
+        );
+        let s = ScenarioFile::parse(&ok, "ok.toml")
+            .unwrap()
+            .resolve_seeded(1);
+        assert_eq!(s.confirm_rule().posterior, 0.999);
+        let default = ScenarioFile::parse(A, "a.toml").unwrap().resolve_seeded(1);
+        assert_eq!(default.confirm_posterior, 0.995);
     }
 
     #[test]

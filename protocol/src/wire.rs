@@ -389,6 +389,40 @@ pub struct StatusResponse {
     /// merge of all teams' priors, the belief's anchor.
     #[serde(default)]
     pub region_prior: RegionPriorStatus,
+    /// Every cell the team thinks may hold a survivor: confirmed cells, and pending finds
+    /// (unconfirmed, posterior above 0.5), in order of their first positive.
+    #[serde(default)]
+    pub finds: Vec<Find>,
+}
+
+/// Where a find stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FindState {
+    /// Posterior above 0.5, not (yet) confirmed: worth a rescan.
+    Pending,
+    /// The confirmation rule held: `scan_requirement` positives and the posterior at
+    /// `confirm_posterior`.
+    Confirmed,
+}
+
+/// Posterior above which an unconfirmed cell is a pending find.
+pub const PENDING_FIND_POSTERIOR: f64 = 0.5;
+
+/// One find of `/status`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Find {
+    pub cell: Cell,
+    pub state: FindState,
+    /// P(survivor | the cell's scans) under the current sensor model; for a confirmed cell,
+    /// as it stood when it was confirmed.
+    pub posterior: f64,
+    /// Positive detections of the cell, all agents.
+    pub positives: u32,
+    /// Scans of the cell, all agents (and other teams').
+    pub scans: u32,
+    /// Mission time of its first positive.
+    pub first_s: f64,
 }
 
 /// `/status`'s `region_prior`.
@@ -456,6 +490,13 @@ pub struct Confirmation {
     pub time_s: f64,
     /// Agents whose positives confirmed the cell, in order.
     pub agents: Vec<u32>,
+    /// The posterior when it was confirmed (1 for another team's confirmation).
+    #[serde(default = "one")]
+    pub posterior: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// `GET /coverage`: the shared map, row-major arrays of `width * height`.

@@ -18,8 +18,9 @@
 use std::sync::Arc;
 
 use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
+use xface_protocol::grid::Cell;
 use xface_protocol::map::Map;
-use xface_protocol::picture::Picture;
+use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::Scenario;
 
 use crate::world::{AgentState, Event};
@@ -53,6 +54,8 @@ pub struct TeamKnowledge {
     false_alarm_prob: f64,
     belief: Option<Belief>,
     reveal: Option<Reveal>,
+    /// The cells the last [`TeamKnowledge::absorb`] confirmed, with the agent whose scan did.
+    confirmed_now: Vec<(usize, Cell)>,
 }
 
 /// `Knowledge::Revealed`'s view of the truth: the placement's parts, told one by one.
@@ -106,20 +109,22 @@ impl TeamKnowledge {
     /// The nominal knowledge: the scenario's values taken as exact.
     pub fn new(scenario: &Scenario, map: &Map) -> Self {
         Self {
-            picture: Picture::new(map, scenario.prior(), scenario.scan_requirement),
+            picture: Picture::new(map, scenario.prior(), scenario.confirm_rule()),
             false_alarm_prob: scenario.false_alarm_prob,
             belief: None,
             reveal: None,
+            confirmed_now: Vec::new(),
         }
     }
 
     /// Knowledge folded through the shipped belief.
     pub fn with_belief(scenario: &Scenario, map: &Map, belief: Belief) -> Self {
         Self {
-            picture: belief.picture(map, scenario.scan_requirement),
+            picture: belief.picture(map, scenario.confirm_rule()),
             false_alarm_prob: scenario.false_alarm_prob,
             belief: Some(belief),
             reveal: None,
+            confirmed_now: Vec::new(),
         }
     }
 
@@ -177,9 +182,17 @@ impl TeamKnowledge {
         }
     }
 
+    /// The cells the last [`TeamKnowledge::absorb`] confirmed, each with the agent whose scan
+    /// completed it: the team's decisions, which the mission hands to the world
+    /// ([`crate::World::confirm`]) to be counted true or false.
+    pub fn confirmed_now(&self) -> &[(usize, Cell)] {
+        &self.confirmed_now
+    }
+
     /// Folds a tick's scan events into the picture (the core does the same with reports).
     pub fn absorb(&mut self, events: &[Event], agents: &[AgentState]) {
         let mut told = false;
+        self.confirmed_now.clear();
         for e in events {
             if let Event::Scan {
                 agent,
@@ -187,20 +200,25 @@ impl TeamKnowledge {
                 detected,
             } = *e
             {
-                match &mut self.belief {
+                let effect = match &mut self.belief {
                     Some(belief) => {
-                        belief.apply(&mut self.picture, cell, agents[agent].kind, detected);
+                        let effect =
+                            belief.apply(&mut self.picture, cell, agents[agent].kind, detected);
                         // A detection of a survivor, not only its confirmation: a learner may
                         // act on a pending find, so the ceiling does too.
                         if detected && let Some(r) = &mut self.reveal {
                             told |= r.tell(self.picture.dims.index(cell));
                         }
+                        effect
                     }
                     None => {
                         let pd = agents[agent].detection_prob();
                         self.picture
-                            .apply(cell, detected, pd, self.false_alarm_prob);
+                            .apply(cell, detected, pd, self.false_alarm_prob)
                     }
+                };
+                if effect == ScanEffect::Confirmed {
+                    self.confirmed_now.push((agent, cell));
                 }
             }
         }

@@ -13,8 +13,9 @@ use crate::world::World;
 
 /// Runs `policy` on `scenario` with mission `seed` and returns the mission's metrics.
 ///
-/// The run stops early once nothing can change (every survivor confirmed, or every battery
-/// empty); the curve is flat from there, so the metrics are those of the full mission.
+/// The run plays to the mission's end, or until every battery is empty (nothing can change
+/// then); after the last survivor is found the team goes on searching, as a real one would,
+/// so false confirmations count over the whole mission.
 pub fn run(scenario: &Scenario, seed: u64, policy: &mut dyn Policy) -> Result<Metrics, MapError> {
     let mut world = World::new(scenario.clone(), seed)?;
     run_in(&mut world, seed, policy)
@@ -100,6 +101,10 @@ pub fn play(world: &mut World, seed: u64, policy: &mut dyn Policy, until: u32) -
         policy.decide(&obs, &mut actions);
         world.step(&actions);
         team.absorb(world.events(), world.agents());
+        // The team's rule decides; the world counts each confirmation true or false.
+        for &(agent, cell) in team.confirmed_now() {
+            world.confirm(agent, cell);
+        }
         policy.absorb(world.events());
     }
     team

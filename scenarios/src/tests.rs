@@ -68,6 +68,9 @@ fn random_run(s: &Scenario, seed: u64, ticks: u32) -> Vec<Event> {
         }
         world.step(&actions);
         team.absorb(world.events(), world.agents());
+        for &(agent, cell) in team.confirmed_now() {
+            assert!(world.confirm(agent, cell), "{cell} confirmed twice");
+        }
         let dims = world.map().dims;
         for e in world.events() {
             match *e {
@@ -83,7 +86,11 @@ fn random_run(s: &Scenario, seed: u64, ticks: u32) -> Vec<Event> {
                         "{cell} confirmed with {} positives",
                         positives[dims.index(cell)]
                     );
-                    assert_eq!(positives[dims.index(cell)], world.positives_at(cell));
+                    // The team counted the same positives (a scan finishing in the same tick
+                    // after the confirming one is ignored by the team).
+                    assert!(
+                        team.picture.positives[dims.index(cell)] <= positives[dims.index(cell)]
+                    );
                 }
                 Event::Exhausted { .. } => {}
             }
@@ -99,7 +106,7 @@ fn random_run(s: &Scenario, seed: u64, ticks: u32) -> Vec<Event> {
             assert!((0.0..=1.0).contains(&a.battery));
         }
         assert!(world.confirmation_ticks().len() <= world.survivors_total());
-        // The protocol's picture, folded from events, confirms exactly what the world does.
+        // The world's confirmed cells are exactly the team's: it sensed none of them since.
         for i in 0..dims.cells() {
             assert_eq!(team.picture.confirmed[i], world.is_confirmed(dims.cell(i)));
         }
@@ -196,12 +203,20 @@ fn every_survivor_is_found_by_greedy_on_a_small_open_grid() {
     assert_eq!(m.false_confirmations, 0);
 }
 
+/// False alarms the team was not told about confirm empty cells under the nominal rule, and
+/// the world counts them apart; told the rate, the posterior rule holds them back.
 #[test]
 fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
-    let s = scenario(12, 3, 0, 0, 2, 0.8, 0.3, 1, 2, 0.0, 2.0);
-    let m = mission::run(&s, 2, policy::baseline("random-walk").unwrap().as_mut()).unwrap();
+    let s = scenario(12, 3, 0, 0, 2, 0.8, 0.0, 1, 2, 0.0, 2.0);
+    let mut truth = crate::truth::WorldTruth::nominal(&s);
+    truth.false_alarm_prob = 0.3;
+    let walk = || policy::baseline("random-walk").unwrap();
+    let m = mission::run_with_truth(&s, truth.clone(), 2, walk().as_mut()).unwrap();
     assert!(m.false_confirmations > 0);
     assert!(m.survivors_found <= 2);
+    let told = scenario(12, 3, 0, 0, 2, 0.8, 0.3, 1, 2, 0.0, 2.0);
+    let m = mission::run_with_truth(&told, truth, 2, walk().as_mut()).unwrap();
+    assert!(m.false_confirmations <= 1, "{}", m.false_confirmations);
 }
 
 /// Two teams in process: an isolated pair knows exactly its own scans; a sharing pair knows

@@ -76,8 +76,8 @@ pub enum Event {
         cell: Cell,
         detected: bool,
     },
-    /// A cell collected its `scan_requirement`-th positive (true or false alarm: the team
-    /// cannot tell; metrics can).
+    /// The team confirmed this cell ([`World::confirm`], after `agent`'s scan; true or false
+    /// alarm: the team cannot tell, metrics can).
     Confirmed { agent: usize, cell: Cell },
     /// An agent's battery ran out.
     Exhausted { agent: usize },
@@ -99,9 +99,8 @@ pub struct World {
     mission_ticks: u32,
     scan_ticks: u32,
     sensing: ChaCha8Rng,
-    /// Team-wide positives per cell, and confirmation flags: ground truth's view of the
-    /// confirmation rule, used for metrics.
-    positives: Vec<u32>,
+    /// Cells the team confirmed ([`World::confirm`]): a confirmed survivor is found and
+    /// sensed no more; the count of true and false ones is what metrics read.
     confirmed: Vec<bool>,
     scanned: Vec<bool>,
     scanned_count: usize,
@@ -143,7 +142,6 @@ impl World {
             mission_ticks: scenario.mission_ticks(),
             scan_ticks: scenario.scan_ticks(),
             sensing: seed::rng(seed, Stream::Sensing),
-            positives: Vec::new(),
             confirmed: Vec::new(),
             scanned: Vec::new(),
             scanned_count: 0,
@@ -174,8 +172,6 @@ impl World {
         let cells = self.map.dims.cells();
         self.sensing = seed::rng(seed, Stream::Sensing);
         self.tick = 0;
-        self.positives.clear();
-        self.positives.resize(cells, 0);
         self.confirmed.clear();
         self.confirmed.resize(cells, false);
         self.scanned.clear();
@@ -278,22 +274,34 @@ impl World {
                 cell: r.cell,
                 detected: r.detected,
             });
-            if r.detected && !self.confirmed[ci] {
-                self.positives[ci] += 1;
-                if self.positives[ci] >= self.scenario.scan_requirement {
-                    self.confirmed[ci] = true;
-                    if self.truth.has_survivor(ci) {
-                        self.true_confirmations.push(self.tick);
-                    } else {
-                        self.false_confirmations += 1;
-                    }
-                    self.events.push(Event::Confirmed {
-                        agent: i,
-                        cell: r.cell,
-                    });
-                }
-            }
         }
+    }
+
+    /// The team confirms `cell` after `agent`'s scan of this tick (its rule, on its own
+    /// belief: the world only counts whether a survivor was there). A confirmed survivor is
+    /// found: it is sensed no more and counts in the detection curve at this tick; an empty
+    /// cell counts as a false confirmation. Adds an [`Event::Confirmed`] to the tick's events;
+    /// `false` (and nothing recorded) for a cell off the map, blocked, or already confirmed.
+    pub fn confirm(&mut self, agent: usize, cell: Cell) -> bool {
+        let dims = self.map.dims;
+        if !dims.contains(cell) {
+            return false;
+        }
+        let ci = dims.index(cell);
+        if self.map.obstacles[ci] || self.confirmed[ci] {
+            return false;
+        }
+        self.confirmed[ci] = true;
+        // The tick is already counted by `step`: the confirmation belongs to the tick that
+        // just ended, as the scan that made it.
+        let tick = self.tick.saturating_sub(1);
+        if self.truth.has_survivor(ci) {
+            self.true_confirmations.push(tick);
+        } else {
+            self.false_confirmations += 1;
+        }
+        self.events.push(Event::Confirmed { agent, cell });
+        true
     }
 
     /// The events of the last tick.
@@ -327,9 +335,17 @@ impl World {
         self.tick >= self.mission_ticks
     }
 
-    /// Every survivor is confirmed or no agent can act: nothing can change any more.
+    /// No agent can act: nothing can change any more. A mission whose survivors are all
+    /// found goes on (the team cannot know it, and keeps searching: its false confirmations
+    /// count to the mission's end).
     pub fn settled(&self) -> bool {
-        self.true_confirmations.len() == self.truth.count() || self.agents.iter().all(|a| !a.active)
+        self.agents.iter().all(|a| !a.active)
+    }
+
+    /// Every survivor is confirmed: what training may stop an episode on (the detection curve
+    /// is flat from there); evaluation plays on ([`World::settled`]).
+    pub fn all_found(&self) -> bool {
+        self.true_confirmations.len() == self.truth.count()
     }
 
     pub fn footprint(&self) -> &Footprint {
@@ -362,11 +378,6 @@ impl World {
     /// The world's real sensor values and placement.
     pub fn world_truth(&self) -> &WorldTruth {
         &self.world_truth
-    }
-
-    /// Number of team positives at a cell (ground truth's confirmation counter).
-    pub fn positives_at(&self, cell: Cell) -> u32 {
-        self.positives[self.map.dims.index(cell)]
     }
 
     pub fn is_confirmed(&self, cell: Cell) -> bool {

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use xface_agent::eval::{self, PolicySpec};
+use xface_agent::eval;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -22,9 +22,10 @@ struct Args {
     #[arg(long, required = true, value_delimiter = ',')]
     scenario: Vec<PathBuf>,
     /// Policy name(s): random-walk, sweep, greedy, assigned, adaptive, greedy-truth,
-    /// greedy-revealed, teams-*, ddqn:PATH;
-    /// comma-separated or repeated.
-    #[arg(long, required = true, value_delimiter = ',')]
+    /// greedy-revealed, teams-*, ddqn:PATH; comma-separated or repeated. A policy that reads
+    /// the belief (adaptive, ddqn:, teams-*) takes its own belief settings in brackets,
+    /// layered over --belief: `adaptive[prior_pull=2,adapt_mask=255]`.
+    #[arg(long, required_unless_present = "judge")]
     policy: Vec<String>,
     /// Missions per scenario and policy.
     #[arg(long, default_value_t = 30)]
@@ -55,6 +56,34 @@ struct Args {
     /// the mean difference with its 95 % CI (the JSON's `paired`).
     #[arg(long)]
     paired: Option<String>,
+    /// Judge a live mission instead: read the core's `/coverage` JSON from this file (`-`:
+    /// standard input) and print, as one JSON object, how many of its confirmed cells hold a
+    /// survivor in the world of `--scenario` (one file) and `--seed` (the mission's seed).
+    #[arg(long, value_name = "COVERAGE_JSON")]
+    judge: Option<PathBuf>,
+}
+
+/// `--judge`: the live mission's confirmations against the simulated world's truth.
+fn judge(args: &Args, from: &std::path::Path) -> Result<()> {
+    let [scenario] = args.scenario.as_slice() else {
+        bail!("--judge takes one --scenario, the mission's");
+    };
+    let text = if from.as_os_str() == "-" {
+        std::io::read_to_string(std::io::stdin()).context("--judge: reading standard input")?
+    } else {
+        std::fs::read_to_string(from).with_context(|| format!("--judge: {}", from.display()))?
+    };
+    let coverage: serde_json::Value =
+        serde_json::from_str(&text).context("--judge: not the core's /coverage JSON")?;
+    let confirmed: Vec<bool> = coverage["confirmed"]
+        .as_array()
+        .context("--judge: no `confirmed` array (the core's /coverage JSON)")?
+        .iter()
+        .map(|v| v.as_bool().unwrap_or(false))
+        .collect();
+    let j = eval::judge(scenario, args.seed, &confirmed)?;
+    println!("{}", serde_json::to_string(&j)?);
+    Ok(())
 }
 
 fn main() {
@@ -69,19 +98,19 @@ fn main() {
 
 fn run() -> Result<()> {
     let args = Args::parse();
+    if let Some(from) = &args.judge {
+        return judge(&args, from);
+    }
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }
     // Parse and load every policy before any work, so a bad name or model fails at once.
     let prior = xface_agent::prior::from_flag(args.prior.as_deref())?;
-    let belief = match &args.belief {
-        Some(s) => eval::parse_belief(s)?,
-        None => Default::default(),
-    };
-    let specs: Vec<eval::LoadedPolicy> = args
+    let specs: Vec<(eval::LoadedPolicy, String)> = args
         .policy
         .iter()
-        .map(|p| PolicySpec::parse(p).and_then(|s| s.load(&prior, belief)))
+        .flat_map(|p| eval::split_policies(p))
+        .map(|p| eval::load_policy_arg(&p, &prior, args.belief.as_deref()))
         .collect::<Result<_, _>>()?;
     let total = (args.runs * specs.len() * args.scenario.len()) as u64;
     let bar = ProgressBar::new(total).with_style(
@@ -91,13 +120,14 @@ fn run() -> Result<()> {
     );
     let mut reports = Vec::new();
     for path in &args.scenario {
-        for spec in &specs {
+        for (spec, name) in &specs {
             let plan = if args.consecutive_seeds {
                 eval::SeedPlan::Consecutive
             } else {
                 eval::SeedPlan::Derived
             };
-            let r = eval::evaluate(path, spec, args.runs, args.seed, plan, &|| bar.inc(1))?;
+            let r =
+                eval::evaluate_named(path, spec, name, args.runs, args.seed, plan, &|| bar.inc(1))?;
             reports.push(r);
         }
     }

@@ -261,7 +261,9 @@ pub fn train(
         let mut decisions = vec![0u32; world.agents().len()];
         let mut actions = vec![Action::Scan; world.agents().len()];
         let mut rounds_this_episode = 0;
-        while !world.done() && !world.settled() {
+        // An episode ends once every survivor is found (evaluation plays on; training has
+        // nothing left to learn from the detection curve).
+        while !world.done() && !world.settled() && !world.all_found() {
             let obs = Observation {
                 tick: world.tick(),
                 mission_ticks: world.mission_ticks(),
@@ -350,6 +352,9 @@ pub fn train(
             }
             world.step(&actions);
             team.absorb(world.events(), world.agents());
+            for &(agent, cell) in team.confirmed_now() {
+                world.confirm(agent, cell);
+            }
             brain.absorb(world.events());
             credit(
                 world.events(),

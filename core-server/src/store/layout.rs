@@ -275,10 +275,11 @@ mod tests {
             cell: Cell::new(2, 300),
             time_s: 0.5,
             agents: vec![1, 4],
+            posterior: 0.5,
         };
         assert_eq!(
             hex(&postcard::to_stdvec(&c).unwrap()),
-            "02ac02000000000000e03f020104"
+            "02ac02000000000000e03f020104000000000000e03f"
         );
         let kinds: Vec<String> = AgentKind::ALL
             .iter()

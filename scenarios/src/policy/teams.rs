@@ -37,7 +37,7 @@ use xface_protocol::scenario::{AgentKind, Scenario};
 
 use super::greedy::{self, SECTOR_PERIOD, Walker};
 use super::{MissionStart, Policy};
-use crate::knowledge::Observation;
+use crate::knowledge::{Knowledge, Observation};
 use crate::world::Event;
 
 /// Ticks from a scan at one core to its fold at the other: at most one publish period (1 s)
@@ -313,6 +313,15 @@ impl Policy for Teams {
         self.sharing.name().into()
     }
 
+    /// The mission's confirmations (what metrics count) come from one belief over both
+    /// teams' scans: the union of what the cores would confirm, with the same rule.
+    fn knowledge(&self) -> Knowledge {
+        Knowledge::Belief {
+            prior: self.prior.clone(),
+            config: self.config,
+        }
+    }
+
     fn starts(&self, scenario: &Scenario, map: &Map) -> Option<Vec<Cell>> {
         let n = scenario.agents.len();
         let second = Self::second_base(map);
@@ -337,7 +346,7 @@ impl Policy for Teams {
             let belief = Belief::adaptive(m.scenario, m.map, &self.prior, self.config);
             Core {
                 members,
-                picture: belief.picture(m.map, m.scenario.scan_requirement),
+                picture: belief.picture(m.map, m.scenario.confirm_rule()),
                 belief,
                 assigner: Assigner::new(
                     m.map,
