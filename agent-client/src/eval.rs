@@ -610,9 +610,12 @@ fn short_policy_name(name: &str) -> String {
 pub fn table(reports: &[Report]) -> String {
     use std::fmt::Write;
     let mut out = String::new();
+    let names = display_names(reports);
+    // Names with settings (`adaptive[prior_pull=2]`) widen the column rather than shift it.
+    let pw = names.values().map(String::len).max().unwrap_or(0).max(16);
     let _ = writeln!(
         out,
-        "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
+        "{:<9} {:<pw$} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
         "scenario",
         "policy",
         "runs",
@@ -625,7 +628,6 @@ pub fn table(reports: &[Report]) -> String {
         "coverage"
     );
     let cell = |s: &Stat, prec: usize| format!("{:.p$} ±{:.p$}", s.mean, s.ci95, p = prec);
-    let names = display_names(reports);
     for r in reports {
         let found = format!(
             "{:.1}/{:.0} ±{:.1}",
@@ -633,7 +635,7 @@ pub fn table(reports: &[Report]) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<9} {:<16} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
+            "{:<9} {:<pw$} {:>5} {:>15} {:>15} {:>15} {:>15} {:>15} {:>13} {:>15}",
             r.scenario,
             names[&r.policy],
             r.run_count,

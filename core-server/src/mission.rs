@@ -414,10 +414,13 @@ impl Mission {
                 let (state, posterior) = if pic.confirmed[i] {
                     let p = posterior_at_confirmation.get(&i).copied().unwrap_or(1.0);
                     (FindState::Confirmed, p)
-                } else if pic.heat[i] > PENDING_FIND_POSTERIOR {
-                    (FindState::Pending, pic.heat[i])
                 } else {
-                    return None;
+                    // What confirmation compares: the cautious posterior, not the heat.
+                    let p = st.belief.confirm_posterior(i);
+                    if p <= PENDING_FIND_POSTERIOR {
+                        return None;
+                    }
+                    (FindState::Pending, p)
                 };
                 let counts = st.belief.local_counts(i);
                 Some(Find {
@@ -540,7 +543,7 @@ impl Mission {
                         cell: scan.cell,
                         time_s,
                         agents,
-                        posterior: st.belief.posterior_at(i),
+                        posterior: st.belief.confirm_posterior(i),
                     });
                     confirmed.push(scan.cell);
                 }

@@ -414,8 +414,9 @@ pub const PENDING_FIND_POSTERIOR: f64 = 0.5;
 pub struct Find {
     pub cell: Cell,
     pub state: FindState,
-    /// P(survivor | the cell's scans) under the current sensor model; for a confirmed cell,
-    /// as it stood when it was confirmed.
+    /// P(survivor | the cell's scans) as confirmation judges it (the belief's sensor model,
+    /// its false-alarm rate taken cautiously high while uncertain); for a confirmed cell, as
+    /// it stood when it was confirmed.
     pub posterior: f64,
     /// Positive detections of the cell, all agents.
     pub positives: u32,

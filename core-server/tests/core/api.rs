@@ -109,16 +109,37 @@ async fn join_report_heatmap_and_confirmation() {
     let want = prior * (1.0 - pd) / (prior * (1.0 - pd) + (1.0 - prior) * (1.0 - fa));
     let got = cov["heatmap"][ia].as_f64().unwrap();
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
-    // Agent 2's positive on b confirms it (scan_requirement = 2), with both agents credited.
+    // Agent 2's positive on b makes scan_requirement (2) positives, but with a false-alarm
+    // rate still uncertain (1 % behind 200 pseudo-looks, judged 2 sd above) the posterior is
+    // short of confirm_posterior: b is a pending find.
     let (s, r) = app
         .report(2, 1, json!([{"cell": b, "detected": true}]))
         .await;
     assert_eq!(s, 200, "{r}");
+    assert_eq!(r["confirmed"], json!([]));
+    let status = app.get_json("/status").await;
+    let finds = status["finds"].as_array().unwrap();
+    assert_eq!(finds.len(), 1, "{status}");
+    assert_eq!(finds[0]["cell"], json!(b));
+    assert_eq!(finds[0]["state"], "pending");
+    assert_eq!(
+        (finds[0]["positives"].clone(), finds[0]["scans"].clone()),
+        (json!(2), json!(2))
+    );
+    let p = finds[0]["posterior"].as_f64().unwrap();
+    assert!(p > 0.95 && p < 0.995, "{p}");
+    // A third positive settles it, with every agent credited in order.
+    let (s, r) = app
+        .report(1, 2, json!([{"cell": b, "detected": true}]))
+        .await;
+    assert_eq!(s, 200, "{r}");
     assert_eq!(r["confirmed"], json!([b]));
     let cov = app.get_json("/coverage").await;
-    assert_eq!(cov["confirmations"][0]["agents"], json!([1, 2]));
+    assert_eq!(cov["confirmations"][0]["agents"], json!([1, 2, 1]));
+    assert!(cov["confirmations"][0]["posterior"].as_f64().unwrap() >= 0.995);
     let status = app.get_json("/status").await;
     assert_eq!(status["confirmed_survivors"], 1);
+    assert_eq!(status["finds"][0]["state"], "confirmed");
     assert_eq!(status["agents_active"], 2);
     assert!(status["sim_time_s"].as_f64().unwrap() > 0.0);
     app.stop().await;
