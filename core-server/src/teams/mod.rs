@@ -25,25 +25,21 @@
 //!   agents, so this team's agents take the ground nearest them and leave the rest to the
 //!   others, as one core with all the agents would. A team unheard for [`REMOTE_SEAT_TTL`] is
 //!   planned around no more.
-//! - **Watchdog.** While the hub answers, the task checks the sources that run through the
-//!   hub: every [`WATCH_EVERY`] this team's in `REGION` (from the info the hub check fetched
-//!   anyway) and every [`HUB_PROBE_EVERY`], on the leaf (nothing crosses the radio link),
-//!   `VIEW_<team>`'s and the copies of the other teams' models; a stalled one there brings
-//!   the hub check forward, and nothing is restarted unless the hub answers (a cut link
-//!   silences sources too). A
-//!   source silent for [`SOURCE_SILENT`] (a healthy one hears a heartbeat every second) is
-//!   removed and added back (waiting from [`RESTART_MIN`], doubling up to [`RESTART_MAX`],
-//!   between restarts of a stream that stays stalled; a stream first seen gets one wait of
-//!   grace): after the hub (or a leaf) restarted, the server would otherwise retry only after
-//!   a back-off of tens of seconds. A silent `REGION` or `VIEW` source means the hub
-//!   restarted, so this team's sources on the hub (in `REGION`, and the hub's copy of its
-//!   models) are restarted too. When the hub answers again after being away, every
-//!   source through it is restarted at once, every team's in `REGION` included (a core that
-//!   did not see the hub go away would find its own only at its next check), and the others
-//!   are told ([`wire::hub_back_subject`], [`HUB_BACK_SIGNALS`] times): a core that did not
-//!   see the hub go restarts its own sources through it on the first such signal (not on its
-//!   repeats, nor when it restarted them itself a moment ago), instead of when they have been
-//!   silent for [`SOURCE_SILENT`].
+//! - **Watchdog.** [`recovery`]: the sources that run through the hub (`VIEW`'s of `REGION`
+//!   and the leaf's copies of the other teams' models, looked at every [`HUB_PROBE_EVERY`]
+//!   with local requests; this team's in the hub's `REGION` and the hub's copy of its models,
+//!   every [`WATCH_EVERY`], or every [`HUB_PROBE_EVERY`] while something is stalled or a
+//!   recovery is under way) are compared with those they should have: a missing one is added
+//!   back, one silent for [`SOURCE_SILENT`] is removed and added back (after the hub or a leaf
+//!   restarted, the server would otherwise retry only after a back-off of tens of seconds).
+//!   Nothing is restarted unless the hub answers (a cut link silences sources too). The
+//!   policy waits from 2 s, doubling to 16 s, only between recoveries of one source that did
+//!   not take, and forgets them once the source stayed healthy. When the hub answers again
+//!   after being away, a new incident starts: every source through it is restarted at once,
+//!   every team's in `REGION` included (a core that did not see the hub go away would find
+//!   its own only at its next check), and the others are told ([`wire::hub_back_subject`],
+//!   [`HUB_BACK_SIGNALS`] times): a core that did not see the hub go does the same on the
+//!   first such signal (not on its repeats, nor when it restarted them itself a moment ago).
 //!
 //! - **Models.** [`models`]: each team's model and adapted prior through the object store;
 //!   the region merge of all teams' models is installed as the next global version, that of
@@ -54,6 +50,7 @@
 
 pub mod fold;
 pub mod models;
+pub mod recovery;
 pub mod wire;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -71,6 +68,10 @@ use xface_protocol::wire::TeamStatus;
 
 use crate::state::{Shared, now_ms};
 use fold::Remote;
+pub use recovery::SOURCE_SILENT;
+use recovery::{
+    Health, NatsControl, ObservedSource, Place, PolicyConfig, Wanted, Watchdog, Watched, source_in,
+};
 use wire::SeatMsg;
 
 /// How often remote changes are folded into the mission.
@@ -79,16 +80,6 @@ pub const FOLD_EVERY: Duration = Duration::from_millis(200);
 pub const WATCH_EVERY: Duration = Duration::from_secs(5);
 /// How often the hub is looked for while it does not answer.
 pub const HUB_PROBE_EVERY: Duration = Duration::from_secs(1);
-/// A source whose last sign of life (a message or the server's heartbeat, about every
-/// second) is older than this, or that was never active, is stalled: the other end restarted
-/// and the server waits out its retry back-off. Such a source is restarted.
-pub const SOURCE_SILENT: Duration = Duration::from_secs(3);
-/// The least time between two restarts of one stream's sources; it doubles while the stream
-/// stays stalled, up to [`RESTART_MAX`], so a source that cannot recover costs little traffic.
-/// Below [`WATCH_EVERY`], so that a stalled source is restarted at the next check.
-pub const RESTART_MIN: Duration = Duration::from_secs(4);
-/// The longest wait between two restarts of one stream's sources.
-pub const RESTART_MAX: Duration = Duration::from_secs(64);
 /// How many times (at once, then one per [`HUB_PROBE_EVERY`]) a core that saw the hub come
 /// back tells the others ([`wire::hub_back_subject`]): a plain message is lost while a leaf
 /// is still reconnecting to the hub. The first to arrive is acted on, the repeats are not.
@@ -173,8 +164,8 @@ pub struct Roster {
     pub published: AtomicU64,
     /// Payload plus subject bytes of those.
     pub published_bytes: AtomicU64,
-    /// Sources re-created by the watchdog.
-    pub sources_recreated: AtomicU64,
+    /// What the watchdog did ([`recovery::RecoveryCounters`]).
+    pub recovery: recovery::RecoveryCounters,
     /// [`TeamsConfig::remote_seat_ttl`] in ms; 0 until the task starts: [`REMOTE_SEAT_TTL`].
     seat_ttl_ms: AtomicU64,
 }
@@ -325,19 +316,6 @@ fn view_stream(team: &str) -> String {
     format!("VIEW_{team}")
 }
 
-/// A source of stream `name` in JetStream domain `domain` (through `external`, not the
-/// `domain` field: nats-server 2.15.1 refuses the field as async-nats 0.53 sends it).
-fn source_in(name: &str, domain: &str) -> stream::Source {
-    stream::Source {
-        name: name.to_owned(),
-        external: Some(stream::External {
-            api_prefix: format!("$JS.{domain}.API"),
-            delivery_prefix: None,
-        }),
-        ..Default::default()
-    }
-}
-
 /// Latest-value streams: one message per subject, on disk, bounded.
 fn latest_only(
     name: String,
@@ -447,7 +425,14 @@ async fn session(
     ] {
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     }
-    let mut watchdog = Watchdog::default();
+    // Per session: a new connection sets every source up anew. Seeded by the team, so that
+    // two cores' jittered retries do not fall in step.
+    let mut watchdog = Watchdog::new(PolicyConfig::default(), recovery::seed_of(team));
+    let ctl = NatsControl {
+        leaf: &js,
+        hub: &hub,
+    };
+    let hub_side = hub_watched(team);
     loop {
         tokio::select! {
             msg = messages.next() => {
@@ -490,7 +475,10 @@ async fn session(
                 if !hub_away && !repeat && !fresh {
                     hub_back_acted = Some(Instant::now());
                     tracing::info!(subject = %signal.subject, "another core saw the hub come back; restarting the sources");
-                    watchdog.restart_sources(&js, &hub, team, false, roster).await;
+                    let mut all = leaf_watched(&js, team, &cfg.hub_domain).await;
+                    all.extend(hub_side.iter().cloned());
+                    let now = tokio::time::Instant::now();
+                    watchdog.hub_back(&ctl, &all, &[], now, &roster.recovery).await;
                 }
             }
             _ = fold_tick.tick() => flush(shared, remote, &mut rebuilds_seen, &mut seats_given),
@@ -507,46 +495,58 @@ async fn session(
                 // HUB_PROBE_EVERY (local requests: nothing crosses the radio link). A stalled
                 // one may be a cut as well as a restarted hub, so the hub is looked for at
                 // once, and sources are restarted only if it answers.
-                let stalled = if hub_away {
+                let now = tokio::time::Instant::now();
+                let leaf = leaf_watched(&js, team, &cfg.hub_domain).await;
+                let mut observations = if hub_away {
                     Vec::new()
                 } else {
-                    watchdog.stalled_leaf(&js, team).await
+                    watchdog.observe(&ctl, &leaf).await
                 };
+                let stalled = observations.iter().any(|o| o.health != Health::Healthy);
                 // While the hub is away, look for it every HUB_PROBE_EVERY (the request then
-                // ends at the own leaf); while it answers, every WATCH_EVERY.
+                // ends at the own leaf); while it answers, every WATCH_EVERY, or every
+                // HUB_PROBE_EVERY while a recovery is under way (a hub-side restart that did
+                // not take is then tried again after the policy's wait, not the check's).
                 since_check += HUB_PROBE_EVERY;
-                if !hub_away && stalled.is_empty() && since_check < WATCH_EVERY {
+                if !hub_away
+                    && !stalled
+                    && !watchdog.policy().recovering()
+                    && since_check < WATCH_EVERY
+                {
                     continue;
                 }
                 since_check = Duration::ZERO;
                 let check = ensure_region(&hub, team).await;
-                match check {
+                match &check {
                     HubCheck::Up { .. } if hub_away => {
                         // Sources through a hub that came back resume only after their retry
                         // back-off (tens of seconds): restart ours now.
                         tracing::info!("the hub answers again; restarting the sources");
-                        watchdog.restart_sources(&js, &hub, team, true, roster).await;
+                        let mut all = leaf;
+                        all.extend(hub_side.iter().cloned());
+                        let everyone = [(Place::Hub, REGION.to_owned())];
+                        watchdog.hub_back(&ctl, &all, &everyone, now, &roster.recovery).await;
                         signal_hub_back(&client, team).await;
                         hub_back_signals_left = HUB_BACK_SIGNALS - 1;
                         // The others' signals of this same return change nothing now.
                         hub_back_acted = Some(Instant::now());
                     }
-                    HubCheck::Up { region_source_silent } => {
-                        // A stalled VIEW means the hub restarted: our hub side is stalled too.
-                        let view_stalled = stalled.contains(&view_stream(team));
-                        watchdog
-                            .check_hub(&hub, team, region_source_silent || view_stalled, roster)
-                            .await;
-                        for name in &stalled {
-                            watchdog.restart(&js, name, roster).await;
-                        }
+                    HubCheck::Up { region } => {
+                        // `REGION`'s from the info the check fetched anyway: one request less
+                        // across the radio link.
+                        observations.extend(Watchdog::judge(&hub_side[0], region));
+                        observations.extend(watchdog.observe(&ctl, &hub_side[1..]).await);
+                        watchdog.act(&ctl, &observations, true, now, &roster.recovery).await;
                     }
-                    HubCheck::Away => {}
+                    HubCheck::Away => {
+                        watchdog.act(&ctl, &observations, false, now, &roster.recovery).await;
+                    }
                 }
-                if check != HubCheck::Away {
+                let away = matches!(check, HubCheck::Away);
+                if !away {
                     models.discover(&hub, &js, team, &cfg.hub_domain).await;
                 }
-                hub_away = check == HubCheck::Away;
+                hub_away = away;
             }
             _ = models_tick.tick() => models.tick(&js, shared, team, writer).await,
         }
@@ -717,45 +717,23 @@ enum Item {
 }
 
 /// What a look at the hub found.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 enum HubCheck {
     /// The hub did not answer.
     Away,
-    /// The hub answered; whether this team's source in `REGION` is stalled.
-    Up { region_source_silent: bool },
+    /// The hub answered; `REGION`'s sources as it reported them.
+    Up { region: Vec<ObservedSource> },
 }
 
-/// Whether a source is stalled ([`SOURCE_SILENT`]).
-fn silent(source: &stream::SourceInfo) -> bool {
-    source.active.is_none_or(|a| a >= SOURCE_SILENT)
-}
-
-/// Makes sure the hub's `REGION` stream sources this team's `MAP` (creating `REGION` if no
-/// core has yet). Fails quietly while the hub is unreachable (the next check retries).
+/// Looks at the hub's `REGION` stream (creating it with this team's source if no core has
+/// yet; a missing source of ours the watchdog adds back). Fails quietly while the hub is
+/// unreachable (the next check retries).
 async fn ensure_region(hub: &jetstream::Context, team: &str) -> HubCheck {
-    let ours = source_in(&map_stream(team), team);
     match hub.get_stream(REGION).await {
-        Ok(s) => {
-            // `get_stream` fetched the info already: one request per check on a radio link.
-            let info = s.cached_info();
-            if let Some(state) = info.sources.iter().find(|s| s.name == ours.name) {
-                tracing::debug!(active = ?state.active, lag = state.lag, "our REGION source");
-                return HubCheck::Up {
-                    region_source_silent: silent(state),
-                };
-            }
-            let mut config = info.config.clone();
-            let sources = config.sources.get_or_insert_with(Vec::new);
-            if !sources.iter().any(|s| s.name == ours.name) {
-                sources.push(ours);
-                if let Err(e) = hub.update_stream(config).await {
-                    tracing::debug!(error = %e, "cannot add our source to REGION yet");
-                }
-            }
-            HubCheck::Up {
-                region_source_silent: false,
-            }
-        }
+        // `get_stream` fetched the info already: one request per check on a radio link.
+        Ok(s) => HubCheck::Up {
+            region: recovery::observed(s.cached_info()),
+        },
         Err(e)
             if matches!(
                 e.kind(),
@@ -763,10 +741,11 @@ async fn ensure_region(hub: &jetstream::Context, team: &str) -> HubCheck {
             ) =>
         {
             // Not found (or refused): try to create it with our source.
+            let ours = source_in(&map_stream(team), team);
             let config = latest_only(REGION.into(), Vec::new(), Some(vec![ours]));
             match hub.create_stream(config).await {
-                Ok(_) => HubCheck::Up {
-                    region_source_silent: false,
+                Ok(s) => HubCheck::Up {
+                    region: recovery::observed(s.cached_info()),
                 },
                 Err(e) => {
                     tracing::debug!(error = %e, "cannot create REGION yet");
@@ -781,160 +760,51 @@ async fn ensure_region(hub: &jetstream::Context, team: &str) -> HubCheck {
     }
 }
 
-/// The watchdog's key for this team's sources on the hub (its `REGION` source and its models'
-/// copy, restarted together).
-const HUB_SIDE: &str = "hub:REGION";
-
-/// Restarts stalled sources through the hub ([`SOURCE_SILENT`]), and every one of them when
-/// the hub comes back.
-#[derive(Debug, Default)]
-struct Watchdog {
-    /// Per stream (this team's hub side as [`HUB_SIDE`]): when it was first seen (a new source is silent
-    /// until set up, so it gets one [`RESTART_MIN`] of grace).
-    seen: HashMap<String, Instant>,
-    /// Per stream: when its sources were last restarted, and the wait before the next restart.
-    restarts: HashMap<String, (Instant, Duration)>,
+/// The hub's streams with this team's sources: its `MAP` in `REGION` (first: the hub check
+/// fetches `REGION`'s info anyway), and the hub's copy of its models' bucket.
+fn hub_watched(team: &str) -> Vec<Watched> {
+    let bucket = models::bucket_stream(team);
+    vec![
+        Watched {
+            place: Place::Hub,
+            stream: REGION.to_owned(),
+            wanted: vec![Wanted {
+                name: map_stream(team),
+                domain: team.to_owned(),
+            }],
+        },
+        Watched {
+            place: Place::Hub,
+            stream: bucket.clone(),
+            wanted: vec![Wanted {
+                name: bucket,
+                domain: team.to_owned(),
+            }],
+        },
+    ]
 }
 
-impl Watchdog {
-    /// Restarts every source that runs through the hub (after the hub came back): this
-    /// team's in the hub's `REGION` (every team's with `all`), this team's in the hub's copy
-    /// of its models, `VIEW`'s of `REGION`, and the leaf's copies of the other teams' models.
-    /// Restarted sources resume where their streams stand, and the fold and the object reads
-    /// are idempotent, so a message arriving again is harmless.
-    async fn restart_sources(
-        &mut self,
-        js: &jetstream::Context,
-        hub: &jetstream::Context,
-        team: &str,
-        all: bool,
-        roster: &Roster,
-    ) {
-        self.restart_hub_side(hub, team, all, roster).await;
-        for name in leaf_streams(js, team).await {
-            self.restart(js, &name, roster).await;
-        }
-    }
-
-    /// This team's sources on the hub: its `MAP` in `REGION` (every team's with `all`: after
-    /// a hub restart, the cores that did not see it go away would otherwise find their own
-    /// only at their next check), and its models' copy.
-    async fn restart_hub_side(
-        &mut self,
-        hub: &jetstream::Context,
-        team: &str,
-        all: bool,
-        roster: &Roster,
-    ) {
-        let map = map_stream(team);
-        let mut restarted = u64::from(restart_source(hub, REGION, |s| all || s.name == map).await);
-        // The copy's one source is the team's bucket.
-        restarted += u64::from(restart_source(hub, &models::bucket_stream(team), |_| true).await);
-        self.restarted(HUB_SIDE.to_owned());
-        roster
-            .sources_recreated
-            .fetch_add(restarted, Ordering::Relaxed);
-    }
-
-    /// Restarts a leaf stream's one source (`REGION` for `VIEW`, the hub's copy for a model
-    /// copy).
-    async fn restart(&mut self, js: &jetstream::Context, name: &str, roster: &Roster) {
-        self.restarted(name.to_owned());
-        if restart_source(js, name, |_| true).await {
-            roster.sources_recreated.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    /// Notes a restart: the next waits twice as long, if the stream was still stalled.
-    fn restarted(&mut self, name: String) {
-        let wait = self.restarts.get(&name).map_or(RESTART_MIN, |&(at, wait)| {
-            // Stalled again soon after the last restart: back off.
-            if at.elapsed() < wait * 2 {
-                (wait * 2).min(RESTART_MAX)
-            } else {
-                RESTART_MIN
-            }
-        });
-        self.seen.entry(name.clone()).or_insert_with(Instant::now);
-        self.restarts.insert(name, (Instant::now(), wait));
-    }
-
-    /// Whether a stream found stalled may be restarted now.
-    fn due(&mut self, name: &str, stalled: bool) -> bool {
-        let seen = *self
-            .seen
-            .entry(name.to_owned())
-            .or_insert_with(Instant::now);
-        let waited = self
-            .restarts
-            .get(name)
-            .is_none_or(|&(at, wait)| at.elapsed() >= wait);
-        stalled && seen.elapsed() >= RESTART_MIN && waited
-    }
-
-    /// Restarts the hub side when this team's `REGION` source is stalled (the hub restarted).
-    async fn check_hub(
-        &mut self,
-        hub: &jetstream::Context,
-        team: &str,
-        region_source_silent: bool,
-        roster: &Roster,
-    ) {
-        if self.due(HUB_SIDE, region_source_silent) {
-            tracing::warn!("our source in the hub's REGION is silent; restarting the hub side");
-            self.restart_hub_side(hub, team, false, roster).await;
-        }
-    }
-
-    /// The leaf streams with a stalled source that are due for a restart.
-    async fn stalled_leaf(&mut self, js: &jetstream::Context, team: &str) -> Vec<String> {
-        let mut stalled = Vec::new();
-        for name in leaf_streams(js, team).await {
-            let Ok(stream) = js.get_stream(&name).await else {
-                continue;
-            };
-            let silent = stream.cached_info().sources.iter().any(silent);
-            if self.due(&name, silent) {
-                tracing::warn!(stream = %name, "a source is silent; restarting it if the hub answers");
-                stalled.push(name);
-            }
-        }
-        stalled
-    }
-}
-
-/// The leaf's streams that source through the hub: `VIEW` and the other teams' model copies.
-async fn leaf_streams(js: &jetstream::Context, team: &str) -> Vec<String> {
-    let mut names = vec![view_stream(team)];
+/// The leaf's streams that source through the hub: `VIEW` (from `REGION`) and the copies of
+/// the other teams' models (each from the hub's copy).
+async fn leaf_watched(js: &jetstream::Context, team: &str, hub_domain: &str) -> Vec<Watched> {
+    let mut watched = vec![Watched {
+        place: Place::Leaf,
+        stream: view_stream(team),
+        wanted: vec![Wanted {
+            name: REGION.to_owned(),
+            domain: hub_domain.to_owned(),
+        }],
+    }];
     for t in models::other_teams(js, team).await {
-        names.push(models::bucket_stream(&t));
+        let name = models::bucket_stream(&t);
+        watched.push(Watched {
+            place: Place::Leaf,
+            stream: name.clone(),
+            wanted: vec![Wanted {
+                name,
+                domain: hub_domain.to_owned(),
+            }],
+        });
     }
-    names
-}
-
-/// Removes the sources of `stream` that `which` picks and adds them back: the server then
-/// sets them up at once (rather than after its retry back-off), each resuming after the last
-/// message the stream holds from it. A stream briefly left without sources takes its own name
-/// as its subject (the server's default), which no core may publish to; the second update
-/// keeps it.
-async fn restart_source(
-    ctx: &jetstream::Context,
-    stream: &str,
-    which: impl Fn(&stream::Source) -> bool,
-) -> bool {
-    let Ok(s) = ctx.get_stream(stream).await else {
-        return false;
-    };
-    let mut config = s.cached_info().config.clone();
-    let all = config.sources.take().unwrap_or_default();
-    if !all.iter().any(&which) {
-        return false;
-    }
-    config.sources = Some(all.iter().filter(|s| !which(s)).cloned().collect());
-    let Ok(info) = ctx.update_stream(config).await else {
-        return false;
-    };
-    let mut config = info.config;
-    config.sources = Some(all);
-    ctx.update_stream(config).await.is_ok()
+    watched
 }

@@ -28,7 +28,7 @@
 //!   teams' objects from those, locally: a cut team keeps the newest it had, and a restarted
 //!   core re-reads them (the copies are on the leaf's disk). Copies are sourced streams, not
 //!   mirrors, so that when the hub comes back the core can restart their sources at once
-//!   (`Watchdog::restart_sources`) instead of waiting out the server's retry back-off.
+//!   (`recovery::Watchdog::hub_back`) instead of waiting out the server's retry back-off.
 //! - **Region merge.** [`merge`]: Eq. 3 ([`xface_protocol::aggregate::aggregate`], weighted
 //!   mean) over the teams' newest objects of the kind (own included), in team-id order,
 //!   weights `samples x reliability`; architecture and finiteness checked (no update-norm
@@ -376,7 +376,7 @@ pub fn team_prior(
 /// A copy of stream `name` in domain `domain`: a stream with that one source, bounded. Not a
 /// mirror: a mirror's source cannot be restarted, and after a hub restart its retry back-off
 /// (tens of seconds) holds the models back; a source can be removed and added back
-/// ([`super::restart_source`]), and then resumes after the last message it copied.
+/// ([`super::recovery::SourceControl::restart`]), and then resumes after the last message it copied.
 fn copy_of(name: &str, domain: &str) -> stream::Config {
     stream::Config {
         name: name.to_owned(),
