@@ -133,7 +133,32 @@ impl Core {
         model: &Path,
         extra: &[&str],
     ) -> Core {
-        Self::spawn(port, data, scenario, seed, model, None, false, extra)
+        Self::spawn(port, data, scenario, seed, model, None, false, extra, None)
+    }
+
+    /// [`Core::start_with`], its log appended to `log` as JSON lines (`XFACE_LOG_JSON`),
+    /// after a line `=== core start ===` that the test can split the restarts by.
+    #[allow(clippy::too_many_arguments)]
+    pub fn start_logged(
+        port: u16,
+        data: &Path,
+        scenario: &Path,
+        seed: u64,
+        model: &Path,
+        extra: &[&str],
+        log: &Path,
+    ) -> Core {
+        Self::spawn(
+            port,
+            data,
+            scenario,
+            seed,
+            model,
+            None,
+            false,
+            extra,
+            Some(log),
+        )
     }
 
     /// As a mission runs: HTTPS with the kit's core certificate and its token file, so
@@ -147,7 +172,17 @@ impl Core {
         kit: &Kit,
         extra: &[&str],
     ) -> Core {
-        Self::spawn(port, data, scenario, seed, model, Some(kit), false, extra)
+        Self::spawn(
+            port,
+            data,
+            scenario,
+            seed,
+            model,
+            Some(kit),
+            false,
+            extra,
+            None,
+        )
     }
 
     /// [`Core::start_kit`] through `sh -c "trap '' XFSZ; exec ..."`: SIGXFSZ ignored (inherited
@@ -162,7 +197,17 @@ impl Core {
         kit: &Kit,
         extra: &[&str],
     ) -> Core {
-        Self::spawn(port, data, scenario, seed, model, Some(kit), true, extra)
+        Self::spawn(
+            port,
+            data,
+            scenario,
+            seed,
+            model,
+            Some(kit),
+            true,
+            extra,
+            None,
+        )
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -175,6 +220,7 @@ impl Core {
         kit: Option<&Kit>,
         xfsz: bool,
         extra: &[&str],
+        log: Option<&Path>,
     ) -> Core {
         let mut cmd = Command::new(binary("xface-core", "xface-core"));
         if let Some(kit) = kit {
@@ -199,9 +245,29 @@ impl Core {
         if xfsz {
             cmd = disk_fault::ignoring_xfsz(&cmd);
         }
+        // The core logs to stdout (tracing's default); its stderr holds what escapes that
+        // (a panic message): both go to the log.
+        let (stdout, stderr) = match log {
+            Some(path) => {
+                use std::io::Write;
+                let mut file = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(path)
+                    .expect("open the core's log");
+                writeln!(file, "=== core start ===").expect("write the core's log");
+                cmd.env("XFACE_LOG_JSON", "true");
+                let err = file.try_clone().expect("the core's log");
+                (
+                    std::process::Stdio::from(file),
+                    std::process::Stdio::from(err),
+                )
+            }
+            None => (std::process::Stdio::null(), std::process::Stdio::null()),
+        };
         let child = cmd
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
+            .stdout(stdout)
+            .stderr(stderr)
             .spawn()
             .expect("start xface-core");
         let http = reqwest::blocking::Client::builder()

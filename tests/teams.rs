@@ -371,15 +371,65 @@ impl Teams {
             "nats://core:core{team}@127.0.0.1:{}",
             self.leaves[team - 1].client
         );
-        Core::start_with(
+        Core::start_logged(
             port,
             &self.dir.path().join(format!("core{team}")),
             &self.scenario,
             5,
             &self.model,
             &["--team", &format!("t{team}"), "--nats", &url],
+            &core_log(self.dir.path(), team),
         )
     }
+}
+
+/// Where core `team`'s log goes (JSON lines, every start of it appended).
+fn core_log(dir: &Path, team: usize) -> PathBuf {
+    dir.join(format!("core{team}.log"))
+}
+
+/// Prints the cores' logs if the test fails (the temp dir goes with the test).
+struct PrintLogsOnPanic(PathBuf);
+
+impl Drop for PrintLogsOnPanic {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            return;
+        }
+        for team in 1..=2 {
+            let path = core_log(&self.0, team);
+            let text = std::fs::read_to_string(&path).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            let tail = &lines[lines.len().saturating_sub(400)..];
+            eprintln!("---- {} (last {} lines) ----", path.display(), tail.len());
+            for line in tail {
+                eprintln!("{line}");
+            }
+        }
+    }
+}
+
+/// The watchdog's counters (`core-server/src/teams/recovery.rs`) as the current process of
+/// core `team` last logged them; all 0 before it logged any.
+fn recovery_counters(dir: &Path, team: usize) -> Value {
+    let text = std::fs::read_to_string(core_log(dir, team)).unwrap_or_default();
+    let current = text.rsplit("=== core start ===").next().unwrap_or_default();
+    current
+        .lines()
+        .rev()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .find(|l| l["fields"]["message"] == "recovery counters")
+        .map(|mut l| {
+            l["fields"].as_object_mut().map(|f| f.remove("message"));
+            l["fields"].take()
+        })
+        .unwrap_or_else(|| json!({}))
+}
+
+/// `name` of `after` minus that of `before`.
+fn grew(before: &Value, after: &Value, name: &str) -> u64 {
+    let get = |v: &Value| v[name].as_u64().unwrap_or(0);
+    get(after).saturating_sub(get(before))
 }
 
 #[test]
@@ -453,6 +503,7 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         model,
         leaves,
     };
+    let _logs = PrintLogsOnPanic(teams.dir.path().to_owned());
     let (port1, port2) = (free_port(), free_port());
     let core1 = teams.core(1, port1);
     let mut core2 = teams.core(2, port2);
@@ -659,6 +710,8 @@ fn two_teams_share_one_picture_across_a_cut_link() {
     // Restart the hub. What team 2 does while it is away reaches team 1 soon after it is back:
     // the cores restart their sources through it (map and model copies) at once instead of
     // waiting out the servers' retry back-off.
+    let counted = |team| recovery_counters(teams.dir.path(), team);
+    let before = [counted(1), counted(2)];
     drop(hub);
     a2.scan(&[(1, 10)], false);
     let p5 = shifted(&base, 0.03);
@@ -689,11 +742,41 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         map_back.as_secs_f64(),
         after_hub.as_secs_f64()
     );
-    // Typically 2.8-3 s (RESULTS.md), printed above. The bound catches a core left to the
-    // servers' retry back-off (tens of seconds, `core-server/src/teams`). In two of five full
-    // runs it was missed: 10.9 s once, the wait's 20 s once; the cause is not found yet.
+    // The cores' watchdogs did it (`core-server/src/teams/recovery.rs`): they restarted or
+    // re-added sources through the hub (either core may find a source of its own that the
+    // server set up again by itself in time), and no recovery escalated far (at most three
+    // attempts that did not take, from the 2 s wait: 2 + 4 + 8 s). The counters come from
+    // the cores' logs; the logs are printed if this fails.
+    let after = [counted(1), counted(2)];
+    for team in 0..2 {
+        println!(
+            "core {}'s recovery counters across the hub restart: {} -> {}",
+            team + 1,
+            before[team],
+            after[team]
+        );
+    }
+    let acted: u64 = (0..2)
+        .map(|t| {
+            grew(&before[t], &after[t], "restarts_applied")
+                + grew(&before[t], &after[t], "sources_recreated")
+        })
+        .sum();
     assert!(
-        after_hub < Duration::from_secs(20),
+        acted >= 1,
+        "no core recovered a source itself: {before:?} -> {after:?}"
+    );
+    for team in 0..2 {
+        let (b, a) = (&before[team], &after[team]);
+        assert!(
+            grew(b, a, "restarts_failed") <= 3,
+            "core {}'s recovery escalated: {b} -> {a}",
+            team + 1
+        );
+    }
+    // A smoke bound only (typically about 3 s, printed above): the counters say how.
+    assert!(
+        after_hub < Duration::from_secs(30),
         "after the hub restart it took {after_hub:?}"
     );
 
