@@ -744,6 +744,11 @@ impl Watchdog {
                 tracing::info!(place = ?key.place, stream = %key.stream, source = %key.source,
                     action = ?decision, failures = self.policy.failures(key), "source recovery applied");
             }
+            Some(ControlError::NotFound(_)) => {
+                // Not created yet (the task creates it): nothing to recover, and a failure
+                // recorded for a stream no look finds would never be forgotten.
+                tracing::debug!(place = ?key.place, stream = %key.stream, "no stream to recover yet");
+            }
             Some(e) => {
                 self.policy.failed(key, now);
                 bump(&counters.restarts_failed);

@@ -409,3 +409,23 @@ async fn hub_back_restarts_every_source_of_the_shared_streams() {
     );
     assert_eq!(counters.values().restarts_applied, 1);
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_stream_not_created_yet_is_no_failed_recovery() {
+    let (mut wd, fake, counters) = setup();
+    let missing = Watched {
+        place: Place::Hub,
+        stream: "OBJ_models_t1".into(),
+        wanted: vec![Wanted {
+            name: "OBJ_models_t1".into(),
+            domain: "t1".into(),
+        }],
+    };
+    wd.hub_back(&fake, &[view(), missing], &[], Instant::now(), &counters)
+        .await;
+    run(&mut wd, &fake, &counters, 3, up).await;
+    // Else the task would look at the hub every second for the rest of the session.
+    assert!(!wd.policy().recovering());
+    let v = counters.values();
+    assert_eq!((v.restarts_applied, v.restarts_failed), (1, 0), "{v:?}");
+}
