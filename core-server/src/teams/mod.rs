@@ -478,7 +478,10 @@ async fn session(
                     let mut all = leaf_watched(&js, team, &cfg.hub_domain).await;
                     all.extend(hub_side.iter().cloned());
                     let now = tokio::time::Instant::now();
-                    watchdog.hub_back(&ctl, &all, &[], now, &roster.recovery).await;
+                    if !watchdog.hub_back(&ctl, &all, &[], now, &roster.recovery).await {
+                        // Gone again: its next return starts a new incident.
+                        hub_away = true;
+                    }
                 }
             }
             _ = fold_tick.tick() => flush(shared, remote, &mut rebuilds_seen, &mut seats_given),
@@ -516,7 +519,12 @@ async fn session(
                     continue;
                 }
                 since_check = Duration::ZERO;
-                let check = ensure_region(&hub, team).await;
+                // Bounded like the watchdog's calls: a hub going away mid-request must not hold
+                // the task for the client's 5 s.
+                let check = tokio::time::timeout(recovery::CALL_TIMEOUT, ensure_region(&hub, team))
+                    .await
+                    .unwrap_or(HubCheck::Away);
+                let mut away = matches!(check, HubCheck::Away);
                 match &check {
                     HubCheck::Up { .. } if hub_away => {
                         // Sources through a hub that came back resume only after their retry
@@ -525,26 +533,31 @@ async fn session(
                         let mut all = leaf;
                         all.extend(hub_side.iter().cloned());
                         let everyone = [(Place::Hub, REGION.to_owned())];
-                        watchdog.hub_back(&ctl, &all, &everyone, now, &roster.recovery).await;
-                        signal_hub_back(&client, team).await;
-                        hub_back_signals_left = HUB_BACK_SIGNALS - 1;
-                        // The others' signals of this same return change nothing now.
-                        hub_back_acted = Some(Instant::now());
+                        if watchdog.hub_back(&ctl, &all, &everyone, now, &roster.recovery).await {
+                            signal_hub_back(&client, team).await;
+                            hub_back_signals_left = HUB_BACK_SIGNALS - 1;
+                            // The others' signals of this same return change nothing now.
+                            hub_back_acted = Some(Instant::now());
+                        } else {
+                            away = true;
+                        }
                     }
                     HubCheck::Up { region } => {
                         // `REGION`'s from the info the check fetched anyway: one request less
                         // across the radio link.
                         observations.extend(Watchdog::judge(&hub_side[0], region));
                         observations.extend(watchdog.observe(&ctl, &hub_side[1..]).await);
-                        watchdog.act(&ctl, &observations, true, now, &roster.recovery).await;
+                        let pass = watchdog.act(&ctl, &observations, true, now, &roster.recovery);
+                        away |= pass.await.unreachable;
                     }
                     HubCheck::Away => {
                         watchdog.act(&ctl, &observations, false, now, &roster.recovery).await;
                     }
                 }
-                let away = matches!(check, HubCheck::Away);
                 if !away {
-                    models.discover(&hub, &js, team, &cfg.hub_domain).await;
+                    let discover = models.discover(&hub, &js, team, &cfg.hub_domain);
+                    // Bounded too; what it did not create yet, the next check does.
+                    let _ = tokio::time::timeout(recovery::CALL_TIMEOUT, discover).await;
                 }
                 hub_away = away;
             }

@@ -35,6 +35,12 @@ use tokio::time::Instant;
 /// A source whose last sign of life (a message or the server's heartbeat, about every
 /// second) is older than this, or that was never active, is stalled.
 pub const SOURCE_SILENT: Duration = Duration::from_secs(3);
+/// The longest one NATS call of the watchdog may take. The teams task waits for it (its loop
+/// folds, publishes and checks in turn), and a request to a hub that went away mid-call would
+/// otherwise wait out the client's 5 s per request (a hub-back restart of several streams
+/// stalled the task for 10 s): a call not answered in time means the hub is away, and its
+/// return starts a new incident.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Where a stream lives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -348,6 +354,16 @@ pub enum ControlError {
     LeftWithout(String),
     #[error("stream {stream}: no source {source_name}")]
     NotConfigured { stream: String, source_name: String },
+    /// No answer within [`CALL_TIMEOUT`], or no JetStream to answer.
+    #[error("stream {0}: no answer")]
+    Unreachable(String),
+}
+
+impl ControlError {
+    /// Whether the server did not answer (the hub is away; not a failed recovery).
+    pub fn unreachable(&self) -> bool {
+        matches!(self, Self::Request { .. } | Self::Unreachable(_))
+    }
 }
 
 /// Which sources of a stream to restart.
@@ -445,42 +461,29 @@ impl NatsControl<'_> {
         config: stream::Config,
     ) -> Result<stream::Info, ControlError> {
         let name = config.name.clone();
-        self.ctx(place)
-            .update_stream(config)
-            .await
-            .map_err(|e| ControlError::Update {
-                stream: name,
-                error: e.to_string(),
-            })
-    }
-}
-
-/// The sources of `info`'s configuration, with the activity its state reports.
-pub fn observed(info: &stream::Info) -> Vec<ObservedSource> {
-    let configured = info.config.sources.as_deref().unwrap_or_default();
-    configured
-        .iter()
-        .map(|c| ObservedSource {
-            name: c.name.clone(),
-            active: info
-                .sources
-                .iter()
-                .find(|s| s.name == c.name)
-                .and_then(|s| s.active),
+        self.ctx(place).update_stream(config).await.map_err(|e| {
+            use jetstream::context::CreateStreamErrorKind as Kind;
+            match e.kind() {
+                Kind::TimedOut | Kind::JetStreamUnavailable => ControlError::Unreachable(name),
+                _ => ControlError::Update {
+                    stream: name,
+                    error: e.to_string(),
+                },
+            }
         })
-        .collect()
-}
-
-impl SourceControl for NatsControl<'_> {
-    async fn sources(
-        &self,
-        place: Place,
-        stream: &str,
-    ) -> Result<Vec<ObservedSource>, ControlError> {
-        Ok(observed(&self.info(place, stream).await?))
     }
 
-    async fn restart(
+    /// `call`, given up on after [`CALL_TIMEOUT`].
+    async fn bounded<T>(
+        stream: &str,
+        call: impl Future<Output = Result<T, ControlError>>,
+    ) -> Result<T, ControlError> {
+        tokio::time::timeout(CALL_TIMEOUT, call)
+            .await
+            .unwrap_or_else(|_| Err(ControlError::Unreachable(stream.to_owned())))
+    }
+
+    async fn restart_now(
         &self,
         place: Place,
         name: &str,
@@ -523,7 +526,7 @@ impl SourceControl for NatsControl<'_> {
         }
     }
 
-    async fn add(&self, place: Place, name: &str, source: &Wanted) -> Result<(), ControlError> {
+    async fn add_now(&self, place: Place, name: &str, source: &Wanted) -> Result<(), ControlError> {
         let info = self.info(place, name).await?;
         let mut config = info.config;
         let sources = config.sources.get_or_insert_with(Vec::new);
@@ -532,6 +535,47 @@ impl SourceControl for NatsControl<'_> {
             self.update(place, config).await?;
         }
         Ok(())
+    }
+}
+
+/// The sources of `info`'s configuration, with the activity its state reports.
+pub fn observed(info: &stream::Info) -> Vec<ObservedSource> {
+    let configured = info.config.sources.as_deref().unwrap_or_default();
+    configured
+        .iter()
+        .map(|c| ObservedSource {
+            name: c.name.clone(),
+            active: info
+                .sources
+                .iter()
+                .find(|s| s.name == c.name)
+                .and_then(|s| s.active),
+        })
+        .collect()
+}
+
+impl SourceControl for NatsControl<'_> {
+    async fn sources(
+        &self,
+        place: Place,
+        stream: &str,
+    ) -> Result<Vec<ObservedSource>, ControlError> {
+        let info = Self::bounded(stream, self.info(place, stream)).await?;
+        Ok(observed(&info))
+    }
+
+    async fn restart(
+        &self,
+        place: Place,
+        name: &str,
+        which: Which<'_>,
+    ) -> Result<(), ControlError> {
+        // Cut short, the sources may be left out: the next look adds them back.
+        Self::bounded(name, self.restart_now(place, name, which)).await
+    }
+
+    async fn add(&self, place: Place, name: &str, source: &Wanted) -> Result<(), ControlError> {
+        Self::bounded(name, self.add_now(place, name, source)).await
     }
 }
 
@@ -580,6 +624,14 @@ impl RecoveryCounters {
 
 fn bump(counter: &AtomicU64) {
     counter.fetch_add(1, Ordering::Relaxed);
+}
+
+/// What one [`Watchdog::act`] did.
+#[derive(Debug)]
+pub struct Pass {
+    pub decided: Vec<(SourceKey, Decision)>,
+    /// A call found the server not answering: the hub is away.
+    pub unreachable: bool,
 }
 
 /// The policy applied through a [`SourceControl`]; see the module's overview.
@@ -646,6 +698,7 @@ impl Watchdog {
 
     /// Acts on one check's observations at `now`: restarts or re-adds what the policy says,
     /// records each attempt as applied or failed. `link_up`: the hub answered this check.
+    /// A call the server does not answer ends the attempts: the rest count as link down.
     pub async fn act<C: SourceControl>(
         &mut self,
         ctl: &C,
@@ -653,11 +706,15 @@ impl Watchdog {
         link_up: bool,
         now: Instant,
         counters: &RecoveryCounters,
-    ) -> Vec<(SourceKey, Decision)> {
-        let mut decided = Vec::new();
+    ) -> Pass {
+        let mut pass = Pass {
+            decided: Vec::new(),
+            unreachable: false,
+        };
         for o in observations {
             let before = self.policy.failures(&o.key);
-            let decision = self.policy.observe(&o.key, o.health, link_up, now);
+            let reachable = link_up && !pass.unreachable;
+            let decision = self.policy.observe(&o.key, o.health, reachable, now);
             match decision {
                 Decision::Confirmed => bump(&counters.restarts_confirmed),
                 Decision::HeldBack { .. } => bump(&counters.restarts_held_back),
@@ -673,19 +730,21 @@ impl Watchdog {
                         ctl.restart(o.key.place, &o.key.stream, Which::These(name))
                             .await
                     };
-                    self.record(&o.key, decision, result.as_ref().err(), now, counters);
+                    pass.unreachable |=
+                        self.record(&o.key, decision, result.as_ref().err(), now, counters);
                 }
                 Decision::Healthy | Decision::Grace | Decision::LinkDown => {}
             }
-            decided.push((o.key.clone(), decision));
+            pass.decided.push((o.key.clone(), decision));
         }
         self.log(counters);
-        decided
+        pass
     }
 
     /// The hub came back at `now`: a new incident, and every watched source restarted at
     /// once (those of `everyone` too, every source of those streams: after a hub restart the
     /// cores that did not see it go would otherwise find their own only at their next check).
+    /// `false` if the server stopped answering: the rest waits for the hub's next return.
     pub async fn hub_back<C: SourceControl>(
         &mut self,
         ctl: &C,
@@ -693,10 +752,14 @@ impl Watchdog {
         everyone: &[(Place, String)],
         now: Instant,
         counters: &RecoveryCounters,
-    ) {
+    ) -> bool {
         self.policy.new_incident();
         bump(&counters.incidents);
+        let mut unreachable = false;
         for w in watched {
+            if unreachable {
+                break;
+            }
             let all = everyone
                 .iter()
                 .any(|(p, s)| *p == w.place && *s == w.stream);
@@ -713,7 +776,7 @@ impl Watchdog {
                     stream: w.stream.clone(),
                     source: name,
                 };
-                self.record(
+                unreachable |= self.record(
                     &key,
                     Decision::Restart,
                     result.as_ref().err(),
@@ -723,6 +786,7 @@ impl Watchdog {
             }
         }
         self.log(counters);
+        !unreachable
     }
 
     fn record(
@@ -732,7 +796,7 @@ impl Watchdog {
         error: Option<&ControlError>,
         now: Instant,
         counters: &RecoveryCounters,
-    ) {
+    ) -> bool {
         match error {
             None => {
                 self.policy.applied(key, now);
@@ -743,6 +807,13 @@ impl Watchdog {
                 });
                 tracing::info!(place = ?key.place, stream = %key.stream, source = %key.source,
                     action = ?decision, failures = self.policy.failures(key), "source recovery applied");
+            }
+            Some(e) if e.unreachable() => {
+                // The hub (or the link) went away: no failed recovery; its return starts a
+                // new incident.
+                tracing::info!(place = ?key.place, stream = %key.stream, error = %e,
+                    "no answer; the recovery waits for the hub's return");
+                return true;
             }
             Some(ControlError::NotFound(_)) => {
                 // Not created yet (the task creates it): nothing to recover, and a failure
@@ -756,6 +827,7 @@ impl Watchdog {
                     action = ?decision, error = %e, "source recovery not applied");
             }
         }
+        false
     }
 
     /// Logs the counters when they changed (the end-to-end test reads them from the log).

@@ -19,6 +19,8 @@ enum Outcome {
     Refused,
     /// The sources were removed, the second update failed.
     LeavesWithout,
+    /// No answer (the hub went away mid-call).
+    Unreachable,
 }
 
 #[derive(Default)]
@@ -116,6 +118,7 @@ impl SourceControl for Fake {
             .get_mut(&(place, stream.to_owned()))
             .ok_or_else(|| ControlError::NotFound(stream.to_owned()))?;
         match outcome {
+            Outcome::Unreachable => Err(ControlError::Unreachable(stream.to_owned())),
             Outcome::Refused => Err(ControlError::Update {
                 stream: stream.to_owned(),
                 error: "scripted".into(),
@@ -428,4 +431,45 @@ async fn a_stream_not_created_yet_is_no_failed_recovery() {
     assert!(!wd.policy().recovering());
     let v = counters.values();
     assert_eq!((v.restarts_applied, v.restarts_failed), (1, 0), "{v:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_hub_that_stops_answering_ends_the_pass_without_a_failure() {
+    let (mut wd, fake, counters) = setup();
+    // VIEW seen healthy first: no grace later.
+    run(&mut wd, &fake, &counters, 1, up).await;
+    fake.set(Place::Hub, "REGION", "MAP_t1", None);
+    let region = Watched {
+        place: Place::Hub,
+        stream: "REGION".into(),
+        wanted: vec![Wanted {
+            name: "MAP_t1".into(),
+            domain: "t1".into(),
+        }],
+    };
+    // The hub goes away during a hub-back restart: the rest is not tried (each call would
+    // wait for its timeout), and nothing escalates.
+    fake.script(&[Outcome::Unreachable]);
+    let answered = wd
+        .hub_back(&fake, &[region, view()], &[], Instant::now(), &counters)
+        .await;
+    assert!(!answered);
+    assert_eq!(fake.calls().len(), 1, "{:?}", fake.calls());
+    // Likewise in a check: the first call finds no answer, the rest count as link down.
+    sleep(Duration::from_secs(5)).await;
+    fake.set(Place::Leaf, "VIEW_t1", "REGION", None);
+    fake.script(&[Outcome::Unreachable]);
+    let mut obs = wd.observe(&fake, &[view()]).await;
+    obs.extend(obs.clone());
+    let pass = wd.act(&fake, &obs, true, Instant::now(), &counters).await;
+    assert!(pass.unreachable);
+    assert_eq!(pass.decided[1].1, Decision::LinkDown);
+    assert_eq!(fake.calls().len(), 2);
+    assert_eq!(wd.policy().failures(&view_key()), 0);
+    let v = counters.values();
+    assert_eq!((v.restarts_applied, v.restarts_failed), (0, 0), "{v:?}");
+    // The hub answers again: restarted at the next look, no back-off owed.
+    run(&mut wd, &fake, &counters, 1, up).await;
+    assert_eq!(fake.calls().len(), 3);
+    assert_eq!(counters.values().restarts_applied, 1);
 }
