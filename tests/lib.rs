@@ -256,7 +256,8 @@ impl Core {
                     .open(path)
                     .expect("open the core's log");
                 writeln!(file, "=== core start ===").expect("write the core's log");
-                cmd.env("XFACE_LOG_JSON", "true");
+                cmd.env("XFACE_LOG_JSON", "true")
+                    .env("RUST_LOG", "info,xface_core::teams=debug");
                 let err = file.try_clone().expect("the core's log");
                 (
                     std::process::Stdio::from(file),

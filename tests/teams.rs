@@ -737,6 +737,27 @@ fn two_teams_share_one_picture_across_a_cut_link() {
         || serves_merge(&core1, port1, (v4, &p4), (v5, &p5)),
     );
     let after_hub = back.elapsed();
+    if after_hub > Duration::from_secs(5) {
+        // Slower than usual: keep the logs past the test for a look.
+        let keep = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!(
+            "teams-slow-{}",
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs())
+        ));
+        std::fs::create_dir_all(&keep).expect("a dir for the logs");
+        for name in [
+            "core1.log",
+            "core2.log",
+            "hub.log",
+            "hub-restarted.log",
+            "t1.log",
+            "t2.log",
+        ] {
+            let _ = std::fs::copy(teams.dir.path().join(name), keep.join(name));
+        }
+        println!("slow hub-restart recovery: logs kept in {}", keep.display());
+    }
     println!(
         "after the hub restart: team 1 holds team 2's new scan in {:.2} s and its model in {:.2} s",
         map_back.as_secs_f64(),
