@@ -426,7 +426,7 @@ impl Report {
                 false_confirmations: m.false_confirmations,
             })
             .collect();
-        let runs: Vec<Metrics> = runs.iter().map(|(_, m)| m.clone()).collect();
+        let runs: Vec<Metrics> = runs.iter().map(|(_, m)| *m).collect();
         let runs = runs.as_slice();
         let col = |f: fn(&Metrics) -> f64| Stat::of(&runs.iter().map(f).collect::<Vec<_>>());
         Report {
