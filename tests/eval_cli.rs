@@ -126,3 +126,46 @@ fn bad_input_gives_a_one_line_error_and_nonzero_exit() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains(":12:"), "names the line: {err}");
 }
+
+/// `--judge`: a live mission's confirmed cells against the world of its file and seed.
+#[test]
+fn judge_counts_true_and_false_confirmations_from_the_world() {
+    use std::io::Write;
+    let judge = |confirmed: Vec<bool>| {
+        let mut child = Command::new(binary("xface-agent", "xface-eval"))
+            .current_dir(workspace_root())
+            .args([
+                "--judge",
+                "-",
+                "--scenario",
+                "scenarios/eval/A.toml",
+                "--seed",
+                "7",
+            ])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("run xface-eval --judge");
+        let body = serde_json::json!({ "confirmed": confirmed }).to_string();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(body.as_bytes())
+            .unwrap();
+        child.wait_with_output().unwrap()
+    };
+    let none: Value = serde_json::from_slice(&judge(vec![false; 100]).stdout).expect("json");
+    assert_eq!(none["confirmed"], 0);
+    assert_eq!(none["survivors"], 15);
+    let all: Value = serde_json::from_slice(&judge(vec![true; 100]).stdout).expect("json");
+    assert_eq!(
+        (all["confirmed"].clone(), all["true_confirmations"].clone()),
+        (100.into(), 15.into())
+    );
+    assert_eq!(all["false_confirmations"], 85);
+    let wrong = judge(vec![true; 7]);
+    assert!(!wrong.status.success());
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("100"));
+}

@@ -247,7 +247,7 @@ pub fn judge(path: &Path, seed: u64, confirmed: &[bool]) -> Result<Judgement, Ev
     let cells = world.map().dims.cells();
     if confirmed.len() != cells {
         return Err(EvalError::Judge(format!(
-            "{} cells confirmed-or-not, but {} has {cells}",
+            "the coverage has {} cells, {} has {cells}",
             confirmed.len(),
             path.display()
         )));

@@ -16,7 +16,7 @@ use xface_protocol::grid::{Action, Cell, Footprint};
 use xface_protocol::map::Map;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{Architecture, DuelingSpec, ParamSet};
-use xface_protocol::picture::{Picture, ScanEffect};
+use xface_protocol::picture::{Picture, ScanEffect, negative_update, positive_update};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 use xface_protocol::wire::{
@@ -280,13 +280,47 @@ fn estimate_of(b: &BeliefStatus) -> Option<SensorEstimate> {
     ok.then_some(SensorEstimate { pd, fa })
 }
 
+/// Folds one finished scan's readings into the agent's local picture under the core's
+/// point estimates `(pd, fa)`, credits `outcome` (detections, and confirmations the local
+/// rule would make), and queues every reading of a cell the core has not confirmed for the
+/// next report (see [`Agent::sense`]: only the core confirms).
+fn fold_readings(
+    pic: &mut Picture,
+    readings: &[Reading],
+    (pd, fa): (f64, f64),
+    mut outcome: Option<&mut Outcome>,
+    scan_buf: &mut Vec<ScanReport>,
+) {
+    for r in readings {
+        // Off the grid, an obstacle, or confirmed by the core: nothing left to learn.
+        let Some(i) = pic.record(r.cell, r.detected) else {
+            continue;
+        };
+        let p = if r.detected {
+            positive_update(pic.heat[i], pd, fa)
+        } else {
+            negative_update(pic.heat[i], pd, fa)
+        };
+        let would_confirm = r.detected && pic.rule().holds(pic.positives[i], p);
+        // A posterior of 0 for the rule: the core decides.
+        let effect = pic.settle_with(i, r.detected, p, 0.0);
+        if let Some(o) = outcome.as_deref_mut()
+            && matches!(effect, ScanEffect::Pending(_))
+        {
+            o.detections += 1;
+            if would_confirm {
+                o.confirmations += 1;
+            }
+        }
+        scan_buf.push(ScanReport {
+            cell: r.cell,
+            detected: r.detected,
+        });
+    }
+}
+
 /// Makes the local picture agree with the core's state of one cell.
 fn overwrite(pic: &mut Picture, ch: &CellChange) {
-    let confirmed_here = pic.dims.contains(ch.cell) && pic.confirmed[pic.dims.index(ch.cell)];
-    if confirmed_here && !ch.confirmed {
-        // Confirmed here by our own scans the core has not applied yet: keep.
-        return;
-    }
     pic.set_cell(ch.cell, ch.scans, ch.positives, ch.heat, ch.confirmed);
 }
 
@@ -632,35 +666,25 @@ impl Agent {
 
     /// Reads the sensor after a finished scan: local picture, the open decision's outcome,
     /// and the scans for the next report.
+    ///
+    /// Only the core confirms (its belief judges the posterior cautiously, the agent knows
+    /// only the core's point estimates): the local picture never confirms a cell by itself,
+    /// and every scan of a cell the core has not confirmed is reported. An agent that
+    /// confirmed on its own and stopped reporting the cell left the core waiting on a pending
+    /// find forever, its planner sending agents back to it. Whether a scan would confirm
+    /// under the local rule still credits the decision's outcome (the learner's reward).
     fn sense(&mut self) {
         self.readings.clear();
         self.sensor.scan(self.body.pos, &mut self.readings);
         let (pd, fa) = (self.pd(), self.estimate.fa);
-        let pic = &mut self.team.picture;
-        for r in &self.readings {
-            let i = pic.dims.index(r.cell);
-            if pic.confirmed[i] {
-                continue; // nothing left to learn there; the core would ignore it
-            }
-            let effect = pic.apply(r.cell, r.detected, pd, fa);
-            if let Some(p) = self.prev.as_mut() {
-                match effect {
-                    ScanEffect::Pending(_) => p.outcome.detections += 1,
-                    ScanEffect::Confirmed => {
-                        p.outcome.detections += 1;
-                        p.outcome.confirmations += 1;
-                    }
-                    ScanEffect::Negative | ScanEffect::Ignored => {}
-                }
-            }
-            if effect == ScanEffect::Confirmed {
-                self.sensor.mark_confirmed(r.cell);
-            }
-            self.scan_buf.push(ScanReport {
-                cell: r.cell,
-                detected: r.detected,
-            });
-        }
+        let outcome = self.prev.as_mut().map(|p| &mut p.outcome);
+        fold_readings(
+            &mut self.team.picture,
+            &self.readings,
+            (pd, fa),
+            outcome,
+            &mut self.scan_buf,
+        );
     }
 
     /// Encodes the observation, closes the previous decision, picks the next action, learns.
@@ -1048,6 +1072,52 @@ mod tests {
         assert!(estimate_of(&status([f64::NAN, 0.5, 0.4], 0.03)).is_none());
         assert!(estimate_of(&status([0.6, 1.5, 0.4], 0.03)).is_none());
         assert!(estimate_of(&status([0.6, 0.5, 0.4], 1.0)).is_none());
+    }
+
+    /// A cell the local rule would confirm stays the core's to confirm: every later scan of
+    /// it is still reported (an agent that stopped reporting it left the core's pending find
+    /// stuck, and its planner sending agents back to it), until the core's answer confirms it.
+    #[test]
+    fn only_the_core_confirms_and_every_scan_of_a_pending_cell_is_reported() {
+        let map = Map::open(
+            xface_protocol::grid::Dims::new(4, 4),
+            xface_protocol::grid::Cell::new(0, 0),
+        );
+        let rule = xface_protocol::picture::ConfirmRule::new(1, 0.995);
+        let mut pic = Picture::new(&map, 0.05, rule);
+        let c = xface_protocol::grid::Cell::new(2, 2);
+        let hit = [Reading {
+            cell: c,
+            detected: true,
+        }];
+        let mut buf = Vec::new();
+        let mut outcome = Outcome::default();
+        // fa = 0: one positive is certain, so the local rule would confirm it at once.
+        fold_readings(&mut pic, &hit, (0.8, 0.0), Some(&mut outcome), &mut buf);
+        assert_eq!((outcome.detections, outcome.confirmations), (1, 1));
+        assert!(
+            !pic.confirmed[map.dims.index(c)],
+            "the agent confirmed by itself"
+        );
+        fold_readings(&mut pic, &hit, (0.8, 0.0), None, &mut buf);
+        assert_eq!(
+            buf.len(),
+            2,
+            "the second scan of the pending cell is reported"
+        );
+        // The core's answer confirms it: from then on the cell is left alone.
+        overwrite(
+            &mut pic,
+            &CellChange {
+                cell: c,
+                heat: 0.0,
+                scans: 2,
+                positives: 2,
+                confirmed: true,
+            },
+        );
+        fold_readings(&mut pic, &hit, (0.8, 0.0), None, &mut buf);
+        assert_eq!(buf.len(), 2);
     }
 
     /// The sensor senses the `[truth]` (false alarms) while the nominal scenario says none.
