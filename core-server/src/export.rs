@@ -1013,6 +1013,9 @@ width = 12
 height = 10
 hours = 6.0
 survivors = 3
+# A prior high enough that one drone positive makes a pending find (P > 0.5) under the
+# cautious false-alarm rate confirmation judges by.
+expected_survivors = 12
 detection_prob = 0.8
 scan_requirement = 2
 confirm_posterior = 0.9
