@@ -37,11 +37,14 @@ use xface_tests::{
 
 const SIDE: u16 = 20;
 
+/// Two positives confirm a cell here (`confirm_posterior` 0.9: at the default 0.995 the
+/// belief's cautious false-alarm rate asks a third on this prior), so each team's
+/// confirmation is one report.
 fn scenario_toml() -> String {
     format!(
         "name = \"teams-test\"\nwidth = {SIDE}\nheight = {SIDE}\nhours = 2.0\nsurvivors = 6\n\
          detection_prob = 0.8\nfalse_alarm_prob = 0.0\nscan_requirement = 2\nscan_range = 1\n\
-         obstacle_ratio = 0.0\nbase = [0, 0]\n\n[agents]\nresponder = 1\n"
+         obstacle_ratio = 0.0\nbase = [0, 0]\nconfirm_posterior = 0.9\n\n[agents]\nresponder = 1\n"
     )
 }
 
