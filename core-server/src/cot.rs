@@ -543,21 +543,45 @@ pub fn survivor_event(
         c.x,
         c.y
     );
-    let colour = argb_value(SURVIVOR_ARGB);
+    let marker = SpotMarker {
+        how: "h-e",
+        stale_ms: SURVIVOR_STALE_MS,
+        argb: SURVIVOR_ARGB,
+    };
+    spot_marker(ctx, &uid, c, &marker, &callsign, &remarks)
+}
+
+/// How a find's spot marker (`b-m-p-s-m`) is drawn.
+struct SpotMarker {
+    how: &'static str,
+    stale_ms: u64,
+    argb: u32,
+}
+
+/// A find's spot marker at `cell`'s centre: callsign, colour, icon and remarks.
+fn spot_marker(
+    ctx: &EventContext<'_>,
+    uid: &str,
+    cell: Cell,
+    marker: &SpotMarker,
+    callsign: &str,
+    remarks: &str,
+) -> Result<String, CotError> {
+    let colour = argb_value(marker.argb);
     let icon = format!("COT_MAPPING_SPOTMAP/b-m-p-s-m/{colour}");
     event(
-        &uid,
+        uid,
         "b-m-p-s-m",
-        "h-e",
+        marker.how,
         ctx,
-        SURVIVOR_STALE_MS,
-        frame.cell_centre(c),
-        cell_ce(frame),
+        marker.stale_ms,
+        ctx.frame.cell_centre(cell),
+        cell_ce(ctx.frame),
         |w| {
-            empty(w, "contact", &[("callsign", &callsign)])?;
+            empty(w, "contact", &[("callsign", callsign)])?;
             empty(w, "color", &[("argb", &colour)])?;
             empty(w, "usericon", &[("iconsetpath", &icon)])?;
-            text(w, "remarks", &remarks)
+            text(w, "remarks", remarks)
         },
     )
 }
@@ -587,23 +611,12 @@ pub fn pending_event(ctx: &EventContext<'_>, find: &Find) -> Result<String, CotE
         c.x,
         c.y
     );
-    let colour = argb_value(PENDING_ARGB);
-    let icon = format!("COT_MAPPING_SPOTMAP/b-m-p-s-m/{colour}");
-    event(
-        &uid,
-        "b-m-p-s-m",
-        "m-f",
-        ctx,
-        PENDING_STALE_MS,
-        frame.cell_centre(c),
-        cell_ce(frame),
-        |w| {
-            empty(w, "contact", &[("callsign", &callsign)])?;
-            empty(w, "color", &[("argb", &colour)])?;
-            empty(w, "usericon", &[("iconsetpath", &icon)])?;
-            text(w, "remarks", &remarks)
-        },
-    )
+    let marker = SpotMarker {
+        how: "m-f",
+        stale_ms: PENDING_STALE_MS,
+        argb: PENDING_ARGB,
+    };
+    spot_marker(ctx, &uid, c, &marker, &callsign, &remarks)
 }
 
 /// The area centroid of a closed ring in grid coordinates (its vertex mean if degenerate).
@@ -1675,9 +1688,20 @@ origin = [38.2682, 140.8694]
             .collect();
         assert!(uids.contains(&"xface-cot-agent-1".to_owned()), "{uids:?}");
         assert!(!uids.contains(&"xface-cot-agent-2".to_owned()), "{uids:?}");
-        // Two positives confirm a survivor: a spot marker, once.
+        // One positive is a pending find: an amber marker under the survivor's uid, "m-f".
         let cell = Cell::new(1, 1);
         report(&mut core, 1, 2, Cell::new(1, 0), &[(cell, true)], t0 + 2500);
+        let pending = planner.plan(&MissionView::capture(&core, "cot", t0 + 2550), false);
+        let markers: Vec<Node> = pending
+            .iter()
+            .map(|x| parse(x))
+            .filter(|e| e.attr("type") == "b-m-p-s-m")
+            .collect();
+        assert!(core.mission.finds().iter().any(|f| f.cell == cell));
+        assert_eq!(markers.len(), 1, "{pending:?}");
+        assert_eq!(markers[0].attr("how"), "m-f");
+        assert_eq!(markers[0].attr("uid"), "xface-cot-survivor-1-1");
+        // The second positive confirms it: the marker turns into the survivor's, once.
         report(&mut core, 2, 1, Cell::new(0, 1), &[(cell, true)], t0 + 2600);
         assert_eq!(core.mission.confirmations().len(), 1);
         let found = planner.plan(&MissionView::capture(&core, "cot", t0 + 3000), false);
@@ -1688,6 +1712,7 @@ origin = [38.2682, 140.8694]
             .collect();
         assert_eq!(markers.len(), 1);
         assert_eq!(markers[0].attr("uid"), "xface-cot-survivor-1-1");
+        assert_eq!(markers[0].attr("how"), "h-e");
         let later = planner.plan(&MissionView::capture(&core, "cot", t0 + 4000), false);
         assert!(!types(&later).contains(&"b-m-p-s-m".to_owned()));
         // Ten seconds on, the live agents are refreshed; a minute on, survivors and sectors.
