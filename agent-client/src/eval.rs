@@ -52,14 +52,9 @@ pub enum EvalError {
     Judge(String),
 }
 
-/// Belief tunables from `KEY=VALUE,...` (the fields of [`BeliefConfig`]; others keep their
-/// defaults), e.g. `prior_pull=2,adapt_mask=255`.
-pub fn parse_belief(s: &str) -> Result<BeliefConfig, EvalError> {
-    parse_belief_layers(&[s])
-}
-
-/// Belief tunables from several `KEY=VALUE,...` layers, a later layer's key replacing an
-/// earlier one's (`--belief`, then a policy's own `[...]`).
+/// Belief tunables from `KEY=VALUE,...` layers (the fields of [`BeliefConfig`], e.g.
+/// `prior_pull=2,adapt_mask=255`; others keep their defaults), a later layer's key replacing
+/// an earlier one's (`--belief`, then a policy's own `[...]`).
 pub fn parse_belief_layers(layers: &[&str]) -> Result<BeliefConfig, EvalError> {
     let mut pairs: Vec<(String, String)> = Vec::new();
     for layer in layers {
@@ -345,9 +340,6 @@ pub struct Report {
     /// missions.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paired: Option<Paired>,
-    /// `audc_2h` of each run, in run order (not serialized: [`pair`] reads it).
-    #[serde(skip)]
-    pub audc_2h_runs: Vec<f64>,
 }
 
 /// A policy's `audc_2h` against a baseline's, run by run. Run `k` of a scenario file has the
@@ -378,7 +370,7 @@ pub fn pair(reports: &mut [Report], baseline: &str) -> Result<(), EvalError> {
         .map(|r| {
             (
                 r.scenario_file.clone(),
-                r.audc_2h_runs.clone(),
+                r.runs.iter().map(|x| x.audc_2h).collect::<Vec<_>>(),
                 r.audc_2h.mean,
             )
         })
@@ -388,10 +380,10 @@ pub fn pair(reports: &mut [Report], baseline: &str) -> Result<(), EvalError> {
             continue;
         };
         let diffs: Vec<f64> = r
-            .audc_2h_runs
+            .runs
             .iter()
             .zip(base)
-            .map(|(a, b)| a - b)
+            .map(|(a, b)| a.audc_2h - b)
             .collect();
         r.paired = Some(Paired {
             baseline: baseline.to_owned(),
@@ -427,7 +419,6 @@ impl Report {
             })
             .collect();
         let runs: Vec<Metrics> = runs.iter().map(|(_, m)| *m).collect();
-        let runs = runs.as_slice();
         let col = |f: fn(&Metrics) -> f64| Stat::of(&runs.iter().map(f).collect::<Vec<_>>());
         Report {
             scenario,
@@ -448,7 +439,6 @@ impl Report {
             agent_steps: runs.iter().map(|m| m.agent_steps).sum(),
             wall_s,
             paired: None,
-            audc_2h_runs: runs.iter().map(|m| m.audc_2h).collect(),
         }
     }
 }
@@ -478,21 +468,10 @@ impl SeedPlan {
     }
 }
 
-/// Evaluates `spec` on the scenario file at `path` over `runs` seeded missions, calling
-/// `progress` after each finished run (from worker threads).
+/// Evaluates `spec` on the scenario file at `path` over `runs` seeded missions, the report
+/// naming the policy `name` (as [`load_policy_arg`] labels it), calling `progress` after each
+/// finished run (from worker threads).
 pub fn evaluate(
-    path: &Path,
-    spec: &LoadedPolicy,
-    runs: usize,
-    seed: u64,
-    plan: SeedPlan,
-    progress: &(dyn Fn() + Sync),
-) -> Result<Report, EvalError> {
-    evaluate_named(path, spec, &spec.name(), runs, seed, plan, progress)
-}
-
-/// [`evaluate`], the report naming the policy `name` (as [`load_policy_arg`] labels it).
-pub fn evaluate_named(
     path: &Path,
     spec: &LoadedPolicy,
     name: &str,
@@ -685,7 +664,18 @@ mod tests {
             scenario_file: file.into(),
             policy: policy.into(),
             run_count: audc_2h.len(),
-            runs: Vec::new(),
+            runs: audc_2h
+                .iter()
+                .zip(0..)
+                .map(|(&a, seed)| RunRecord {
+                    seed,
+                    audc_2h: a,
+                    ttfd_h: 0.0,
+                    t90_h: 0.0,
+                    survivors_found: 0,
+                    false_confirmations: 0,
+                })
+                .collect(),
             seed: 7,
             audc: zero,
             audc_2h: Stat::of(audc_2h),
@@ -699,7 +689,6 @@ mod tests {
             agent_steps: 0,
             wall_s: 0.0,
             paired: None,
-            audc_2h_runs: audc_2h.to_vec(),
         }
     }
 
@@ -795,14 +784,17 @@ mod tests {
 
     #[test]
     fn belief_tunables_parse_and_bad_keys_are_named() {
-        let c = parse_belief("prior_pull=2, adapt_mask=255,pending_evidence=true").unwrap();
+        let c =
+            parse_belief_layers(&["prior_pull=2, adapt_mask=255,pending_evidence=true"]).unwrap();
         assert_eq!(c.prior_pull, 2.0);
         assert_eq!(c.adapt_mask, 255);
         assert!(c.pending_evidence);
         assert_eq!(c.fa_strength, BeliefConfig::default().fa_strength);
-        let e = parse_belief("prior_pul=2").unwrap_err().to_string();
+        let e = parse_belief_layers(&["prior_pul=2"])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("prior_pul"), "{e}");
-        assert!(parse_belief("prior_pull=x").is_err());
+        assert!(parse_belief_layers(&["prior_pull=x"]).is_err());
     }
 
     #[test]

@@ -874,10 +874,9 @@ impl Planner {
             .copied()
             .collect();
         for c in dismissed {
+            // Never a survivor's: a confirmation took its cell out of `pending` above.
             self.pending.remove(&c);
-            if !self.survivors.contains(&c) {
-                push(delete_event(&ctx, &survivor_uid(&scenario, c)));
-            }
+            push(delete_event(&ctx, &survivor_uid(&scenario, c)));
         }
         let sectors = view.sectors();
         let owners: BTreeSet<u32> = sectors.iter().map(|s| s.agent).collect();

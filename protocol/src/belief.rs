@@ -1075,7 +1075,12 @@ impl Belief {
 
     /// The posterior of one cell: only the ratios its counts need (the report path).
     fn posterior_of(&self, i: usize) -> f64 {
-        let (pd, fa) = (self.estimate.pd, self.estimate.fa);
+        self.posterior_with_fa(i, self.estimate.fa)
+    }
+
+    /// [`Belief::posterior_of`] under the false-alarm rate `fa` instead of the estimate's.
+    fn posterior_with_fa(&self, i: usize, fa: f64) -> f64 {
+        let pd = self.estimate.pd;
         self.posterior_by(
             i,
             |k| (pd[k] / fa).ln(),
@@ -1149,31 +1154,13 @@ impl Belief {
         effect
     }
 
-    /// The posterior of cell `i` under the current estimates (the heat).
-    pub fn posterior_at(&self, i: usize) -> f64 {
-        if i >= self.prior.len() || !self.free[i] {
-            return 0.0;
-        }
-        self.posterior_of(i)
-    }
-
     /// The posterior confirmation compares with [`ConfirmRule::posterior`]: cell `i`'s scans
     /// under the cautious false-alarm rate ([`BeliefConfig::confirm_fa_z`]).
     pub fn confirm_posterior(&self, i: usize) -> f64 {
         if i >= self.prior.len() || !self.free[i] {
             return 0.0;
         }
-        let (pd, fa) = (self.estimate.pd, self.fa_confirm.max(self.estimate.fa));
-        self.posterior_by(
-            i,
-            |k| (pd[k] / fa).ln(),
-            |k| ((1.0 - pd[k]) / (1.0 - fa)).ln(),
-        )
-    }
-
-    /// The false-alarm rate confirmations are judged by (at least the estimate).
-    pub fn confirm_false_alarm_prob(&self) -> f64 {
-        self.fa_confirm.max(self.estimate.fa)
+        self.posterior_with_fa(i, self.fa_confirm.max(self.estimate.fa))
     }
 
     /// This team's own scan counts of cell `i` (row-major), what it shares with other teams.

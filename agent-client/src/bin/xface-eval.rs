@@ -73,14 +73,14 @@ fn judge(args: &Args, from: &std::path::Path) -> Result<()> {
     } else {
         std::fs::read_to_string(from).with_context(|| format!("--judge: {}", from.display()))?
     };
-    let coverage: serde_json::Value =
-        serde_json::from_str(&text).context("--judge: not the core's /coverage JSON")?;
-    let confirmed: Vec<bool> = coverage["confirmed"]
-        .as_array()
-        .context("--judge: no `confirmed` array (the core's /coverage JSON)")?
-        .iter()
-        .map(|v| v.as_bool().unwrap_or(false))
-        .collect();
+    // The `confirmed` array of the core's /coverage; any other field is ignored, a wrong type
+    // is an error (never read as "not confirmed").
+    #[derive(serde::Deserialize)]
+    struct Coverage {
+        confirmed: Vec<bool>,
+    }
+    let Coverage { confirmed } = serde_json::from_str(&text)
+        .context("--judge: not the core's /coverage JSON (a `confirmed` array of booleans)")?;
     let j = eval::judge(scenario, args.seed, &confirmed)?;
     println!("{}", serde_json::to_string(&j)?);
     Ok(())
@@ -126,8 +126,7 @@ fn run() -> Result<()> {
             } else {
                 eval::SeedPlan::Derived
             };
-            let r =
-                eval::evaluate_named(path, spec, name, args.runs, args.seed, plan, &|| bar.inc(1))?;
+            let r = eval::evaluate(path, spec, name, args.runs, args.seed, plan, &|| bar.inc(1))?;
             reports.push(r);
         }
     }
