@@ -145,7 +145,8 @@ pub enum StoreError {
 /// the nominal prior).
 /// 9: confirmation on the posterior: the picture holds `confirm_posterior`, a confirmation its
 /// posterior, and the mission snapshot each find's first positive time.
-pub const FORMAT: u32 = 9;
+/// 10: `BeliefConfig` lost the five fields of the opt-in cluster prior, which was removed.
+pub const FORMAT: u32 = 10;
 
 const FORMAT_FILE: &str = "FORMAT";
 

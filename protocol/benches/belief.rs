@@ -8,17 +8,15 @@
 //! - `belief/refit`: one refit alone (EM over the scanned cells, the prior's Newton steps,
 //!   every cell's heat rewritten).
 //! - `belief/prior_map_35x35`: the features of a 35x35 map and the prior of every cell.
-//! - `belief/report_13_scans_cluster`, `belief/refit_cluster`: the same two with the opt-in
-//!   find-driven component (`BeliefConfig::cluster`), whose fit every refit pays.
 //!
 //! `cargo bench -p xface-protocol --bench belief`
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use rand::{RngExt, SeedableRng};
 use std::hint::black_box;
-use xface_protocol::belief::{Belief, BeliefConfig, PriorModel, map_features, prior_map};
-use xface_protocol::grid::Footprint;
-use xface_protocol::map::Map;
+use xface_protocol::picture::belief::{Belief, BeliefConfig, PriorModel, map_features, prior_map};
+use xface_protocol::picture::grid::Footprint;
+use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{AgentKind, ScenarioFile};
 
 fn bench(c: &mut Criterion) {
@@ -30,12 +28,8 @@ fn bench(c: &mut Criterion) {
         weights: [0.2, 0.7, -1.1, 0.24, 0.13, 0.1, -0.02, 0.4],
         version: 1,
     };
-    let cluster = BeliefConfig {
-        cluster: true,
-        ..BeliefConfig::default()
-    };
-    for (suffix, config) in [("", BeliefConfig::default()), ("_cluster", cluster)] {
-        let mut belief = Belief::adaptive(&scenario, &map, &prior, config);
+    {
+        let mut belief = Belief::adaptive(&scenario, &map, &prior, BeliefConfig::default());
         let mut pic = belief.picture(&map, scenario.confirm_rule());
         let footprint = Footprint::new(scenario.scan_range);
         let free: Vec<_> = map.free_cells().collect();
@@ -59,7 +53,7 @@ fn bench(c: &mut Criterion) {
                     .collect()
             })
             .collect();
-        c.bench_function(&format!("belief/report_13_scans{suffix}"), |b| {
+        c.bench_function("belief/report_13_scans", |b| {
             b.iter_batched(
                 || (belief.clone(), pic.clone()),
                 |(mut belief, mut pic)| {
@@ -73,7 +67,7 @@ fn bench(c: &mut Criterion) {
                 BatchSize::LargeInput,
             )
         });
-        c.bench_function(&format!("belief/refit{suffix}"), |b| {
+        c.bench_function("belief/refit", |b| {
             b.iter_batched(
                 || (belief.clone(), pic.clone()),
                 |(mut belief, mut pic)| belief.refit(&mut pic),

@@ -20,7 +20,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::params::LayoutError;
+use crate::model::params::LayoutError;
 
 /// Bytes before the body: magic, version, body length.
 pub const HEADER_LEN: usize = 4 + 2 + 4;

@@ -17,7 +17,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::grid::{Cell, Dims};
+use crate::picture::grid::{Cell, Dims};
 
 /// Largest accepted grid side, so that maps stay small enough to generate and send.
 pub const MAX_SIDE: u32 = 256;
@@ -280,7 +280,7 @@ pub struct Geo {
 }
 
 fn default_confirm_posterior() -> f64 {
-    crate::picture::DEFAULT_CONFIRM_POSTERIOR
+    crate::picture::shared::DEFAULT_CONFIRM_POSTERIOR
 }
 
 fn default_building_cells() -> [u32; 2] {
@@ -416,8 +416,8 @@ impl Scenario {
     }
 
     /// When the team calls a cell confirmed.
-    pub fn confirm_rule(&self) -> crate::picture::ConfirmRule {
-        crate::picture::ConfirmRule::new(self.scan_requirement, self.confirm_posterior)
+    pub fn confirm_rule(&self) -> crate::picture::shared::ConfirmRule {
+        crate::picture::shared::ConfirmRule::new(self.scan_requirement, self.confirm_posterior)
     }
 
     /// Hours to ticks, for metrics.

@@ -23,7 +23,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::grid::Cell;
+use crate::picture::grid::Cell;
 use crate::scenario::AgentKind;
 
 /// HTTP header carrying the global model's version on `GET /v1/model` and on upload answers.
@@ -290,7 +290,7 @@ impl KindValues {
 }
 
 impl BeliefStatus {
-    pub fn of(b: &crate::belief::Belief) -> Self {
+    pub fn of(b: &crate::picture::belief::Belief) -> Self {
         let (model, shipped) = b.prior_model();
         Self {
             false_alarm_prob: b.estimate().fa,
@@ -542,7 +542,7 @@ mod json_int {
     use serde::de::{self, DeserializeSeed, Error, IgnoredAny, SeqAccess, Unexpected, Visitor};
 
     use super::MAX_JSON_INT;
-    use crate::grid::Cell;
+    use crate::picture::grid::Cell;
 
     /// An integer in `[0, max]`, written as an integer or as a number with a zero fraction.
     struct UpTo(u64);

@@ -6,21 +6,21 @@
 //! so the core can check the envelope (duplicate key, stale round) before paying for the model.
 //!
 //! The served global model (`GET /v1/model`) needs no envelope: it is a plain `.xfm` file whose
-//! [`crate::model::ModelMeta::model_version`] is the global version.
+//! [`crate::model::file::ModelMeta::model_version`] is the global version.
 
 use serde::{Deserialize, Serialize};
 
-use crate::aggregate::ReliabilityInputs;
 use crate::codec::{self, DecodeError, EncodeError};
-use crate::model::{self, QuantModel};
-use crate::params::Architecture;
+use crate::model::aggregate::ReliabilityInputs;
+use crate::model::file::{self, QuantModel};
+use crate::model::params::Architecture;
 
 /// First four bytes of an upload envelope.
 pub const ENVELOPE_MAGIC: [u8; 4] = *b"XFU\0";
 /// The envelope layout this build writes and reads.
 pub const ENVELOPE_VERSION: u16 = 1;
 /// Largest envelope accepted: a largest model file plus a little.
-pub const MAX_ENVELOPE_BYTES: usize = model::MAX_FILE_BYTES + 4096;
+pub const MAX_ENVELOPE_BYTES: usize = file::MAX_FILE_BYTES + 4096;
 
 /// One parameter upload.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -91,8 +91,8 @@ impl UploadEnvelope {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::ModelMeta;
-    use crate::params::{DuelingSpec, ParamSet};
+    use crate::model::file::ModelMeta;
+    use crate::model::params::{DuelingSpec, ParamSet};
 
     fn envelope() -> UploadEnvelope {
         let arch = DuelingSpec {

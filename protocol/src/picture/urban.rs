@@ -1,6 +1,6 @@
 //! Urban obstacle maps: rectangular buildings on a block grid separated by streets.
 //!
-//! The scatter generator ([`Map::generate`](crate::map::Map::generate)) spreads single
+//! The scatter generator ([`Map::generate`](crate::picture::map::Map::generate)) spreads single
 //! obstacles uniformly; a collapsed town looks different, with buildings in blocks, streets
 //! between them and rubble along the building edges. [`generate_urban`] builds that in three
 //! steps:
@@ -29,8 +29,8 @@ use rand::seq::SliceRandom;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
-use crate::grid::{Cell, Dims};
-use crate::map::{ConnectivityScratch, MapError};
+use crate::picture::grid::{Cell, Dims};
+use crate::picture::map::{ConnectivityScratch, MapError};
 
 /// Shape of an urban map.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -354,7 +354,7 @@ mod tests {
     use std::collections::VecDeque;
 
     use super::*;
-    use crate::map::Map;
+    use crate::picture::map::Map;
     use crate::seed::{self, Stream};
     use proptest::prelude::*;
 

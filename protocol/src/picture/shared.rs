@@ -24,8 +24,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::grid::{Cell, Dims};
-use crate::map::Map;
+use crate::picture::grid::{Cell, Dims};
+use crate::picture::map::Map;
 
 /// Posterior after one negative scan.
 pub fn negative_update(p: f64, pd: f64, fa: f64) -> f64 {
@@ -138,7 +138,7 @@ impl Picture {
     }
 
     /// Folds one scanned cell into the picture with the sequential Bayes update under `pd`
-    /// and `fa` (the nominal rule; a [`crate::belief::Belief`] computes the posterior itself
+    /// and `fa` (the nominal rule; a [`crate::picture::belief::Belief`] computes the posterior itself
     /// and calls [`Picture::record`] and [`Picture::settle`]).
     pub fn apply(&mut self, cell: Cell, detected: bool, pd: f64, fa: f64) -> ScanEffect {
         let Some(i) = self.record(cell, detected) else {

@@ -36,8 +36,8 @@
 //!
 //! All sums are in f64; scratch buffers are allocated once per call, never per element.
 
-use crate::model::check_arch;
-use crate::params::{Architecture, LayoutError, ParamSet};
+use crate::model::file::check_arch;
+use crate::model::params::{Architecture, LayoutError, ParamSet};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -549,7 +549,7 @@ fn combine_unchecked(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::TensorSpec;
+    use crate::model::params::TensorSpec;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use serde_json::Value;
@@ -560,7 +560,7 @@ mod tests {
 
     #[test]
     fn eq3_matches_numpy() {
-        let fx: Value = serde_json::from_str(include_str!("../fixtures/eq3.json")).unwrap();
+        let fx: Value = serde_json::from_str(include_str!("../../fixtures/eq3.json")).unwrap();
         let arch = Architecture {
             tensors: fx["tensors"]
                 .as_array()

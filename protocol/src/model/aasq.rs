@@ -37,9 +37,9 @@
 //! parameters) at 5 bits, i.e. sigma < 0.14: expected once trained Q-value heads vary more than
 //! the trunk, or with `p = 1` (58.1 KB).
 
-use crate::model::{ModelMeta, QuantModel};
-use crate::params::{Architecture, ParamSet};
-use crate::quant::{Granularity, Precision, QuantError};
+use crate::model::file::{ModelMeta, QuantModel};
+use crate::model::params::{Architecture, ParamSet};
+use crate::model::quant::{Granularity, Precision, QuantError};
 
 /// Eq. 4's constants and how biases are treated.
 #[derive(Clone, Debug, PartialEq)]
@@ -256,9 +256,9 @@ impl LayerActivityWindow {
 
     /// A window over the dense layers of a dueling network, in [`DuelingSpec::layers`] order.
     ///
-    /// [`DuelingSpec::layers`]: crate::params::DuelingSpec::layers
+    /// [`DuelingSpec::layers`]: crate::model::params::DuelingSpec::layers
     pub fn for_dueling(
-        spec: &crate::params::DuelingSpec,
+        spec: &crate::model::params::DuelingSpec,
         capacity: usize,
     ) -> Result<Self, ActivityError> {
         let layers: Vec<(String, usize)> = spec
@@ -349,7 +349,7 @@ impl LayerActivityWindow {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::DuelingSpec;
+    use crate::model::params::DuelingSpec;
 
     fn spec() -> DuelingSpec {
         DuelingSpec {

@@ -33,9 +33,9 @@
 
 use std::collections::VecDeque;
 
-use crate::grid::{Cell, Footprint};
-use crate::map::Map;
-use crate::picture::Picture;
+use crate::picture::grid::{Cell, Footprint};
+use crate::picture::map::Map;
+use crate::picture::shared::Picture;
 
 /// The default [`AssignConfig::sector_preference`]. Measured against 1.0, 1.25 and 2.0 in
 /// RESULTS.md ("After the weighing"): below it the nominal files gain up to 0.25 pt of
@@ -336,7 +336,12 @@ impl Assigner {
     /// Brings the cached footprint values for detection probability `pd` up to date with
     /// `picture` and the claims, recomputing only around cells whose weight changed; returns
     /// the cache's index.
-    fn refresh_values(&mut self, picture: &Picture, pd: f64, dims: crate::grid::Dims) -> usize {
+    fn refresh_values(
+        &mut self,
+        picture: &Picture,
+        pd: f64,
+        dims: crate::picture::grid::Dims,
+    ) -> usize {
         let n = dims.cells();
         let k = match self
             .caches
@@ -564,8 +569,8 @@ impl Regions {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Dims;
-    use crate::picture::ConfirmRule;
+    use crate::picture::grid::Dims;
+    use crate::picture::shared::ConfirmRule;
 
     fn seat(id: u32, x: u16, y: u16) -> Seat {
         Seat {

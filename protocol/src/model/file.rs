@@ -9,7 +9,7 @@
 //! ```
 //!
 //! Payload: for `F32` the little-endian f32 values; for `Affine` the codes packed LSB first at
-//! `bits` bits ([`crate::quant::pack`]), one group per output row or one per tensor, groups
+//! `bits` bits ([`crate::model::quant::pack`]), one group per output row or one per tensor, groups
 //! contiguous. The served global model is this same file; its version is
 //! [`ModelMeta::model_version`].
 //!
@@ -22,8 +22,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::codec::{self, DecodeError, EncodeError};
-use crate::params::{Architecture, LayoutError, ParamSet};
-use crate::quant::{self, Affine, Granularity, Precision, QuantError};
+use crate::model::params::{Architecture, LayoutError, ParamSet};
+use crate::model::quant::{self, Affine, Granularity, Precision, QuantError};
 
 /// First four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"XFM\0";
@@ -403,8 +403,8 @@ pub fn decode_params(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::aasq::{self, AasqConfig, LayerActivityWindow};
-    use crate::params::{DuelingSpec, TensorSpec};
+    use crate::model::aasq::{self, AasqConfig, LayerActivityWindow};
+    use crate::model::params::{DuelingSpec, TensorSpec};
     use proptest::prelude::*;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;

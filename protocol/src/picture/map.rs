@@ -9,10 +9,10 @@ use std::collections::VecDeque;
 use rand::seq::SliceRandom;
 use thiserror::Error;
 
-use crate::grid::{Cell, Dims};
+use crate::picture::grid::{Cell, Dims};
+use crate::picture::urban::UrbanShape;
 use crate::scenario::{MapKind, Scenario};
 use crate::seed::{self, Stream};
-use crate::urban::UrbanShape;
 
 /// Why a map could not be built.
 #[derive(Debug, Error, PartialEq, Eq)]
@@ -36,7 +36,7 @@ pub struct Map {
 
 impl Map {
     /// Places `scenario.obstacle_count()` obstacles (seed stream [`Stream::Map`]): for
-    /// `map = "urban"` as buildings on a street grid ([`crate::urban`]); otherwise uniformly
+    /// `map = "urban"` as buildings on a street grid ([`crate::picture::urban`]); otherwise uniformly
     /// at random, skipping any cell whose blocking would cut a free cell off from the base.
     /// Either way every free cell stays reachable.
     pub fn generate(scenario: &Scenario, seed: u64) -> Result<Map, MapError> {
@@ -52,7 +52,8 @@ impl Map {
                 building_cells: scenario.building_cells,
                 street_cells: scenario.street_cells,
             };
-            let obstacles = crate::urban::generate_urban(dims, base, wanted, shape, &mut rng)?;
+            let obstacles =
+                crate::picture::urban::generate_urban(dims, base, wanted, shape, &mut rng)?;
             return Ok(Map {
                 dims,
                 obstacles,

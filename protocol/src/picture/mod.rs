@@ -1,0 +1,13 @@
+//! The mission's picture: the grid and map searched, the shared picture of scans and
+//! confirmations, the belief that writes its heat, and the assignment that reads it.
+
+pub mod assign;
+pub mod belief;
+pub mod grid;
+pub mod map;
+pub mod shared;
+pub mod urban;
+
+pub use shared::{
+    ConfirmRule, DEFAULT_CONFIRM_POSTERIOR, Picture, ScanEffect, negative_update, positive_update,
+};
