@@ -155,6 +155,24 @@ pub(crate) fn decode_framed<'a, T: Deserialize<'a>>(
     Ok(value)
 }
 
+/// Encodes `value` as a bare postcard body, without framing: for records whose container
+/// checks length and integrity itself (the core's journal frames and checksums every entry).
+pub fn encode_body<T: Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, EncodeError> {
+    let mut out = Vec::new();
+    postcard::to_io(value, &mut out).map_err(|e| EncodeError::Postcard(e.to_string()))?;
+    Ok(out)
+}
+
+/// Decodes a bare body written by [`encode_body`]; the input must be exactly one value.
+pub fn decode_body<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, DecodeError> {
+    let (value, rest) =
+        postcard::take_from_bytes(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes { extra: rest.len() });
+    }
+    Ok(value)
+}
+
 /// `#[serde(with = "crate::codec::bytes")]` for `Vec<u8>` payloads: one length-prefixed byte
 /// string (a memcpy each way) instead of serde's element-by-element sequence. On the wire it
 /// is the same bytes postcard writes for a `Vec<u8>` sequence.
@@ -254,5 +272,26 @@ mod tests {
         // A body that checksums but is not a `Body`.
         let junk = encode_framed(M, 3, &(1u8,)).unwrap();
         assert!(matches!(dec(&junk), Err(DecodeError::Malformed(_))));
+    }
+
+    #[test]
+    fn bare_bodies_round_trip_and_refuse_trailing_or_short_input() {
+        let body = Body {
+            a: 9,
+            s: "x".into(),
+            b: vec![4; 5],
+        };
+        let bytes = encode_body(&body).unwrap();
+        assert_eq!(decode_body::<Body>(&bytes).unwrap(), body);
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert_eq!(
+            decode_body::<Body>(&longer),
+            Err(DecodeError::TrailingBytes { extra: 1 })
+        );
+        assert!(matches!(
+            decode_body::<Body>(&bytes[..bytes.len() - 1]),
+            Err(DecodeError::Malformed(_))
+        ));
     }
 }
