@@ -280,7 +280,7 @@ pub struct Geo {
 }
 
 fn default_confirm_posterior() -> f64 {
-    crate::picture::shared::DEFAULT_CONFIRM_POSTERIOR
+    crate::picture::confirm::DEFAULT_CONFIRM_POSTERIOR
 }
 
 fn default_building_cells() -> [u32; 2] {
@@ -416,8 +416,8 @@ impl Scenario {
     }
 
     /// When the team calls a cell confirmed.
-    pub fn confirm_rule(&self) -> crate::picture::shared::ConfirmRule {
-        crate::picture::shared::ConfirmRule::new(self.scan_requirement, self.confirm_posterior)
+    pub fn confirm_rule(&self) -> crate::picture::confirm::ConfirmRule {
+        crate::picture::confirm::ConfirmRule::new(self.scan_requirement, self.confirm_posterior)
     }
 
     /// Hours to ticks, for metrics.

@@ -31,7 +31,7 @@
 //! 2. otherwise [`sigmas_from_weights`]: the same max-normalisation applied to the standard
 //!    deviation of each layer's weight tensor, a proxy for how strongly the layer's outputs vary.
 //!
-//! Measured (`model::tests::reference_file_sizes`, Kaiming-uniform weights, input 605, trunk
+//! Measured (`model::file::tests::reference_file_sizes`, Kaiming-uniform weights, input 605, trunk
 //! [128, 64], 86,214 parameters): the fallback gives `trunk.0` sigma 0.33, so 6 bits, and a
 //! 67.7 KB file (uniform8 88.0 KB, f32 345 KB). Reaching 64 KiB needs `trunk.0` (90 % of the
 //! parameters) at 5 bits, i.e. sigma < 0.14: expected once trained Q-value heads vary more than

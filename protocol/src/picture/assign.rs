@@ -569,8 +569,8 @@ impl Regions {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::picture::confirm::ConfirmRule;
     use crate::picture::grid::Dims;
-    use crate::picture::shared::ConfirmRule;
 
     fn seat(id: u32, x: u16, y: u16) -> Seat {
         Seat {

@@ -3,11 +3,11 @@
 
 pub mod assign;
 pub mod belief;
+pub mod confirm;
 pub mod grid;
 pub mod map;
 pub mod shared;
 pub mod urban;
 
-pub use shared::{
-    ConfirmRule, DEFAULT_CONFIRM_POSTERIOR, Picture, ScanEffect, negative_update, positive_update,
-};
+pub use confirm::{ConfirmRule, DEFAULT_CONFIRM_POSTERIOR};
+pub use shared::{Picture, ScanEffect, negative_update, positive_update};

@@ -24,6 +24,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::picture::confirm::ConfirmRule;
 use crate::picture::grid::{Cell, Dims};
 use crate::picture::map::Map;
 
@@ -39,36 +40,6 @@ pub fn positive_update(p: f64, pd: f64, fa: f64) -> f64 {
     let hit = p * pd;
     let denom = hit + (1.0 - p) * fa;
     if denom <= 0.0 { p } else { hit / denom }
-}
-
-/// Default [`ConfirmRule::posterior`] (the scenario key `confirm_posterior`).
-pub const DEFAULT_CONFIRM_POSTERIOR: f64 = 0.995;
-
-/// When the team calls a cell confirmed (DESIGN.md, "Confirmation").
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ConfirmRule {
-    /// Positive detections needed, from any agents (at least 1).
-    pub scan_requirement: u32,
-    /// Posterior P(survivor | the cell's scans) needed, in (0.5, 1).
-    pub posterior: f64,
-}
-
-impl ConfirmRule {
-    pub fn new(scan_requirement: u32, posterior: f64) -> Self {
-        Self {
-            scan_requirement: scan_requirement.max(1),
-            posterior: if posterior.is_finite() {
-                posterior.clamp(0.5, 1.0)
-            } else {
-                DEFAULT_CONFIRM_POSTERIOR
-            },
-        }
-    }
-
-    /// Whether a cell with `positives` and posterior `p` is confirmed.
-    pub fn holds(&self, positives: u32, p: f64) -> bool {
-        positives >= self.scan_requirement && p >= self.posterior
-    }
 }
 
 /// What one scanned cell did to the picture.

@@ -8,9 +8,10 @@ use super::survivor_prior::{
     FEATURES, MAX_PRIOR, MAX_WEIGHT, NEAR_CONFIRMED, NEAR_RADIUS, NEAR_SIGMA, PriorModel,
     map_features,
 };
+use crate::picture::confirm::ConfirmRule;
 use crate::picture::grid::{Cell, Dims};
 use crate::picture::map::Map;
-use crate::picture::shared::{ConfirmRule, Picture, ScanEffect};
+use crate::picture::shared::{Picture, ScanEffect};
 use crate::scenario::{AgentKind, Scenario};
 
 /// Whether the belief learns or keeps what it is given.

@@ -496,7 +496,12 @@ fn told_after(looks: usize, weigh_told: bool) -> (Map, Belief, Picture) {
     let mut pic = b.picture(&map, s.confirm_rule());
     let free: Vec<Cell> = map.free_cells().collect();
     for j in 0..looks {
-        b.apply(&mut pic, free[j % (free.len() / 2)], AgentKind::Responder, false);
+        b.apply(
+            &mut pic,
+            free[j % (free.len() / 2)],
+            AgentKind::Responder,
+            false,
+        );
     }
     b.refit(&mut pic);
     (map, b, pic)
