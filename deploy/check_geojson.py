@@ -8,7 +8,7 @@ It shares no code with the Rust side. It parses the export with the PyPI `geojso
 at least four positions, outer rings counter-clockwise and holes clockwise, no `crs` member),
 checks every feature has a `layer` property, and checks that every Point with a `cell`
 property (survivors, pending detections, agents) lies where the scenario's `[geo]` puts that
-cell's centre (pyproj's geodesic, within 0.5 m): the azimuthal-equidistant rule of DESIGN.md,
+cell's centre (pyproj's geodesic, within 0.5 m): the azimuthal-equidistant rule of docs/file-formats.md,
 a geodesic from the origin (centre of cell (0, 0)) with the planar bearing and distance of
 x * cell_m east and y * cell_m south, turned clockwise by rotation_deg. For areas with a
 `cells` property (sectors, scanned ground, the search area) it also compares the ellipsoidal
