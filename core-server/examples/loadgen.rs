@@ -18,9 +18,18 @@
 //!    p99 and throughput of both, their differences, and one request on a fresh connection
 //!    each (TCP plus, for HTTPS, the handshake). With `--core-bin`, the two cores are that
 //!    daemon as child processes, and their own CPU time per request is printed too.
+//! 6. `--only durable [--json]`: the core's report route against the anchor ([`anchor`]: a
+//!    bare handler that parses the same request, journals it and group-commits with
+//!    `fdatasync` before answering), both in this process, over plain HTTP and over HTTPS,
+//!    the same clients alternating between the four. With `--json`, one line:
+//!    `{"clients", "core_rps", "anchor_rps", "core_p99_ms", "anchor_p99_ms", "core_tls_rps",
+//!    "anchor_tls_rps", "core_tls_p99_ms", "anchor_tls_p99_ms", ...}` (the p50s, the core's
+//!    shares of the anchor's throughput and the run's shape follow).
 
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
+#[path = "loadgen/anchor.rs"]
+mod anchor;
 #[path = "../tests/kit.rs"]
 mod kit;
 
@@ -83,13 +92,17 @@ struct Args {
     /// Live viewers for `--only viewers`.
     #[arg(long, default_value_t = 50)]
     viewers: u32,
-    /// Alternating pairs of runs for `--only viewers` and `--only tls`.
+    /// Alternating pairs of runs for `--only viewers` and `--only tls`, alternating rounds of
+    /// the four runs for `--only durable`.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
     rounds: u64,
     /// Share the measured core's map over this NATS leaf (as team `load`): the report path's
     /// cost with sharing on (issue 13).
     #[arg(long, value_name = "URL")]
     nats: Option<String>,
+    /// `--only durable`: print one JSON line instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
@@ -101,6 +114,10 @@ enum Only {
     Viewers,
     /// The same load over plain HTTP and over HTTPS, alternating runs.
     Tls,
+    /// The core's report route against the durable anchor, plain and HTTPS, alternating.
+    Durable,
+    /// The durable anchor alone over plain HTTP, for profiling.
+    Anchor,
 }
 
 /// The shape of every client's reports.
@@ -554,16 +571,7 @@ async fn tls_run(a: &Args, shape: Shape) {
     let tls_core = BenchCore::start(&parent, Some(&kit), bin, &tls).await;
     let (plain_base, tls_base) = (plain_core.base.clone(), tls_core.base.clone());
     for (client, base) in [(&plain, &plain_base), (&tls, &tls_base)] {
-        for id in 1..=a.clients.max(8) {
-            let r = client
-                .post(format!("{base}/v1/agents/{id}/join"))
-                .bearer_auth(format!("token-{id:04}"))
-                .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
-                .send()
-                .await
-                .unwrap();
-            assert!(r.status().is_success());
-        }
+        join_agents(client, base, a.clients.max(8)).await;
         let _ = load(client, base, a.clients, 0.5, report_path, shape).await;
     }
     // Alternate, so drift (growing journals, a warming cache, other work on the machine)
@@ -642,6 +650,234 @@ async fn tls_run(a: &Args, shape: Shape) {
     tls_core.stop().await;
 }
 
+/// Joins agents `1..=n` (token `token-NNNN` each) to the core at `base`.
+async fn join_agents(client: &reqwest::Client, base: &str, n: u32) {
+    for id in 1..=n {
+        let r = client
+            .post(format!("{base}/v1/agents/{id}/join"))
+            .bearer_auth(format!("token-{id:04}"))
+            .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
+            .send()
+            .await
+            .unwrap();
+        assert!(r.status().is_success());
+    }
+}
+
+/// What `--only durable --json` prints: each of the four runs' means (over the rounds), the
+/// core's share of the anchor's throughput and its p99 as a multiple of the anchor's, and the
+/// run's shape. Throughput in reports/s, latencies in ms.
+#[derive(serde::Serialize)]
+struct DurableFigures {
+    clients: u32,
+    core_rps: f64,
+    anchor_rps: f64,
+    core_p99_ms: f64,
+    anchor_p99_ms: f64,
+    core_tls_rps: f64,
+    anchor_tls_rps: f64,
+    core_tls_p99_ms: f64,
+    anchor_tls_p99_ms: f64,
+    core_p50_ms: f64,
+    anchor_p50_ms: f64,
+    core_tls_p50_ms: f64,
+    anchor_tls_p50_ms: f64,
+    /// `core_rps / anchor_rps` (target >= 0.7).
+    core_share: f64,
+    core_tls_share: f64,
+    /// `core_p99_ms / anchor_p99_ms` (target <= 2).
+    core_p99_ratio: f64,
+    core_tls_p99_ratio: f64,
+    /// CPU time per report, in µs, of this process (load generator and anchors, and the
+    /// cores unless `--core-bin`) plus the core's own process with `--core-bin`.
+    core_cpu_us: f64,
+    anchor_cpu_us: f64,
+    core_tls_cpu_us: f64,
+    anchor_tls_cpu_us: f64,
+    /// The core's mean answer body (the anchor answers `{"seq":N}`).
+    core_answer_bytes: f64,
+    secs: f64,
+    rounds: u64,
+    scan_every: u64,
+    known: bool,
+    /// Whether the cores ran as their own processes (`--core-bin`); the anchors always run
+    /// in this process.
+    core_own_process: bool,
+}
+
+/// Rounded to `digits` decimals, for a readable JSON line.
+fn round_to(x: f64, digits: i32) -> f64 {
+    let f = 10f64.powi(digits);
+    (x * f).round() / f
+}
+
+/// `--only durable`: the core's report route against the anchor, over plain HTTP and HTTPS.
+async fn durable_run(a: &Args, shape: Shape) {
+    let parent = a.data_dir.clone().unwrap_or_else(std::env::temp_dir);
+    let kit_dir = tempfile::tempdir_in(&parent).unwrap();
+    let kit = kit::Kit::generate(kit_dir.path(), 1, &[]).unwrap();
+    let ca = reqwest::Certificate::from_pem(&std::fs::read(kit.ca_pem()).unwrap()).unwrap();
+    let plain = reqwest::Client::builder()
+        .pool_max_idle_per_host(256)
+        .build()
+        .unwrap();
+    // As an agent's client: rustls (ring), only the mission CA, HTTP/1.1 keep-alive.
+    let tls = reqwest::Client::builder()
+        .use_rustls_tls()
+        .tls_built_in_root_certs(false)
+        .add_root_certificate(ca)
+        .pool_max_idle_per_host(256)
+        .build()
+        .unwrap();
+    let bin = a.core_bin.as_deref();
+    let plain_core = BenchCore::start(&parent, None, bin, &plain).await;
+    let tls_core = BenchCore::start(&parent, Some(&kit), bin, &tls).await;
+    let anchor_dir = tempfile::tempdir_in(&parent).unwrap();
+    let plain_anchor = anchor::Anchor::start(&anchor_dir.path().join("plain"), None).await;
+    // The core's own TLS configuration, from the same certificate.
+    let config = xface_core::tls::server_config(&kit.core_cert(), &kit.core_key()).unwrap();
+    let tls_anchor = anchor::Anchor::start(&anchor_dir.path().join("tls"), Some(config)).await;
+    join_agents(&plain, &plain_core.base, a.clients.max(8)).await;
+    join_agents(&tls, &tls_core.base, a.clients.max(8)).await;
+    let targets = [
+        (&plain, plain_core.base.clone()),
+        (&plain, plain_anchor.base.clone()),
+        (&tls, tls_core.base.clone()),
+        (&tls, tls_anchor.base.clone()),
+    ];
+    for (client, base) in &targets {
+        let _ = load(client, base, a.clients, 0.5, report_path, shape).await;
+    }
+    // Alternate, and reverse the order every other round, so drift (growing journals, other
+    // work on the machine) falls on all four alike.
+    // CPU time says what each costs even when other work shares the machine: of this process
+    // (the load generator, the anchors, and the cores when in process) plus a core's own
+    // process with --core-bin.
+    let cores = [Some(&plain_core), None, Some(&tls_core), None];
+    let cpu_now =
+        |k: usize| cpu_s("/proc/self/stat") + cores[k].and_then(|c| c.cpu_s()).unwrap_or(0.0);
+    let mut runs: [Vec<Run>; 4] = Default::default();
+    let mut cpu = [0.0; 4];
+    for round in 0..a.rounds {
+        let mut order = [0, 1, 2, 3];
+        if round % 2 == 1 {
+            order.reverse();
+        }
+        for k in order {
+            let (client, base) = &targets[k];
+            let before = cpu_now(k);
+            runs[k].push(load(client, base, a.clients, a.secs, report_path, shape).await);
+            cpu[k] += cpu_now(k) - before;
+        }
+    }
+    let [core, anchor, core_tls, anchor_tls] = runs.map(|r| mean(&r));
+    let cpu_us = |k: usize, r: &Run| round_to(1e6 * cpu[k] / r.n.max(1) as f64, 1);
+    let cpu_us = [
+        cpu_us(0, &core),
+        cpu_us(1, &anchor),
+        cpu_us(2, &core_tls),
+        cpu_us(3, &anchor_tls),
+    ];
+    plain_core.stop().await;
+    tls_core.stop().await;
+    plain_anchor.stop().await;
+    tls_anchor.stop().await;
+    let answer_bytes = |r: &Run| r.bytes as f64 / r.n.max(1) as f64;
+    let share = |c: &Run, b: &Run| c.rps / b.rps.max(f64::MIN_POSITIVE);
+    let p99_ratio = |c: &Run, b: &Run| c.p99_ms / b.p99_ms.max(f64::MIN_POSITIVE);
+    if a.json {
+        let figures = DurableFigures {
+            clients: a.clients,
+            core_rps: round_to(core.rps, 0),
+            anchor_rps: round_to(anchor.rps, 0),
+            core_p99_ms: round_to(core.p99_ms, 2),
+            anchor_p99_ms: round_to(anchor.p99_ms, 2),
+            core_tls_rps: round_to(core_tls.rps, 0),
+            anchor_tls_rps: round_to(anchor_tls.rps, 0),
+            core_tls_p99_ms: round_to(core_tls.p99_ms, 2),
+            anchor_tls_p99_ms: round_to(anchor_tls.p99_ms, 2),
+            core_p50_ms: round_to(core.p50_ms, 2),
+            anchor_p50_ms: round_to(anchor.p50_ms, 2),
+            core_tls_p50_ms: round_to(core_tls.p50_ms, 2),
+            anchor_tls_p50_ms: round_to(anchor_tls.p50_ms, 2),
+            core_share: round_to(share(&core, &anchor), 3),
+            core_tls_share: round_to(share(&core_tls, &anchor_tls), 3),
+            core_p99_ratio: round_to(p99_ratio(&core, &anchor), 2),
+            core_tls_p99_ratio: round_to(p99_ratio(&core_tls, &anchor_tls), 2),
+            core_cpu_us: cpu_us[0],
+            anchor_cpu_us: cpu_us[1],
+            core_tls_cpu_us: cpu_us[2],
+            anchor_tls_cpu_us: cpu_us[3],
+            core_answer_bytes: round_to(answer_bytes(&core), 0),
+            secs: a.secs,
+            rounds: a.rounds,
+            scan_every: a.scan_every,
+            known: a.known,
+            core_own_process: bin.is_some(),
+        };
+        println!("{}", serde_json::to_string(&figures).unwrap());
+        return;
+    }
+    println!(
+        "# durable reports, core against the anchor (parse, journal, group-commit fdatasync): \
+         {} clients, {} alternating rounds of {} s runs, core {}",
+        a.clients,
+        a.rounds,
+        a.secs,
+        if bin.is_some() {
+            "as its own process"
+        } else {
+            "in process"
+        }
+    );
+    for ((name, r), cpu) in [
+        ("plain core  ", &core),
+        ("plain anchor", &anchor),
+        ("HTTPS core  ", &core_tls),
+        ("HTTPS anchor", &anchor_tls),
+    ]
+    .into_iter()
+    .zip(cpu_us)
+    {
+        println!(
+            "{name}: {:>8.0} reports/s  p50 {:.2} ms  p99 {:.2} ms  CPU {cpu:.0} us/report  \
+             ({} requests)",
+            r.rps, r.p50_ms, r.p99_ms, r.n
+        );
+    }
+    println!(
+        "answers: core {:.0} bytes on average, anchor {:.0}",
+        answer_bytes(&core),
+        answer_bytes(&anchor)
+    );
+    for (name, c, b) in [("plain", &core, &anchor), ("HTTPS", &core_tls, &anchor_tls)] {
+        println!(
+            "{name}: core at {:.1} % of the anchor's reports/s (target >= 70 %), p99 {:.2}x the \
+             anchor's (target <= 2x)",
+            100.0 * share(c, b),
+            p99_ratio(c, b)
+        );
+    }
+}
+
+/// `--only anchor`: the anchor alone over plain HTTP, for profiling against `--only core`.
+async fn anchor_run(a: &Args, shape: Shape) {
+    let parent = a.data_dir.clone().unwrap_or_else(std::env::temp_dir);
+    let dir = tempfile::tempdir_in(&parent).unwrap();
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(256)
+        .build()
+        .unwrap();
+    let anchor = anchor::Anchor::start(dir.path(), None).await;
+    let _ = load(&client, &anchor.base, a.clients, 0.5, report_path, shape).await;
+    let r = load(&client, &anchor.base, a.clients, a.secs, report_path, shape).await;
+    println!(
+        "anchor: {:>8.0} reports/s  p50 {:.2} ms  p99 {:.2} ms  ({} requests)",
+        r.rps, r.p50_ms, r.p99_ms, r.n
+    );
+    anchor.stop().await;
+}
+
 /// The probe's next `seq` (and so its cell's scan count), across rounds.
 static PROBE_SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
@@ -702,6 +938,14 @@ async fn main() {
     };
     if a.only == Only::Tls {
         tls_run(&a, shape).await;
+        return;
+    }
+    if a.only == Only::Durable {
+        durable_run(&a, shape).await;
+        return;
+    }
+    if a.only == Only::Anchor {
+        anchor_run(&a, shape).await;
         return;
     }
     let tmp = tempfile::tempdir_in(a.data_dir.clone().unwrap_or_else(std::env::temp_dir)).unwrap();
@@ -770,28 +1014,37 @@ async fn main() {
             r.rps, r.p50_ms, r.p99_ms, r.n
         );
     };
-    let b = (a.only != Only::Core).then_some(
-        load(
-            &client,
-            &format!("http://{bare_addr}"),
-            a.clients,
-            a.secs,
-            bare_path,
-            shape,
+    // `if`, not `then_some`: the load must not run at all for the run left out.
+    let b = if a.only == Only::Core {
+        None
+    } else {
+        Some(
+            load(
+                &client,
+                &format!("http://{bare_addr}"),
+                a.clients,
+                a.secs,
+                bare_path,
+                shape,
+            )
+            .await,
         )
-        .await,
-    );
-    let c = (a.only != Only::Bare).then_some(
-        load(
-            &client,
-            &format!("http://{addr}"),
-            a.clients,
-            a.secs,
-            report_path,
-            shape,
+    };
+    let c = if a.only == Only::Bare {
+        None
+    } else {
+        Some(
+            load(
+                &client,
+                &format!("http://{addr}"),
+                a.clients,
+                a.secs,
+                report_path,
+                shape,
+            )
+            .await,
         )
-        .await,
-    );
+    };
     if let Some(b) = &b {
         show("bare axum  ", b);
     }
