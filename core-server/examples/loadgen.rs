@@ -164,7 +164,8 @@ async fn load(
             let mut bytes = 0u64;
             let mut seq = 1u64;
             let cell = [(id % 40) as u16, (id / 40) as u16];
-            let known = shape.known.then_some(u64::MAX / 2);
+            // The largest integer a request may carry (`MAX_JSON_INT`): past every version.
+            let known = shape.known.then_some(xface_protocol::wire::MAX_JSON_INT);
             let every = shape.scan_every;
             while Instant::now() < stop {
                 let scans = if seq % every == 0 {
@@ -325,7 +326,7 @@ async fn viewers_run(client: &reqwest::Client, addr: SocketAddr, a: &Args, shape
             while Instant::now() < probe_stop {
                 let seq = PROBE_SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let body = json!({"seq": seq, "step": seq, "position": probe_cell, "battery": 0.9,
-                    "known_version": u64::MAX / 2, "scans": [{"cell": probe_cell, "detected": false}]});
+                    "known_version": xface_protocol::wire::MAX_JSON_INT, "scans": [{"cell": probe_cell, "detected": false}]});
                 let r = probe_client
                     .post(format!("http://{addr}/v1/agents/{probe_id}/report"))
                     .bearer_auth(format!("token-{probe_id:04}"))

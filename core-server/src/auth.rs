@@ -8,8 +8,8 @@
 //! A presented token is hashed, and the hash is compared with every entry in constant time
 //! ([`subtle`]), never stopping at the first differing byte or the first match. Strictly, a
 //! map keyed by the hash would already be safe enough, since an attacker cannot choose the
-//! bits of the SHA-256 they make the core compare; the full scan costs at most 64 comparisons
-//! of 32 bytes a request and leaves nothing to argue about.
+//! bits of the SHA-256 they make the core compare; the full scan costs one comparison of 32
+//! bytes per listed agent a request and leaves nothing to argue about.
 //!
 //! [`TokenStore`] holds the current [`Tokens`] behind a std `RwLock` (taken only to clone an
 //! `Arc`, never across an `.await`), so a reload swaps them without a restart: a revoked
@@ -65,6 +65,15 @@ fn parse_hex_hash(hex: &str) -> Result<TokenHash, String> {
             })?;
     }
     Ok(out)
+}
+
+/// A hash as four native-endian words, for [`Tokens::lookup`]'s comparison.
+fn hash_words(hash: &TokenHash) -> [u64; 4] {
+    std::array::from_fn(|w| {
+        let mut word = [0u8; 8];
+        word.copy_from_slice(&hash[8 * w..8 * w + 8]);
+        u64::from_ne_bytes(word)
+    })
 }
 
 /// Why a token file was refused.
@@ -203,12 +212,19 @@ impl Tokens {
     }
 
     /// Hashes `token` and compares it with every entry in constant time (module doc).
+    ///
+    /// Each entry is compared as four 64-bit words, their differences OR-ed together without a
+    /// branch, and one constant-time test of the result: the same answer in the same time for
+    /// every entry as a byte-wise `ct_eq`, whose barrier per byte made this scan a visible
+    /// share of a report's CPU time under load (256 entries, 8 KiB of barriers a request).
     fn lookup(&self, token: &str) -> Option<u32> {
-        let presented = hash_token(token);
+        let presented = hash_words(&hash_token(token));
         let mut found = Choice::from(0);
         let mut id = 0u32;
         for (hash, entry) in &self.entries {
-            let same = hash[..].ct_eq(&presented[..]);
+            let entry_words = hash_words(hash);
+            let diff = (0..4).fold(0u64, |acc, w| acc | (entry_words[w] ^ presented[w]));
+            let same = diff.ct_eq(&0);
             id.conditional_assign(entry, same);
             found |= same;
         }
