@@ -75,7 +75,7 @@ fail() {
 }
 
 echo "building (release)..."
-cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent --bin xface-eval
+cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent -p xface-lab --bin xface-eval
 [[ -f "$MODEL" ]] || fail "no model at $MODEL"
 
 AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[1], 'rb'))['agents'].values()))" "$SCENARIO")"

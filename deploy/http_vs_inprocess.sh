@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 N="${1:-10}"
 MODEL="${2:-agent-client/models/default.xfm}"
 SC=scenarios/eval/A.toml
-cargo build --release --quiet -p xface-core -p xface-agent --bin xface-core --bin xface-agent --bin xface-eval
+cargo build --release --quiet -p xface-core -p xface-agent -p xface-lab --bin xface-core --bin xface-agent --bin xface-eval
 B=./target/release
 sum=0
 for s in $(seq 1 "$N"); do

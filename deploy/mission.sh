@@ -41,10 +41,10 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 
 echo "building (release)..."
-cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent --bin xface-eval
+cargo build --release --quiet -p xface-core --bin xface-core -p xface-agent --bin xface-agent -p xface-lab --bin xface-eval
 if [[ ! -f "$MODEL" ]]; then
   echo "no model at $MODEL: training a quick one (a few minutes)..."
-  cargo build --release --quiet -p xface-agent --bin xface-train
+  cargo build --release --quiet -p xface-lab --bin xface-train
   "$TARGET/release/xface-train" run --config scenarios/train/quick.toml --out "$RUN_DIR/quick" >/dev/null
   MODEL="$RUN_DIR/quick/model.xfm"
 fi

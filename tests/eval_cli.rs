@@ -6,7 +6,7 @@ use serde_json::Value;
 use xface_tests::{binary, workspace_root};
 
 fn eval(args: &[&str]) -> std::process::Output {
-    Command::new(binary("xface-agent", "xface-eval"))
+    Command::new(binary("xface-lab", "xface-eval"))
         .current_dir(workspace_root())
         .args(args)
         .output()
@@ -132,7 +132,7 @@ fn bad_input_gives_a_one_line_error_and_nonzero_exit() {
 fn judge_counts_true_and_false_confirmations_from_the_world() {
     use std::io::Write;
     let judge = |confirmed: Vec<bool>| {
-        let mut child = Command::new(binary("xface-agent", "xface-eval"))
+        let mut child = Command::new(binary("xface-lab", "xface-eval"))
             .current_dir(workspace_root())
             .args([
                 "--judge",

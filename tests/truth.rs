@@ -22,7 +22,7 @@ fn the_core_cannot_link_the_world() {
         let Some(deps) = doc.get(table).and_then(|t| t.as_table()) else {
             continue;
         };
-        for name in ["xface-scenarios", "xface-agent"] {
+        for name in ["xface-scenarios", "xface-agent", "xface-lab"] {
             assert!(
                 !deps.contains_key(name),
                 "xface-core [{table}] must not name {name}"
@@ -68,7 +68,7 @@ fn no_other_policy_asks_for_the_truth() {
             "{name}"
         );
     }
-    let ddqn = xface_agent::search::policy::DdqnPolicy::load(
+    let ddqn = xface_agent::search::ddqn_policy::DdqnPolicy::load(
         &root().join("agent-client/models/default.xfm"),
     )
     .unwrap();

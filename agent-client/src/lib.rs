@@ -1,4 +1,4 @@
-//! `xface-agent`: the responder's side of X-FACE.
+//! `xface-agent`: the responder's side of X-FACE, what a field device runs.
 //!
 //! # Layout
 //!
@@ -8,17 +8,13 @@
 //!   agent.
 //! - [`runtime`]: the live agent (`xface-agent`): its body, the lossy HTTP link with retries,
 //!   the on-disk report queue, and the loop of sensing, reporting, deciding, learning, syncing.
-//! - [`train`]: offline federated multi-grid training (`xface-train run`).
-//! - [`eval`]: offline evaluation of search policies over seeded runs (`xface-eval`).
-//! - [`prior`]: the shipped survivor prior (embedded) and `--prior FILE|none`.
-//! - [`plot`]: PNG charts of training curves and policy comparisons (plotters).
+//! - [`shipped_prior`]: the shipped survivor prior (embedded) and `--prior FILE|none`.
 //!
-//! Binaries: `xface-eval` (policy evaluation), `xface-train` (model tools and training).
+//! Binary: `xface-agent`. The offline tools (`xface-eval`, `xface-train`, charts) are the
+//! `xface-lab` package beside this one, so the device binary links none of their
+//! dependencies (plotters, rayon, indicatif, statrs).
 
-pub mod eval;
 pub mod learner;
-pub mod plot;
-pub mod prior;
 pub mod runtime;
 pub mod search;
-pub mod train;
+pub mod shipped_prior;

@@ -32,6 +32,7 @@ pub mod aggregate;
 pub mod assign;
 pub mod belief;
 pub mod codec;
+mod connectivity;
 pub mod envelope;
 pub mod errors;
 pub mod grid;

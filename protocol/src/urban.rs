@@ -1,6 +1,6 @@
 //! Urban obstacle maps: rectangular buildings on a block grid separated by streets.
 //!
-//! The scatter generator ([`Map::generate`](crate::map::Map::generate)) spreads single
+//! The scatter generator (`Map::generate`) spreads single
 //! obstacles uniformly; a collapsed town looks different, with buildings in blocks, streets
 //! between them and rubble along the building edges. [`generate_urban`] builds that in three
 //! steps:
@@ -29,8 +29,8 @@ use rand::seq::SliceRandom;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
+use crate::connectivity::{ConnectivityScratch, MapError};
 use crate::grid::{Cell, Dims};
-use crate::map::{ConnectivityScratch, MapError};
 
 /// Shape of an urban map.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -354,7 +354,6 @@ mod tests {
     use std::collections::VecDeque;
 
     use super::*;
-    use crate::map::Map;
     use crate::seed::{self, Stream};
     use proptest::prelude::*;
 
@@ -381,18 +380,24 @@ mod tests {
         if blocked != wanted {
             return Err(format!("{blocked} obstacles, wanted {wanted}"));
         }
-        let map = Map {
-            dims,
-            obstacles: obstacles.to_vec(),
-            base,
-        };
-        if !map.is_free(base) {
+        if obstacles[dims.index(base)] {
             return Err(format!("base {base} blocked"));
         }
-        let mut dist = Vec::new();
-        map.distances_from(base, &mut dist, &mut VecDeque::new());
-        match map.free_cells().find(|&c| dist[dims.index(c)] == u32::MAX) {
-            Some(c) => Err(format!("{c} unreachable")),
+        // Reachability by a plain breadth-first search here, independent of `Map`'s.
+        let mut seen = vec![false; obstacles.len()];
+        seen[dims.index(base)] = true;
+        let mut queue = VecDeque::from([base]);
+        while let Some(c) = queue.pop_front() {
+            for n in dims.neighbours(c) {
+                let ni = dims.index(n);
+                if !obstacles[ni] && !seen[ni] {
+                    seen[ni] = true;
+                    queue.push_back(n);
+                }
+            }
+        }
+        match (0..obstacles.len()).find(|&i| !obstacles[i] && !seen[i]) {
+            Some(i) => Err(format!("{} unreachable", dims.cell(i))),
             None => Ok(()),
         }
     }

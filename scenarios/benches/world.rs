@@ -8,7 +8,7 @@ use rand::RngExt;
 use xface_protocol::grid::Action;
 use xface_protocol::scenario::ScenarioFile;
 use xface_protocol::seed::{self, Stream};
-use xface_scenarios::{World, mission, policy};
+use xface_scenarios::{World, episode, policy};
 
 const STEPS: usize = 10_000;
 
@@ -50,7 +50,7 @@ fn greedy_episode(c: &mut Criterion) {
         b.iter(|| {
             seed += 1;
             let mut p = policy::baseline("greedy").expect("greedy");
-            mission::run(&s, seed, p.as_mut()).expect("mission")
+            episode::run(&s, seed, p.as_mut()).expect("mission")
         })
     });
     group.finish();

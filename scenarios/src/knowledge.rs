@@ -8,7 +8,7 @@
 //! - `Belief`: the shipped belief ([`xface_protocol::belief`]: calibrated sensor, learned
 //!   prior), what the core and the agents run (`adaptive`, `ddqn:`);
 //! - `Truth`: a fixed belief built from the world's truth, the ceiling for model mismatch
-//!   (`greedy-truth`, evaluation only). Only [`crate::mission`] can build it, from the world
+//!   (`greedy-truth`, evaluation only). Only [`crate::episode`] can build it, from the world
 //!   it runs; the policy itself still sees nothing but the picture.
 //! - `Revealed`: the same, but each part of the placement (a hotspot, the rubble zone) is
 //!   told only once a survivor of it is detected, its survivors spread uniformly until then
@@ -41,7 +41,7 @@ pub enum Knowledge {
 }
 
 impl Knowledge {
-    /// Whether the world's truth is read for this knowledge (by [`crate::mission`] only).
+    /// Whether the world's truth is read for this knowledge (by [`crate::episode`] only).
     pub fn reads_truth(&self) -> bool {
         matches!(self, Knowledge::Truth | Knowledge::Revealed)
     }
@@ -128,7 +128,7 @@ impl TeamKnowledge {
         }
     }
 
-    /// Knowledge for `kind`; `Truth` is built by [`crate::mission`] only (see
+    /// Knowledge for `kind`; `Truth` is built by [`crate::episode`] only (see
     /// [`TeamKnowledge::from_truth`]) and falls back to nominal here.
     pub fn for_policy(kind: &Knowledge, scenario: &Scenario, map: &Map) -> Self {
         match kind {

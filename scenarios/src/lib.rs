@@ -14,11 +14,11 @@
 //!   `greedy`.
 //! - [`metrics`]: the detection curve and `audc`, `audc_2h`, `ttfd_h`, `t90_h`, ...
 //! - [`path`]: BFS path finding with reusable buffers.
-//! - [`mission`]: one whole seeded mission of a policy in the world.
+//! - [`episode`]: one whole seeded mission of a policy in the world.
 
+pub mod episode;
 pub mod knowledge;
 pub mod metrics;
-pub mod mission;
 pub mod path;
 pub mod policy;
 pub mod sensor;

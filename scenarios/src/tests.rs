@@ -6,8 +6,8 @@ use xface_protocol::grid::{Action, Cell};
 use xface_protocol::scenario::{Scenario, ScenarioFile};
 use xface_protocol::seed::{self, Stream};
 
+use crate::episode;
 use crate::knowledge::TeamKnowledge;
-use crate::mission;
 use crate::policy;
 use crate::world::{Event, World};
 
@@ -126,8 +126,8 @@ proptest! {
     fn the_same_seed_gives_the_same_mission(s in arb_scenario(), seed: u64) {
         prop_assert_eq!(random_run(&s, seed, 150), random_run(&s, seed, 150));
         for name in policy::BASELINES {
-            let a = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
-            let b = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            let a = episode::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            let b = episode::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
             prop_assert_eq!(a, b);
         }
     }
@@ -135,7 +135,7 @@ proptest! {
     #[test]
     fn baselines_respect_metric_bounds(s in arb_scenario(), seed: u64) {
         for name in policy::BASELINES {
-            let m = mission::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
+            let m = episode::run(&s, seed, policy::baseline(name).unwrap().as_mut()).unwrap();
             prop_assert!((0.0..=1.0).contains(&m.audc), "{name} audc {}", m.audc);
             prop_assert!((0.0..=1.0).contains(&m.audc_2h));
             prop_assert!((0.0..=1.0).contains(&m.coverage));
@@ -198,7 +198,7 @@ fn a_drone_runs_out_of_battery_and_stops() {
 #[test]
 fn every_survivor_is_found_by_greedy_on_a_small_open_grid() {
     let s = scenario(8, 2, 0, 0, 5, 0.9, 0.0, 2, 2, 0.0, 2.0);
-    let m = mission::run(&s, 9, policy::baseline("greedy").unwrap().as_mut()).unwrap();
+    let m = episode::run(&s, 9, policy::baseline("greedy").unwrap().as_mut()).unwrap();
     assert_eq!(m.survivors_found, 5);
     assert_eq!(m.false_confirmations, 0);
 }
@@ -211,11 +211,11 @@ fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
     let mut truth = crate::truth::WorldTruth::nominal(&s);
     truth.false_alarm_prob = 0.3;
     let walk = || policy::baseline("random-walk").unwrap();
-    let m = mission::run_with_truth(&s, truth, 2, walk().as_mut()).unwrap();
+    let m = episode::run_with_truth(&s, truth, 2, walk().as_mut()).unwrap();
     assert!(m.false_confirmations > 0);
     assert!(m.survivors_found <= 2);
     let told = scenario(12, 3, 0, 0, 2, 0.8, 0.3, 1, 2, 0.0, 2.0);
-    let m = mission::run_with_truth(&told, truth, 2, walk().as_mut()).unwrap();
+    let m = episode::run_with_truth(&told, truth, 2, walk().as_mut()).unwrap();
     assert!(m.false_confirmations <= 1, "{}", m.false_confirmations);
 }
 
@@ -223,7 +223,7 @@ fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
 /// (nearly) everything while the link is up and drifts apart while it is cut.
 #[test]
 fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
-    use crate::policy::teams::{CUT, SHARE_DELAY_TICKS, Sharing};
+    use crate::policy::multi_team::{CUT, SHARE_DELAY_TICKS, Sharing};
     use crate::policy::{Policy, Teams};
     // Few survivors and a high scan requirement: almost no confirmations, whose rules differ
     // between the world's union and each team.
@@ -241,7 +241,7 @@ fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
         );
         world.place_agents(&starts);
         let until = (f64::from(world.mission_ticks()) * share) as u32;
-        let all = mission::play(&mut world, 5, &mut teams, until);
+        let all = episode::play(&mut world, 5, &mut teams, until);
         let total: u64 = all.picture.scans.iter().map(|&n| u64::from(n)).sum();
         (total, teams.known_scans(0), teams.known_scans(1))
     };
@@ -269,7 +269,7 @@ fn sharing_teams_know_each_others_scans_and_isolated_ones_do_not() {
 /// never install one.
 #[test]
 fn sharing_teams_install_a_region_prior_of_both_teams() {
-    use crate::policy::teams::Sharing;
+    use crate::policy::multi_team::Sharing;
     use crate::policy::{Policy, Teams};
     let src = "name = \"r\"\nwidth = 24\nheight = 24\nhours = 2.0\nsurvivors = 20\n\
         detection_prob = 0.85\nscan_requirement = 2\nscan_range = 2\nobstacle_ratio = 0.3\n\
@@ -285,7 +285,7 @@ fn sharing_teams_install_a_region_prior_of_both_teams() {
         world.place_agents(&starts);
         // Until the cut: both teams' newest priors have reached the other.
         let until = (f64::from(world.mission_ticks()) * 0.25) as u32;
-        mission::play(&mut world, 4, &mut teams, until);
+        episode::play(&mut world, 4, &mut teams, until);
         teams
     };
     let shared = run(Sharing::Shared);
@@ -315,7 +315,7 @@ fn greedy_revealed_is_told_a_hotspot_once_one_of_its_survivors_is_detected() {
     let mut p = policy::baseline("greedy-revealed").unwrap();
     let mut world = World::with_truth(s, t, 3).unwrap();
     let free = world.map().free_count() as f64;
-    let start = mission::knowledge_for(&world, p.as_ref());
+    let start = episode::knowledge_for(&world, p.as_ref());
     let prior0 = start.belief().unwrap().prior();
     let i0 = world
         .map()
@@ -327,7 +327,7 @@ fn greedy_revealed_is_told_a_hotspot_once_one_of_its_survivors_is_detected() {
         "uniform before any find"
     );
     let until = world.mission_ticks() / 4;
-    let team = mission::play(&mut world, 3, p.as_mut(), until);
+    let team = episode::play(&mut world, 3, p.as_mut(), until);
     let truth = world.truth();
     let cells = world.map().dims.cells();
     let told: Vec<bool> = (0..truth.parts().len() as u32)

@@ -10,6 +10,7 @@
 
 use std::path::Path;
 
+use rand::seq::index;
 use rand::{Rng, RngExt};
 use serde::Deserialize;
 use xface_protocol::grid::Dims;
@@ -265,7 +266,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
     let mut part_of = vec![None; dims.cells()];
     let (cells, parts) = match *placement {
         Placement::Uniform => {
-            let picked = crate::world::sample_from(&free, n, rng);
+            let picked = sample_from(&free, n, rng);
             for &i in &picked {
                 part_of[i] = Some(0);
             }
@@ -281,8 +282,8 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             let k_in = ((share * n as f64).round() as usize).min(inside.len());
             let k_out = (n - k_in).min(outside.len());
             let k_in = n - k_out;
-            let mut picked = crate::world::sample_from(&inside, k_in, rng);
-            picked.extend(crate::world::sample_from(&outside, k_out, rng));
+            let mut picked = sample_from(&inside, k_in, rng);
+            picked.extend(sample_from(&outside, k_out, rng));
             picked.sort_unstable();
             for &i in &picked {
                 part_of[i] = Some(u32::from(!zone[i]));
@@ -291,7 +292,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             (picked, parts)
         }
         Placement::Hotspots { count, sigma } => {
-            let centres = crate::world::sample_from(&free, (count as usize).max(1), rng);
+            let centres = sample_from(&free, (count as usize).max(1), rng);
             let weights: Vec<Vec<f64>> = centres
                 .iter()
                 .map(|&c| gaussian_weights(dims, &free, c, sigma))
@@ -376,6 +377,17 @@ fn gaussian_weights(dims: Dims, free: &[usize], centre: usize, sigma: f64) -> Ve
             (-(dx * dx + dy * dy) / (2.0 * sigma * sigma)).exp()
         })
         .collect()
+}
+
+/// Picks `n` distinct entries of `cells` uniformly, sorted.
+fn sample_from<R: Rng + ?Sized>(cells: &[usize], n: usize, rng: &mut R) -> Vec<usize> {
+    let n = n.min(cells.len());
+    let mut picked: Vec<usize> = index::sample(rng, cells.len(), n)
+        .into_iter()
+        .map(|k| cells[k])
+        .collect();
+    picked.sort_unstable();
+    picked
 }
 
 #[cfg(test)]

@@ -10,8 +10,6 @@ use xface_protocol::map::{Map, MapError};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 
-use rand::Rng;
-use rand::seq::index;
 use rand_chacha::ChaCha8Rng;
 
 use crate::sensor::{Reading, Truth};
@@ -383,15 +381,4 @@ impl World {
     pub fn is_confirmed(&self, cell: Cell) -> bool {
         self.confirmed[self.map.dims.index(cell)]
     }
-}
-
-/// Picks `n` distinct entries of `cells` uniformly, sorted.
-pub(crate) fn sample_from<R: Rng + ?Sized>(cells: &[usize], n: usize, rng: &mut R) -> Vec<usize> {
-    let n = n.min(cells.len());
-    let mut picked: Vec<usize> = index::sample(rng, cells.len(), n)
-        .into_iter()
-        .map(|k| cells[k])
-        .collect();
-    picked.sort_unstable();
-    picked
 }

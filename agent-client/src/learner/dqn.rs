@@ -11,8 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use xface_protocol::params::{DuelingSpec, ParamSet};
 
-use super::LearnerError;
 use super::adam::{Adam, AdamConfig};
+use super::error::LearnerError;
 use super::net::{BatchActs, DuelingNet, Topology, backward};
 use super::replay::ReplayBuffer;
 use super::schedule::EpsilonSchedule;

@@ -13,6 +13,7 @@
 pub mod adam;
 pub mod cartpole;
 pub mod dqn;
+mod error;
 pub mod net;
 pub mod replay;
 pub mod schedule;
@@ -22,28 +23,7 @@ mod tests;
 
 pub use adam::{Adam, AdamConfig};
 pub use dqn::{Dqn, DqnConfig, TargetUpdate, UpdateStats};
+pub use error::LearnerError;
 pub use net::DuelingNet;
 pub use replay::ReplayBuffer;
 pub use schedule::EpsilonSchedule;
-
-use thiserror::Error;
-use xface_protocol::params::LayoutError;
-
-/// Why a learner operation was refused.
-#[derive(Debug, Error, PartialEq)]
-pub enum LearnerError {
-    #[error("invalid network spec: {0}")]
-    InvalidSpec(String),
-    #[error("invalid learner config: {0}")]
-    InvalidConfig(String),
-    #[error("state has {got} values, the network expects {expected}")]
-    StateLen { expected: usize, got: usize },
-    #[error("action {action} out of range: the network has {actions} actions")]
-    Action { action: usize, actions: usize },
-    #[error("batch of {got} transitions, the learner is configured for {expected}")]
-    BatchLen { expected: usize, got: usize },
-    #[error("parameter set does not fit the network: {0}")]
-    Layout(#[from] LayoutError),
-    #[error("parameter tensor `{name}` holds a non-finite value")]
-    NonFinite { name: String },
-}

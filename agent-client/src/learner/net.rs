@@ -16,7 +16,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use xface_protocol::params::{Architecture, DuelingSpec};
 
-use super::LearnerError;
+use super::error::LearnerError;
 
 /// One dense layer's place in the graph and in the flat parameter vector.
 #[derive(Clone, Debug)]

@@ -9,7 +9,7 @@
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use super::LearnerError;
+use super::error::LearnerError;
 
 #[derive(Clone, Debug)]
 pub struct ReplayBuffer {

@@ -19,11 +19,14 @@
 //! - [`body`]: position, scan dwell and battery (pure; the world's rules).
 //! - [`link`]: HTTP calls, the loss injector, backoff, byte counters.
 //! - [`queue`]: the on-disk store-and-forward queue of unacknowledged reports.
+//! - [`config`]: the agent's settings, its error and its summary.
 //! - [`agent`]: the loop tying them to the sensor and the learner.
 
 pub mod agent;
 pub mod body;
+pub mod config;
 pub mod link;
 pub mod queue;
 
-pub use agent::{AgentConfig, RuntimeError, Summary, run};
+pub use agent::run;
+pub use config::{AgentConfig, RuntimeError, Summary};

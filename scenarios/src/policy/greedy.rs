@@ -16,7 +16,7 @@ use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_protocol::grid::{Action, Cell, Direction};
 use xface_protocol::map::Map;
 
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::{Knowledge, Observation};
 use crate::path::PathFinder;
 use crate::world::AgentState;

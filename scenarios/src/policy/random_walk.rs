@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use xface_protocol::grid::{Action, Cell, Direction};
 use xface_protocol::seed::{self, Stream};
 
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::path::PathFinder;
 

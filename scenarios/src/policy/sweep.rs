@@ -10,7 +10,7 @@
 use xface_protocol::grid::{Action, Cell, Direction, Footprint};
 use xface_protocol::map::Map;
 
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::path::PathFinder;
 

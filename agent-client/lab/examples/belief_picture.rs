@@ -3,13 +3,13 @@
 //! survivors marked). Evaluation code: it reads the world's truth to draw it, the team never
 //! does.
 //!
-//! `cargo run --release -p xface-agent --example belief_picture -- scenarios/robust/R7-rubble-D.toml 7 results`
+//! `cargo run --release -p xface-lab --example belief_picture -- scenarios/robust/R7-rubble-D.toml 7 results`
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use xface_agent::plot::{HeatPanel, heatmap_panels};
-use xface_scenarios::mission::play;
+use xface_lab::plot::{HeatPanel, heatmap_panels};
+use xface_scenarios::episode::play;
 use xface_scenarios::policy::Greedy;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::World;
@@ -23,10 +23,10 @@ fn main() -> Result<()> {
     let run: u64 = args.next().map_or(Ok(7), |s| s.parse()).context("seed")?;
     let out = PathBuf::from(args.next().unwrap_or_else(|| "results".into()));
     let file = WorldFile::load(&path)?;
-    let seed = xface_agent::eval::run_seed(run, 0);
+    let seed = xface_lab::eval::run_seed(run, 0);
     let (scenario, truth) = file.resolve_seeded(seed);
     let mut world = World::with_truth(scenario, truth, seed)?;
-    let mut policy = Greedy::adaptive(xface_agent::prior::shipped()?, Default::default());
+    let mut policy = Greedy::adaptive(xface_agent::shipped_prior::shipped()?, Default::default());
     let two_hours = world.scenario().hours_to_ticks(2.0);
     let team = play(&mut world, seed, &mut policy, two_hours);
     let dims = world.map().dims;

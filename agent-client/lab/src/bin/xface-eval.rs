@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use xface_agent::eval;
+use xface_lab::eval;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -105,7 +105,7 @@ fn run() -> Result<()> {
         bail!("--runs must be at least 1");
     }
     // Parse and load every policy before any work, so a bad name or model fails at once.
-    let prior = xface_agent::prior::from_flag(args.prior.as_deref())?;
+    let prior = xface_agent::shipped_prior::from_flag(args.prior.as_deref())?;
     let specs: Vec<(eval::LoadedPolicy, String)> = args
         .policy
         .iter()

@@ -16,13 +16,13 @@ use thiserror::Error;
 use xface_protocol::belief::{BeliefConfig, PriorModel};
 use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
+use xface_scenarios::episode;
 use xface_scenarios::metrics::Metrics;
-use xface_scenarios::mission;
-use xface_scenarios::policy::teams::{self, Sharing};
+use xface_scenarios::policy::multi_team::{self, Sharing};
 use xface_scenarios::policy::{self, Greedy, Policy, Teams};
 use xface_scenarios::truth::WorldFile;
 
-use crate::search::policy::{DdqnPolicy, ModelLoadError};
+use xface_agent::search::ddqn_policy::{DdqnPolicy, ModelLoadError};
 
 /// Why an evaluation could not run.
 #[derive(Debug, Error)]
@@ -201,7 +201,7 @@ impl PolicySpec {
                 Ok(LoadedPolicy::Adaptive(prior.clone(), belief))
             }
             PolicySpec::Baseline(n) => {
-                if let Some(sharing) = teams::sharing_of(n) {
+                if let Some(sharing) = multi_team::sharing_of(n) {
                     return Ok(LoadedPolicy::Teams(sharing, prior.clone(), belief));
                 }
                 policy::baseline(n).ok_or_else(|| EvalError::UnknownPolicy(n.clone()))?;
@@ -492,7 +492,7 @@ pub fn evaluate(
             let s = plan.seed(seed, k);
             let (scenario, truth) = file.resolve_seeded(s);
             let mut policy = spec.instantiate();
-            let m = mission::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| {
+            let m = episode::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| {
                 EvalError::Run {
                     file: path.display().to_string(),
                     run: k,

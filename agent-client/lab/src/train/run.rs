@@ -23,18 +23,18 @@ use xface_protocol::grid::Action;
 use xface_protocol::model::{ModelMeta, QuantModel};
 use xface_protocol::params::{DuelingSpec, ParamSet};
 use xface_protocol::seed::{self, Stream};
+use xface_scenarios::episode::metrics_of;
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
-use xface_scenarios::mission::metrics_of;
 use xface_scenarios::policy::MissionStart;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::{Event, World};
 
 use super::config::{Aggregation, Mode, Scheme, TrainConfig, linear};
-use crate::learner::dqn::Imitation;
-use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
-use crate::search::brain::{Brain, masked_argmax, push_activity, random_valid};
-use crate::search::observation::ObsConfig;
-use crate::search::reward::Outcome;
+use xface_agent::learner::dqn::Imitation;
+use xface_agent::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
+use xface_agent::search::brain::{Brain, masked_argmax, push_activity, random_valid};
+use xface_agent::search::observation::ObsConfig;
+use xface_agent::search::reward::Outcome;
 
 /// A training failure.
 #[derive(Debug, Error)]
@@ -44,7 +44,7 @@ pub enum TrainError {
     #[error("episode {episode}: {reason}")]
     World { episode: u32, reason: String },
     #[error("learner: {0}")]
-    Learner(#[from] crate::learner::LearnerError),
+    Learner(#[from] xface_agent::learner::LearnerError),
     #[error("quantization: {0}")]
     Quant(String),
     #[error("{0}")]
@@ -137,7 +137,7 @@ pub fn train(
         .map(WorldFile::load)
         .collect::<Result<_, _>>()?;
     // Learning reads the belief the live agent will read: calibrated sensor, shipped prior.
-    let prior = crate::prior::from_flag(cfg.prior.as_deref())
+    let prior = xface_agent::shipped_prior::from_flag(cfg.prior.as_deref())
         .map_err(|e| TrainError::Prior(e.to_string()))?;
     let spec = spec_of(cfg);
     let obs_cfg = ObsConfig { window: cfg.window };

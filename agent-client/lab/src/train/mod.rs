@@ -4,9 +4,9 @@
 //! - [`config`]: the TOML configuration.
 //! - [`run`]: the training loop and its outputs.
 //! - [`plots`]: its charts.
-//! - [`prior`]: federated training of the survivor prior.
+//! - [`prior_fit`]: federated training of the survivor prior.
 
 pub mod config;
 pub mod plots;
-pub mod prior;
+pub mod prior_fit;
 pub mod run;

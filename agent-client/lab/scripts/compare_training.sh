@@ -2,17 +2,17 @@
 # Issue 4's training comparisons: each variant is scenarios/train/default.toml with one or two
 # keys changed, trained once per training seed, then evaluated on A-D (30 missions, seed 7).
 # Usage, from the repo root:
-#   agent-client/scripts/compare_training.sh [JOBS] [SEEDS]
+#   agent-client/lab/scripts/compare_training.sh [JOBS] [SEEDS]
 # JOBS parallel trainings (default 2); SEEDS the training seeds, space-separated (default
 # "1 2 3"). Writes out/compare/NAME/seed-S/{config.toml,model.xfm,eval.jsonl,...} and prints,
 # per variant, the model size, training time and audc_2h per scenario: the mean over training
 # seeds and, in brackets, the lowest and highest seed's mean. A variant and seed already
 # evaluated is kept, so an interrupted comparison resumes.
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/../../.."
 jobs="${1:-2}"
 seeds="${2:-1 2 3}"
-cargo build --release --quiet -p xface-agent --bin xface-train --bin xface-eval
+cargo build --release --quiet -p xface-lab --bin xface-train --bin xface-eval
 B=./target/release
 root="$(pwd)"
 variants=(

@@ -83,7 +83,7 @@ struct PriorArgs {
 }
 
 fn prior(args: &PriorArgs) -> Result<()> {
-    use xface_agent::train::prior::{PriorTrainConfig, train_prior};
+    use xface_lab::train::prior_fit::{PriorTrainConfig, train_prior};
     if args.sites == 0 || args.missions == 0 {
         bail!("--sites and --missions must be at least 1");
     }
@@ -161,7 +161,7 @@ struct RunArgs {
 
 fn run(args: &RunArgs) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use xface_agent::train::{config::TrainConfig, run as train};
+    use xface_lab::train::{config::TrainConfig, run as train};
     let mut cfg = TrainConfig::load(&args.config)?;
     if let Some(e) = args.episodes {
         cfg.episodes = e.max(1);
@@ -185,7 +185,7 @@ fn run(args: &RunArgs) -> Result<()> {
     .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     bar.finish_and_clear();
     train::write_outputs(&output, &args.out).with_context(|| format!("{}", args.out.display()))?;
-    let plots = xface_agent::train::plots::write(&output, &args.out)
+    let plots = xface_lab::train::plots::write(&output, &args.out)
         .with_context(|| format!("{}: plots", args.out.display()))?;
     outln!(
         "trained {} episodes in {:.0} s: {} rounds ({} merged), {} uploads and {} downloads lost, {} bytes uploaded",

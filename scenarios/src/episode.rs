@@ -7,7 +7,7 @@ use xface_protocol::seed;
 
 use crate::knowledge::{Knowledge, Observation, Reveal, TeamKnowledge};
 use crate::metrics::{Curve, Metrics};
-use crate::policy::{MissionStart, Policy};
+use crate::policy::searcher::{MissionStart, Policy};
 use crate::truth::WorldTruth;
 use crate::world::World;
 

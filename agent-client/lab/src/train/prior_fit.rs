@@ -27,7 +27,7 @@ use xface_protocol::belief::{
 use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
 use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
-use xface_scenarios::mission::play;
+use xface_scenarios::episode::play;
 use xface_scenarios::policy::Greedy;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::World;

@@ -36,7 +36,7 @@ use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 
 use super::greedy::{self, SECTOR_PERIOD, Walker};
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::{Knowledge, Observation};
 use crate::world::Event;
 
