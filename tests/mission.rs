@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use xface_agent::learner::{Dqn, DqnConfig};
 use xface_agent::search::observation::ObsConfig;
+use xface_protocol::model::params::DuelingSpec;
 use xface_protocol::model::{ModelMeta, QuantModel};
-use xface_protocol::params::DuelingSpec;
 use xface_tests::{
     Core, Kit, assert_acknowledged_match, free_port, start_agent, summary, trained_model, wait_all,
     workspace_root,

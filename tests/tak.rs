@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use quick_xml::events::{BytesStart, Event};
 use xface_core::geo::GeoFrame;
-use xface_protocol::grid::Dims;
+use xface_protocol::picture::grid::Dims;
 use xface_protocol::scenario::Geo;
 use xface_tests::{
     Core, KillOnDrop, external_program, free_port, missing_external, start_agent, trained_model,

@@ -27,10 +27,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
-use xface_protocol::aggregate::ReliabilityInputs;
-use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::aggregate::ReliabilityInputs;
+use xface_protocol::model::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::params::ParamSet;
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::ParamSet;
 use xface_tests::{
     Core, KillOnDrop, external_program, free_port, missing_external, trained_model, workspace_root,
 };

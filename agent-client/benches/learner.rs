@@ -14,7 +14,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use xface_agent::learner::{Dqn, DqnConfig};
-use xface_protocol::params::DuelingSpec;
+use xface_protocol::model::params::DuelingSpec;
 
 /// Input width: `XFACE_BENCH_INPUT`, default 355 (the shipped default model's 7x7 window);
 /// 605 is the reference net.

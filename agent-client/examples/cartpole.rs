@@ -17,7 +17,7 @@ use std::time::Instant;
 use clap::Parser;
 use xface_agent::learner::cartpole::CartPole;
 use xface_agent::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
-use xface_protocol::params::DuelingSpec;
+use xface_protocol::model::params::DuelingSpec;
 
 #[derive(Parser, Debug)]
 #[command(about = "Train the DDQN on CartPole-v1 and evaluate the final greedy policy")]

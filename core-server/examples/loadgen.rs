@@ -42,10 +42,10 @@ use axum::{Json, Router};
 use serde_json::json;
 use xface_core::Application;
 use xface_core::settings::Settings;
-use xface_protocol::aggregate::ReliabilityInputs;
-use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::aggregate::ReliabilityInputs;
+use xface_protocol::model::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::params::{DuelingSpec, ParamSet};
 use xface_protocol::model::{ModelMeta, QuantModel};
-use xface_protocol::params::{DuelingSpec, ParamSet};
 use xface_protocol::wire::MODEL_VERSION_HEADER;
 
 const SCENARIO: &str = r#"

@@ -38,7 +38,7 @@ use tokio::net::{TcpStream, UdpSocket};
 use tokio::sync::mpsc;
 use tokio::sync::mpsc::error::TrySendError;
 use tokio::task::JoinHandle;
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{AgentStatus, Confirmation, Find, FindState};
 
@@ -1210,9 +1210,9 @@ mod tests {
     use quick_xml::events::{BytesStart, Event};
     use tokio::io::AsyncReadExt;
     use tokio::net::TcpListener;
-    use xface_protocol::belief::PriorModel;
-    use xface_protocol::grid::Dims;
-    use xface_protocol::map::Map;
+    use xface_protocol::picture::belief::PriorModel;
+    use xface_protocol::picture::grid::Dims;
+    use xface_protocol::picture::map::Map;
     use xface_protocol::scenario::{Geo, ScenarioFile};
     use xface_protocol::wire::{JoinRequest, ReportRequest, ScanReport};
 

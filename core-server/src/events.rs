@@ -34,7 +34,7 @@ use serde_json::{Value, json};
 use tokio::sync::broadcast;
 use tokio_stream::wrappers::BroadcastStream;
 use tokio_stream::{Stream, StreamExt};
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::wire::{AgentStatus, Confirmation};
 
 use crate::geo::GeoFrame;

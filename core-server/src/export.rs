@@ -34,7 +34,7 @@ use kml::{Kml, KmlDocument, KmlVersion};
 use serde_json::json;
 use time::OffsetDateTime;
 use time::format_description::well_known::Rfc3339;
-use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{AgentStatus, FindState};
 
@@ -993,9 +993,9 @@ mod tests {
     use crate::outline::{ring_contains, signed_area};
     use geojson::GeoJson;
     use serde_json::Value;
-    use xface_protocol::belief::PriorModel;
-    use xface_protocol::grid::Footprint;
-    use xface_protocol::map::Map;
+    use xface_protocol::picture::belief::PriorModel;
+    use xface_protocol::picture::grid::Footprint;
+    use xface_protocol::picture::map::Map;
     use xface_protocol::scenario::{Geo, ScenarioFile};
     use xface_protocol::wire::{
         Confirmation, CoverageResponse, Find, JoinRequest, ReportRequest, ScanReport,

@@ -17,9 +17,9 @@
 //!   uploaded; `--quorum N`: N uploads) or the deadline (`--round-deadline-s`, default 30 s,
 //!   counted from the round's first upload). A lost agent drops out of "every active agent",
 //!   so it never stalls a round; the deadline covers agents silent for less than the timeout.
-//! - **Aggregation.** [`xface_protocol::aggregate::aggregate`] with the weighted mean (Eq. 3):
+//! - **Aggregation.** [`xface_protocol::model::aggregate::aggregate`] with the weighted mean (Eq. 3):
 //!   architecture, finiteness and update-norm validation, then `sum(w theta) / sum(w)`. Weights
-//!   come from [`xface_protocol::aggregate::reliability_weights`] over the envelope's battery and
+//!   come from [`xface_protocol::model::aggregate::reliability_weights`] over the envelope's battery and
 //!   recent return, with the communication success rate *as the core measured it*, not as the
 //!   agent claims. If nothing valid is left the previous model is kept, but the version is
 //!   still bumped so the round is closed.
@@ -36,12 +36,12 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use xface_protocol::aggregate::{
+use xface_protocol::model::aggregate::{
     self, Outcome, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig,
 };
-use xface_protocol::envelope::UploadEnvelope;
+use xface_protocol::model::envelope::UploadEnvelope;
+use xface_protocol::model::params::ParamSet;
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::ParamSet;
 
 /// Round tunables.
 #[derive(Clone, Debug)]
@@ -109,7 +109,7 @@ impl UploadError {
 /// Decodes an upload body (envelope, then model); no state needed, so it runs outside locks.
 pub fn decode(
     body: &[u8],
-    expected: Option<&xface_protocol::params::Architecture>,
+    expected: Option<&xface_protocol::model::params::Architecture>,
 ) -> Result<Decoded, UploadError> {
     let envelope =
         UploadEnvelope::from_bytes(body).map_err(|e| UploadError::Envelope(e.to_string()))?;
@@ -320,7 +320,7 @@ impl Federation {
     }
 
     /// The architecture uploads must have, once a global model exists.
-    pub fn architecture(&self) -> Option<xface_protocol::params::Architecture> {
+    pub fn architecture(&self) -> Option<xface_protocol::model::params::Architecture> {
         self.latest().map(|m| m.params.arch.clone())
     }
 
@@ -618,8 +618,8 @@ impl Federation {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xface_protocol::envelope::idempotency_key;
-    use xface_protocol::params::{Architecture, TensorSpec};
+    use xface_protocol::model::envelope::idempotency_key;
+    use xface_protocol::model::params::{Architecture, TensorSpec};
 
     fn params(v: f32) -> ParamSet {
         let arch = Architecture {

@@ -21,7 +21,7 @@
 
 use geoconvert::LatLon;
 use geographiclib_rs::{DirectGeodesic, Geodesic, InverseGeodesic};
-use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::Geo;
 
 /// A point in WGS84 degrees.

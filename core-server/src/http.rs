@@ -17,7 +17,7 @@ use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, oneshot};
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
-use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::wire::{
     CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
     PROTOCOL_MAJOR, ProtocolVersion, ReportRequest, ReportResponse, StatusResponse, UploadResponse,

@@ -18,9 +18,9 @@
 //! - [`writer`]: the single writer thread, group commit, "an answer means durable".
 //! - [`store`]: the append-only journal, snapshots and torn-tail recovery.
 //! - [`state`]: mission plus federation behind one std `Mutex`, and replay.
-//! - [`mission`]: agents, heatmap (the posterior of [`xface_protocol::belief`]: calibrated
+//! - [`mission`]: agents, heatmap (the posterior of [`xface_protocol::picture::belief`]: calibrated
 //!   sensor, learned survivor prior from `--prior`), confirmations, and the
-//!   sectors and targets of [`xface_protocol::assign`] (the same algorithm training uses).
+//!   sectors and targets of [`xface_protocol::picture::assign`] (the same algorithm training uses).
 //! - [`federation`]: rounds, staleness, quorum and deadline, Eq. 3 aggregation.
 //! - [`metrics`]: the Prometheus registry.
 //! - [`export`]: GeoJSON, GPX and KML of a [`view::MissionView`] (needs `[geo]`).
@@ -62,8 +62,8 @@ use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, oneshot};
-use xface_protocol::belief::{PriorError, PriorModel};
-use xface_protocol::map::Map;
+use xface_protocol::picture::belief::{PriorError, PriorModel};
+use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{Scenario, ScenarioFile};
 
 use crate::auth::{RateLimiter, TokenStore};
@@ -84,7 +84,7 @@ pub enum CoreError {
     #[error("scenario: {0}")]
     Scenario(#[from] xface_protocol::scenario::ScenarioError),
     #[error("map: {0}")]
-    Map(#[from] xface_protocol::map::MapError),
+    Map(#[from] xface_protocol::picture::map::MapError),
     #[error("token file: {0}")]
     Tokens(#[from] auth::TokenFileError),
     #[error("initial model {path}: {reason}")]

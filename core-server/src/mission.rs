@@ -1,6 +1,6 @@
 //! The mission state: map, heatmap, scans, confirmations, agents and sectors.
 //!
-//! # The heatmap is the belief's posterior: [`xface_protocol::belief`]
+//! # The heatmap is the belief's posterior: [`xface_protocol::picture::belief`]
 //!
 //! The mission keeps an adaptive [`Belief`] (sensor calibrated online by EM, survivor prior
 //! from the model given to [`Mission::new`], `--prior`). The picture starts at that prior,
@@ -9,7 +9,7 @@
 //! agents were last sent by more than max([`REFIT_REL`] of it, [`REFIT_ABS`]) is logged at the
 //! report's version like a scanned cell. Belief and sent heat are in the snapshot (pure folds).
 //!
-//! # Sectors and targets: [`xface_protocol::assign`]
+//! # Sectors and targets: [`xface_protocol::picture::assign`]
 //!
 //! The core computes assignments with the same [`Assigner`] that offline training and
 //! evaluation use (`agent-client/src/search/brain.rs`), so a model trained in simulation sees
@@ -50,10 +50,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
-use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
-use xface_protocol::grid::Cell;
-use xface_protocol::map::Map;
+use xface_protocol::picture::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::picture::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
+use xface_protocol::picture::grid::Cell;
+use xface_protocol::picture::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::wire::{
@@ -1024,7 +1024,7 @@ responder = 2
     }
 
     fn footprint(m: &Mission, c: Cell) -> Vec<(Cell, bool)> {
-        xface_protocol::grid::Footprint::new(m.scenario.scan_range)
+        xface_protocol::picture::grid::Footprint::new(m.scenario.scan_range)
             .cells(m.map.dims, c)
             .map(|f| (f, false))
             .collect()

@@ -19,8 +19,8 @@
 //! they are ignored (protocol 1.1), so no request schema closes `additionalProperties`.
 
 use serde_json::{Map, Value, json};
-use xface_protocol::belief::{FEATURE_NAMES, FEATURES};
-use xface_protocol::grid::Dims;
+use xface_protocol::picture::belief::{FEATURE_NAMES, FEATURES};
+use xface_protocol::picture::grid::Dims;
 use xface_protocol::wire::{MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR};
 
 use crate::http::MAX_SCANS_PER_REPORT;

@@ -25,7 +25,7 @@
 
 use std::collections::{HashMap, HashSet, VecDeque};
 
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::grid::Cell;
 
 /// A polygon in grid coordinates (cell corners at half-integers; x east, y south before rotation).
 /// `outer` and each hole are closed rings (first point == last point).

@@ -82,7 +82,7 @@ impl Settings {
             rate_burst: 400.0,
             snapshot_every: 20_000,
             max_json_bytes: 256 << 10,
-            max_upload_bytes: xface_protocol::envelope::MAX_ENVELOPE_BYTES,
+            max_upload_bytes: xface_protocol::model::envelope::MAX_ENVELOPE_BYTES,
             request_timeout_s: 30.0,
             sector_period_s: 5.0,
             exhausted_ratio: 0.05,

@@ -11,7 +11,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
-use xface_protocol::belief::PriorModel;
+use xface_protocol::picture::belief::PriorModel;
 
 use crate::federation::{self, FedSnapshot, Federation, RegionMerge};
 use crate::metrics::Metrics;
@@ -253,9 +253,9 @@ mod tests {
 
     use std::sync::Arc;
 
-    use xface_protocol::belief::FEATURES;
-    use xface_protocol::map::Map;
-    use xface_protocol::params::ParamSet;
+    use xface_protocol::model::params::ParamSet;
+    use xface_protocol::picture::belief::FEATURES;
+    use xface_protocol::picture::map::Map;
     use xface_protocol::scenario::ScenarioFile;
 
     use super::*;
@@ -417,8 +417,8 @@ mod tests {
     #[test]
     fn a_journaled_region_prior_that_is_no_prior_stops_recovery() {
         let mut c = core();
-        let wide = ParamSet::zeros(xface_protocol::params::Architecture {
-            tensors: vec![xface_protocol::params::TensorSpec::new("w", &[1, 3])],
+        let wide = ParamSet::zeros(xface_protocol::model::params::Architecture {
+            tensors: vec![xface_protocol::model::params::TensorSpec::new("w", &[1, 3])],
         });
         let meta = xface_protocol::model::ModelMeta::default();
         let model = xface_protocol::model::QuantModel::f32(&wide, meta)

@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{
     BeliefStatus, CoverageResponse, RegionModelStatus, RegionPriorStatus, RegionTeamStatus,
@@ -90,7 +90,8 @@ impl MissionView {
 
     /// Every sector (one per owning agent, by id) with its POA, POD and POS.
     pub fn sectors(&self) -> Vec<SectorSummary> {
-        let dims = xface_protocol::grid::Dims::new(self.coverage.width, self.coverage.height);
+        let dims =
+            xface_protocol::picture::grid::Dims::new(self.coverage.width, self.coverage.height);
         let total_prior: f64 = self.prior.iter().sum();
         let mut by_agent: BTreeMap<u32, (Vec<Cell>, f64, f64)> = BTreeMap::new();
         for (i, &owner) in self.coverage.sectors.iter().enumerate() {

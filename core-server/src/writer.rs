@@ -24,7 +24,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc, oneshot};
-use xface_protocol::belief::PriorModel;
+use xface_protocol::picture::belief::PriorModel;
 use xface_protocol::wire::{
     JoinRequest, JoinResponse, ProtocolVersion, ReportRequest, ReportResponse, UploadResponse,
 };

@@ -7,10 +7,10 @@
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::grid::Footprint;
-use xface_protocol::map::Map;
 use xface_protocol::picture::Picture;
+use xface_protocol::picture::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::picture::grid::Footprint;
+use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::ScenarioFile;
 
 fn bench(c: &mut Criterion) {

@@ -8,10 +8,10 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
-use xface_protocol::aasq::{self, AasqConfig};
-use xface_protocol::aggregate::{Rule, Upload, ValidationConfig, aggregate};
+use xface_protocol::model::aasq::{self, AasqConfig};
+use xface_protocol::model::aggregate::{Rule, Upload, ValidationConfig, aggregate};
+use xface_protocol::model::params::{DuelingSpec, ParamSet};
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::{DuelingSpec, ParamSet};
 
 fn params(seed: u64) -> ParamSet {
     let spec = DuelingSpec {

@@ -32,7 +32,3 @@ pub mod picture;
 pub mod scenario;
 pub mod seed;
 pub mod wire;
-
-// Transitional: the paths of the flat layout, until every crate names the new ones.
-pub use model::{aasq, aggregate, envelope, params, quant};
-pub use picture::{assign, belief, grid, map, urban};

@@ -5,10 +5,10 @@
 //! Three ways to fold scans ([`Knowledge`]), chosen by the policy:
 //! - `Nominal`: [`Picture::apply`] with the scenario's values taken as exact (`greedy`,
 //!   `assigned`, `sweep`, `random-walk`: what a planner does that trusts its inputs);
-//! - `Belief`: the shipped belief ([`xface_protocol::belief`]: calibrated sensor, learned
+//! - `Belief`: the shipped belief ([`xface_protocol::picture::belief`]: calibrated sensor, learned
 //!   prior), what the core and the agents run (`adaptive`, `ddqn:`);
 //! - `Truth`: a fixed belief built from the world's truth, the ceiling for model mismatch
-//!   (`greedy-truth`, evaluation only). Only [`crate::mission`] can build it, from the world
+//!   (`greedy-truth`, evaluation only). Only [`crate::episode`] can build it, from the world
 //!   it runs; the policy itself still sees nothing but the picture.
 //! - `Revealed`: the same, but each part of the placement (a hotspot, the rubble zone) is
 //!   told only once a survivor of it is detected, its survivors spread uniformly until then
@@ -17,9 +17,9 @@
 
 use std::sync::Arc;
 
-use xface_protocol::belief::{Belief, BeliefConfig, PriorModel};
-use xface_protocol::grid::Cell;
-use xface_protocol::map::Map;
+use xface_protocol::picture::belief::{Belief, BeliefConfig, PriorModel};
+use xface_protocol::picture::grid::Cell;
+use xface_protocol::picture::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::Scenario;
 
@@ -41,7 +41,7 @@ pub enum Knowledge {
 }
 
 impl Knowledge {
-    /// Whether the world's truth is read for this knowledge (by [`crate::mission`] only).
+    /// Whether the world's truth is read for this knowledge (by [`crate::episode`] only).
     pub fn reads_truth(&self) -> bool {
         matches!(self, Knowledge::Truth | Knowledge::Revealed)
     }
@@ -128,7 +128,7 @@ impl TeamKnowledge {
         }
     }
 
-    /// Knowledge for `kind`; `Truth` is built by [`crate::mission`] only (see
+    /// Knowledge for `kind`; `Truth` is built by [`crate::episode`] only (see
     /// [`TeamKnowledge::from_truth`]) and falls back to nominal here.
     pub fn for_policy(kind: &Knowledge, scenario: &Scenario, map: &Map) -> Self {
         match kind {

@@ -2,8 +2,8 @@
 
 use std::collections::VecDeque;
 
-use xface_protocol::grid::{Cell, Direction};
-use xface_protocol::map::Map;
+use xface_protocol::picture::grid::{Cell, Direction};
+use xface_protocol::picture::map::Map;
 
 /// BFS distances and parents from one origin; buffers are kept between searches.
 #[derive(Clone, Debug, Default)]

@@ -7,8 +7,8 @@
 
 use rand::{Rng, RngExt};
 use rand_chacha::ChaCha8Rng;
-use xface_protocol::grid::{Cell, Footprint};
-use xface_protocol::map::{Map, MapError};
+use xface_protocol::picture::grid::{Cell, Footprint};
+use xface_protocol::picture::map::{Map, MapError};
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 

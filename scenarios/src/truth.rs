@@ -10,10 +10,11 @@
 
 use std::path::Path;
 
+use rand::seq::index;
 use rand::{Rng, RngExt};
 use serde::Deserialize;
-use xface_protocol::grid::Dims;
-use xface_protocol::map::Map;
+use xface_protocol::picture::grid::Dims;
+use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{AgentKind, Param, Scenario, ScenarioError, ScenarioFile};
 use xface_protocol::seed::{self, Stream};
 
@@ -224,7 +225,8 @@ impl TruthFile {
 
 /// Free cells within Chebyshev `radius` of a dense rubble cell.
 pub fn rubble_zone(map: &Map, radius: u32, neighbours: u32) -> Vec<bool> {
-    let mut zone = xface_protocol::urban::rubble_zone(&map.obstacles, map.dims, radius, neighbours);
+    let mut zone =
+        xface_protocol::picture::urban::rubble_zone(&map.obstacles, map.dims, radius, neighbours);
     for (z, &o) in zone.iter_mut().zip(&map.obstacles) {
         *z &= !o;
     }
@@ -265,7 +267,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
     let mut part_of = vec![None; dims.cells()];
     let (cells, parts) = match *placement {
         Placement::Uniform => {
-            let picked = crate::world::sample_from(&free, n, rng);
+            let picked = sample_from(&free, n, rng);
             for &i in &picked {
                 part_of[i] = Some(0);
             }
@@ -281,8 +283,8 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             let k_in = ((share * n as f64).round() as usize).min(inside.len());
             let k_out = (n - k_in).min(outside.len());
             let k_in = n - k_out;
-            let mut picked = crate::world::sample_from(&inside, k_in, rng);
-            picked.extend(crate::world::sample_from(&outside, k_out, rng));
+            let mut picked = sample_from(&inside, k_in, rng);
+            picked.extend(sample_from(&outside, k_out, rng));
             picked.sort_unstable();
             for &i in &picked {
                 part_of[i] = Some(u32::from(!zone[i]));
@@ -291,7 +293,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             (picked, parts)
         }
         Placement::Hotspots { count, sigma } => {
-            let centres = crate::world::sample_from(&free, (count as usize).max(1), rng);
+            let centres = sample_from(&free, (count as usize).max(1), rng);
             let weights: Vec<Vec<f64>> = centres
                 .iter()
                 .map(|&c| gaussian_weights(dims, &free, c, sigma))
@@ -378,10 +380,21 @@ fn gaussian_weights(dims: Dims, free: &[usize], centre: usize, sigma: f64) -> Ve
         .collect()
 }
 
+/// Picks `n` distinct entries of `cells` uniformly, sorted.
+fn sample_from<R: Rng + ?Sized>(cells: &[usize], n: usize, rng: &mut R) -> Vec<usize> {
+    let n = n.min(cells.len());
+    let mut picked: Vec<usize> = index::sample(rng, cells.len(), n)
+        .into_iter()
+        .map(|k| cells[k])
+        .collect();
+    picked.sort_unstable();
+    picked
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xface_protocol::grid::Cell;
+    use xface_protocol::picture::grid::Cell;
 
     const BASE: &str = "name = \"t\"\nwidth = 30\nheight = 30\nhours = 6.0\nsurvivors = 30\n\
         detection_prob = 0.7\nscan_requirement = 3\nscan_range = 2\nobstacle_ratio = 0.3\n\

@@ -9,10 +9,10 @@ use nalgebra::DMatrix;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use xface_protocol::params::{DuelingSpec, ParamSet};
+use xface_protocol::model::params::{DuelingSpec, ParamSet};
 
-use super::LearnerError;
 use super::adam::{Adam, AdamConfig};
+use super::error::LearnerError;
 use super::net::{BatchActs, DuelingNet, Topology, backward};
 use super::replay::ReplayBuffer;
 use super::schedule::EpsilonSchedule;
@@ -609,7 +609,7 @@ pub fn net_to_params(net: &DuelingNet) -> ParamSet {
 pub fn params_into(net: &mut DuelingNet, p: &ParamSet) -> Result<(), LearnerError> {
     p.check_same_arch(&net.topo.arch)?;
     if p.values.len() != p.arch.tensors.len() {
-        return Err(xface_protocol::params::LayoutError::TensorCount {
+        return Err(xface_protocol::model::params::LayoutError::TensorCount {
             expected: p.arch.tensors.len(),
             got: p.values.len(),
         }
@@ -617,7 +617,7 @@ pub fn params_into(net: &mut DuelingNet, p: &ParamSet) -> Result<(), LearnerErro
     }
     for (t, v) in p.arch.tensors.iter().zip(&p.values) {
         if v.len() != t.len() {
-            return Err(xface_protocol::params::LayoutError::TensorLen {
+            return Err(xface_protocol::model::params::LayoutError::TensorLen {
                 name: t.name.clone(),
                 expected: t.len(),
                 got: v.len(),

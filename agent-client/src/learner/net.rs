@@ -14,9 +14,9 @@
 use nalgebra::{DMatrix, DMatrixView, Dyn, MatrixView, MatrixViewMut};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use xface_protocol::params::{Architecture, DuelingSpec};
+use xface_protocol::model::params::{Architecture, DuelingSpec};
 
-use super::LearnerError;
+use super::error::LearnerError;
 
 /// One dense layer's place in the graph and in the flat parameter vector.
 #[derive(Clone, Debug)]

@@ -7,7 +7,7 @@ use nalgebra::DMatrix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
-use xface_protocol::params::{DuelingSpec, ParamSet};
+use xface_protocol::model::params::{DuelingSpec, ParamSet};
 
 use super::cartpole::CartPole;
 use super::dqn::{net_to_params, params_into};

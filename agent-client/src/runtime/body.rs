@@ -2,7 +2,7 @@
 //! exactly the rules of [`xface_scenarios::World`] (ARCHITECTURE.md, "The world"), so a live
 //! agent moves, scans and drains as the same agent would in the simulation.
 
-use xface_protocol::grid::{Action, Cell, Dims};
+use xface_protocol::picture::grid::{Action, Cell, Dims};
 use xface_protocol::scenario::{AgentKind, Scenario};
 
 /// What one tick did to the body.

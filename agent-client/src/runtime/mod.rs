@@ -11,7 +11,7 @@
 //! map plus its own scans, folded with the last estimates) and catches up later.
 //!
 //! The simulated sensor senses the world as the scenario file's `[truth]` says it is; every
-//! decision is made from the nominal scenario and the belief (`xface_protocol::belief`), never
+//! decision is made from the nominal scenario and the belief (`xface_protocol::picture::belief`), never
 //! from the truth.
 //!
 //! # Layout
@@ -19,11 +19,14 @@
 //! - [`body`]: position, scan dwell and battery (pure; the world's rules).
 //! - [`link`]: HTTP calls, the loss injector, backoff, byte counters.
 //! - [`queue`]: the on-disk store-and-forward queue of unacknowledged reports.
+//! - [`config`]: the agent's settings, its error and its summary.
 //! - [`agent`]: the loop tying them to the sensor and the learner.
 
 pub mod agent;
 pub mod body;
+pub mod config;
 pub mod link;
 pub mod queue;
 
-pub use agent::{AgentConfig, RuntimeError, Summary, run};
+pub use agent::run;
+pub use config::{AgentConfig, RuntimeError, Summary};

@@ -58,7 +58,7 @@ pub struct Counters {
     /// `(step, position, battery)` of the newest report written: where a restarted agent
     /// resumes.
     #[serde(default)]
-    pub resume: Option<(u64, xface_protocol::grid::Cell, f64)>,
+    pub resume: Option<(u64, xface_protocol::picture::grid::Cell, f64)>,
 }
 
 /// One journal line.
@@ -313,7 +313,7 @@ impl ReportQueue {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xface_protocol::grid::Cell;
+    use xface_protocol::picture::grid::Cell;
     use xface_protocol::wire::ScanReport;
 
     fn report(seq: u64, scans: usize) -> ReportRequest {

@@ -8,8 +8,8 @@
 //! Target rule (the core applies the same): an agent keeps its target until it completes a
 //! scan, anywhere, or the target is confirmed; then it is given the next one.
 
-use xface_protocol::assign::{AssignConfig, Assigner};
-use xface_protocol::grid::{Action, Cell, Direction, Footprint};
+use xface_protocol::picture::assign::{AssignConfig, Assigner};
+use xface_protocol::picture::grid::{Action, Cell, Direction, Footprint};
 use xface_scenarios::knowledge::Observation;
 use xface_scenarios::policy::MissionStart;
 use xface_scenarios::policy::greedy::{SectorClock, seat, seats};
@@ -196,7 +196,7 @@ pub fn random_valid(rng: &mut impl rand::Rng, mask: &[bool; Action::COUNT]) -> u
 /// Feeds the layer outputs of `net`'s last single-state forward into an AASQ activity
 /// window, without allocating.
 pub fn push_activity(
-    window: &mut xface_protocol::aasq::LayerActivityWindow,
+    window: &mut xface_protocol::model::aasq::LayerActivityWindow,
     net: &crate::learner::DuelingNet,
 ) {
     let mut refs: [&[f32]; 16] = [&[]; 16];

@@ -19,9 +19,9 @@
 //! shortest path to the assigned target (one-hot N/E/S/W), distance to it over `width +
 //! height`, scan value here relative to the best, coverage.
 
-use xface_protocol::grid::{Cell, Direction, Footprint};
-use xface_protocol::map::Map;
 use xface_protocol::picture::Picture;
+use xface_protocol::picture::grid::{Cell, Direction, Footprint};
+use xface_protocol::picture::map::Map;
 use xface_scenarios::knowledge::Observation;
 use xface_scenarios::path::PathFinder;
 

@@ -13,7 +13,7 @@
 //! [`Record::Report`]: super::Record::Report
 
 use serde::{Deserialize, Serialize};
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{ReportRequest, ScanReport};
 

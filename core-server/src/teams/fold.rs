@@ -8,7 +8,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
-use xface_protocol::belief::CellCounts;
+use xface_protocol::picture::belief::CellCounts;
 
 use super::wire::{SeatMsg, Shared};
 

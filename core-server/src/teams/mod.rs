@@ -61,9 +61,9 @@ use std::time::{Duration, Instant};
 
 use async_nats::jetstream::{self, consumer, stream};
 use tokio_stream::StreamExt;
-use xface_protocol::assign::Seat;
-use xface_protocol::belief::CellCounts;
-use xface_protocol::grid::Cell;
+use xface_protocol::picture::assign::Seat;
+use xface_protocol::picture::belief::CellCounts;
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::wire::TeamStatus;
 
 use crate::state::{Shared, now_ms};

@@ -29,7 +29,7 @@
 //!   core re-reads them (the copies are on the leaf's disk). Copies are sourced streams, not
 //!   mirrors, so that when the hub comes back the core can restart their sources at once
 //!   (`recovery::Watchdog::hub_back`) instead of waiting out the server's retry back-off.
-//! - **Region merge.** [`merge`]: Eq. 3 ([`xface_protocol::aggregate::aggregate`], weighted
+//! - **Region merge.** [`merge`]: Eq. 3 ([`xface_protocol::model::aggregate::aggregate`], weighted
 //!   mean) over the teams' newest objects of the kind (own included), in team-id order,
 //!   weights `samples x reliability`; architecture and finiteness checked (no update-norm
 //!   bound: there is no common reference), a team that fails is skipped and named. Every core
@@ -53,10 +53,10 @@ use prometheus_client::metrics::counter::Counter;
 use tokio::io::AsyncReadExt;
 use tokio::sync::{mpsc, oneshot};
 use tokio_stream::StreamExt;
-use xface_protocol::aggregate::{self, Outcome, Rule, Upload, ValidationConfig};
-use xface_protocol::belief::PriorModel;
+use xface_protocol::model::aggregate::{self, Outcome, Rule, Upload, ValidationConfig};
+use xface_protocol::model::params::{Architecture, ParamSet};
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::{Architecture, ParamSet};
+use xface_protocol::picture::belief::PriorModel;
 
 use crate::federation::{GlobalModel, RegionInput, TeamModel};
 use crate::metrics::Metrics;
@@ -768,7 +768,7 @@ async fn read(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xface_protocol::params::TensorSpec;
+    use xface_protocol::model::params::TensorSpec;
 
     fn arch(n: u32) -> Architecture {
         Architecture {

@@ -25,7 +25,7 @@
 //!
 //! Text payloads: they are a few bytes either way, and a capture stays readable.
 
-use xface_protocol::belief::CellCounts;
+use xface_protocol::picture::belief::CellCounts;
 
 /// Subject prefix of everything shared.
 pub const ROOT: &str = "sar";

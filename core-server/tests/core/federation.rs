@@ -2,10 +2,10 @@
 
 use std::time::Duration;
 
-use xface_protocol::aggregate::ReliabilityInputs;
-use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::aggregate::ReliabilityInputs;
+use xface_protocol::model::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::model::params::{DuelingSpec, ParamSet};
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::{DuelingSpec, ParamSet};
 use xface_protocol::wire::MODEL_VERSION_HEADER;
 
 use crate::harness::{Fixture, TestApp, token};

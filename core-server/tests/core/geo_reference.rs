@@ -6,7 +6,7 @@
 use geoconvert::Mgrs;
 use serde::Deserialize;
 use xface_core::geo::GeoFrame;
-use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::Geo;
 
 const REFERENCE: &str = include_str!("../fixtures/geo_reference.json");

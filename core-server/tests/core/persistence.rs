@@ -4,7 +4,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use serde_json::{Value, json};
-use xface_protocol::belief::PriorModel;
+use xface_protocol::picture::belief::PriorModel;
 
 use crate::disk_fault::{ignoring_xfsz, journal_bytes, limit_file_size};
 use crate::federation::{envelope, global, model_bytes, params, upload};

@@ -4,6 +4,7 @@
 pub mod assign;
 pub mod belief;
 pub mod confirm;
+mod connectivity;
 pub mod grid;
 pub mod map;
 pub mod shared;

@@ -11,12 +11,12 @@
 
 use std::sync::Arc;
 
-use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{BeliefConfig, PriorModel};
-use xface_protocol::grid::{Action, Cell, Direction};
-use xface_protocol::map::Map;
+use xface_protocol::picture::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::picture::belief::{BeliefConfig, PriorModel};
+use xface_protocol::picture::grid::{Action, Cell, Direction};
+use xface_protocol::picture::map::Map;
 
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::{Knowledge, Observation};
 use crate::path::PathFinder;
 use crate::world::AgentState;

@@ -7,10 +7,10 @@
 //! `scan_requirement` positives. Each agent visits its strip's points lane by lane, alternating
 //! direction, scanning once at each, and starts again when done. It adapts to nothing.
 
-use xface_protocol::grid::{Action, Cell, Direction, Footprint};
-use xface_protocol::map::Map;
+use xface_protocol::picture::grid::{Action, Cell, Direction, Footprint};
+use xface_protocol::picture::map::Map;
 
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::Observation;
 use crate::path::PathFinder;
 
@@ -241,7 +241,7 @@ fn nearest_free(map: &Map, c: Cell) -> Cell {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xface_protocol::grid::Dims;
+    use xface_protocol::picture::grid::Dims;
 
     #[test]
     fn lattice_gives_the_required_looks() {

@@ -46,11 +46,11 @@ impl Belief {
         let p = self.prior[i];
         let remote = self.remote.get(i).copied().unwrap_or_default();
         let (mut empty, mut held) = (0.0, 0.0);
-        for k in 0..3 {
+        for (k, &pd) in pd.iter().enumerate() {
             let pos = f64::from(self.pos[i][k]);
             let neg = f64::from(self.neg[i][k].saturating_add(remote.neg[k]));
             empty += ln_power(fa, pos) + ln_power(1.0 - fa, neg);
-            held += ln_power(pd[k], pos) + ln_power(1.0 - pd[k], neg);
+            held += ln_power(pd, pos) + ln_power(1.0 - pd, neg);
         }
         log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held)
     }

@@ -30,10 +30,10 @@ macro_rules! out {
 }
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde_json::json;
-use xface_protocol::aasq::{self, AasqConfig};
-use xface_protocol::aggregate::{Rule, combine};
+use xface_protocol::model::aasq::{self, AasqConfig};
+use xface_protocol::model::aggregate::{Rule, combine};
+use xface_protocol::model::params::ParamSet;
 use xface_protocol::model::{MAX_FILE_BYTES, ModelMeta, QuantModel};
-use xface_protocol::params::ParamSet;
 
 #[derive(Parser)]
 #[command(
@@ -83,7 +83,7 @@ struct PriorArgs {
 }
 
 fn prior(args: &PriorArgs) -> Result<()> {
-    use xface_agent::train::prior::{PriorTrainConfig, train_prior};
+    use xface_lab::train::prior_fit::{PriorTrainConfig, train_prior};
     if args.sites == 0 || args.missions == 0 {
         bail!("--sites and --missions must be at least 1");
     }
@@ -133,7 +133,7 @@ fn prior(args: &PriorArgs) -> Result<()> {
         out.model_bytes.len(),
         out.model.version,
         out.wall_s,
-        xface_protocol::belief::FEATURE_NAMES
+        xface_protocol::picture::belief::FEATURE_NAMES
             .iter()
             .zip(out.model.weights)
             .map(|(n, w)| format!("{n} {w:.3}"))
@@ -161,7 +161,7 @@ struct RunArgs {
 
 fn run(args: &RunArgs) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use xface_agent::train::{config::TrainConfig, run as train};
+    use xface_lab::train::{config::TrainConfig, run as train};
     let mut cfg = TrainConfig::load(&args.config)?;
     if let Some(e) = args.episodes {
         cfg.episodes = e.max(1);
@@ -185,7 +185,7 @@ fn run(args: &RunArgs) -> Result<()> {
     .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     bar.finish_and_clear();
     train::write_outputs(&output, &args.out).with_context(|| format!("{}", args.out.display()))?;
-    let plots = xface_agent::train::plots::write(&output, &args.out)
+    let plots = xface_lab::train::plots::write(&output, &args.out)
         .with_context(|| format!("{}: plots", args.out.display()))?;
     outln!(
         "trained {} episodes in {:.0} s: {} rounds ({} merged), {} uploads and {} downloads lost, {} bytes uploaded",

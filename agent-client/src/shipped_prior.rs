@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use thiserror::Error;
-use xface_protocol::belief::{PriorError, PriorModel};
+use xface_protocol::picture::belief::{PriorError, PriorModel};
 
 /// The shipped prior model file, as built (`xface-train prior`, see the README).
 pub const SHIPPED_PRIOR: &[u8] = include_bytes!("../models/prior.xfm");

@@ -18,16 +18,16 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 use thiserror::Error;
-use xface_protocol::aggregate::{
+use xface_protocol::model::aggregate::{
     self, ReliabilityConfig, ReliabilityInputs, Rule, Upload, ValidationConfig,
 };
-use xface_protocol::belief::{
+use xface_protocol::model::envelope::{UploadEnvelope, idempotency_key};
+use xface_protocol::picture::belief::{
     BeliefConfig, FEATURES, PriorData, PriorModel, accumulate_prior_step, newton_update,
 };
-use xface_protocol::envelope::{UploadEnvelope, idempotency_key};
 use xface_protocol::scenario::ScenarioError;
 use xface_protocol::seed;
-use xface_scenarios::mission::play;
+use xface_scenarios::episode::play;
 use xface_scenarios::policy::Greedy;
 use xface_scenarios::truth::WorldFile;
 use xface_scenarios::world::World;

@@ -1,13 +1,13 @@
 //! One whole seeded mission: a policy searching the world until its time is over.
 
-use xface_protocol::grid::Action;
-use xface_protocol::map::MapError;
+use xface_protocol::picture::grid::Action;
+use xface_protocol::picture::map::MapError;
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed;
 
 use crate::knowledge::{Knowledge, Observation, Reveal, TeamKnowledge};
 use crate::metrics::{Curve, Metrics};
-use crate::policy::{MissionStart, Policy};
+use crate::policy::searcher::{MissionStart, Policy};
 use crate::truth::WorldTruth;
 use crate::world::World;
 

@@ -28,15 +28,15 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use xface_protocol::assign::{AssignConfig, Assigner, Seat};
-use xface_protocol::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
-use xface_protocol::grid::{Action, Cell};
-use xface_protocol::map::Map;
+use xface_protocol::picture::assign::{AssignConfig, Assigner, Seat};
+use xface_protocol::picture::belief::{Belief, BeliefConfig, CellCounts, FEATURES, PriorModel};
+use xface_protocol::picture::grid::{Action, Cell};
+use xface_protocol::picture::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
 
 use super::greedy::{self, SECTOR_PERIOD, Walker};
-use super::{MissionStart, Policy};
+use super::searcher::{MissionStart, Policy};
 use crate::knowledge::{Knowledge, Observation};
 use crate::world::Event;
 
