@@ -106,7 +106,14 @@ async fn join_report_heatmap_and_confirmation() {
     let fa = r["belief"]["false_alarm_prob"].as_f64().unwrap();
     let pd = r["belief"]["detection_prob"]["responder"].as_f64().unwrap();
     assert!(fa > 0.0 && pd == 0.8, "{}", r["belief"]);
-    let want = prior * (1.0 - pd) / (prior * (1.0 - pd) + (1.0 - prior) * (1.0 - fa));
+    let learned = prior * (1.0 - pd) / (prior * (1.0 - pd) + (1.0 - prior) * (1.0 - fa));
+    // Mixed with the file's sensor taken exactly (fa = 0), weighed by this cell's evidence
+    // at even prior odds (no refit yet).
+    let told = prior * (1.0 - pd) / (prior * (1.0 - pd) + (1.0 - prior));
+    let evidence = ((1.0 - prior) + prior * (1.0 - pd)).ln()
+        - ((1.0 - prior) * (1.0 - fa) + prior * (1.0 - pd)).ln();
+    let w = 1.0 / (1.0 + (-evidence).exp());
+    let want = w * told + (1.0 - w) * learned;
     let got = cov["heatmap"][ia].as_f64().unwrap();
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
     // Agent 2's positive on b makes scan_requirement (2) positives, but with a false-alarm
