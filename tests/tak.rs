@@ -15,7 +15,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use quick_xml::events::{BytesStart, Event};
-use xface_core::geo::GeoFrame;
+use xface_core::outputs::geo::GeoFrame;
 use xface_protocol::grid::Dims;
 use xface_protocol::scenario::Geo;
 use xface_tests::{

@@ -7,7 +7,7 @@ use xface_core::Application;
 use xface_core::settings::Cli;
 
 fn main() -> std::process::ExitCode {
-    // `init` is a separate command line of its own (`xface_core::provision`); the daemon's
+    // `init` is a separate command line of its own (`xface_core::security::provision`); the daemon's
     // flags take no positional argument, so a first argument `init` cannot mean anything else.
     let result = if std::env::args_os().nth(1).is_some_and(|a| a == "init") {
         init()
@@ -27,7 +27,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn init() -> anyhow::Result<()> {
-    let cli = xface_core::provision::InitCli::parse_from(std::env::args_os().skip(1));
+    let cli = xface_core::security::provision::InitCli::parse_from(std::env::args_os().skip(1));
     let summary = cli.run().context("init")?;
     print!("{summary}");
     Ok(())

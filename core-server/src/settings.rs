@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use clap::Parser;
 use serde::Deserialize;
 
-use crate::cot::{CotError, CotTarget};
+use crate::outputs::cot::{CotError, CotTarget};
 
 /// Validated settings of one core.
 #[derive(Clone, Debug)]
@@ -52,7 +52,7 @@ pub struct Settings {
     /// Allow plain HTTP on a non-loopback address (`--insecure-http`).
     pub insecure_http: bool,
     /// Share the map with other teams over NATS (`--team` with `--nats`).
-    pub teams: Option<crate::teams::TeamsConfig>,
+    pub teams: Option<crate::teams::config::TeamsConfig>,
     /// Seconds between two publishes to the other teams (with `--team`).
     pub share_every_s: f64,
     /// Seconds another team's agents keep their seats in this core's sectors after that
@@ -86,7 +86,7 @@ impl Settings {
             request_timeout_s: 30.0,
             sector_period_s: 5.0,
             exhausted_ratio: 0.05,
-            max_changes: crate::mission::DEFAULT_MAX_CHANGES,
+            max_changes: crate::operation::board::DEFAULT_MAX_CHANGES,
             cot_url: None,
             cot_period_s: 2.0,
             tls_cert: None,
@@ -94,7 +94,7 @@ impl Settings {
             insecure_http: false,
             teams: None,
             share_every_s: 1.0,
-            remote_seat_ttl_s: crate::teams::REMOTE_SEAT_TTL.as_secs_f64(),
+            remote_seat_ttl_s: crate::teams::config::REMOTE_SEAT_TTL.as_secs_f64(),
         }
     }
 
@@ -404,13 +404,13 @@ impl Cli {
             s.cot_url = Some(CotTarget::parse(&url)?);
         }
         if let (Some(team), Some(url)) = (self.team, self.nats) {
-            if !crate::teams::wire::valid_team(&team) {
+            if !crate::teams::messages::valid_team(&team) {
                 return Err(SettingsError::Invalid(
                     "team",
                     format!("{team:?} is not 1-32 of [a-z0-9_-]"),
                 ));
             }
-            let mut teams = crate::teams::TeamsConfig::new(team, url);
+            let mut teams = crate::teams::config::TeamsConfig::new(team, url);
             teams.publish_every = positive_duration("share_every_s", s.share_every_s)?;
             teams.remote_seat_ttl = positive_duration("remote_seat_ttl_s", s.remote_seat_ttl_s)?;
             s.teams = Some(teams);
@@ -445,7 +445,7 @@ mod tests {
         s.tls_key = file.tls_key;
         assert_eq!(file.insecure_http, None);
         s.validate().unwrap();
-        assert_eq!(s.max_changes, crate::mission::DEFAULT_MAX_CHANGES);
+        assert_eq!(s.max_changes, crate::operation::board::DEFAULT_MAX_CHANGES);
         assert!(matches!(
             file.prior.map(PriorSource::from),
             Some(PriorSource::File(_))
@@ -471,7 +471,7 @@ mod tests {
             Cli::try_parse_from(all).unwrap().settings()
         };
         let teams = with("").unwrap().teams.unwrap();
-        assert_eq!(teams.remote_seat_ttl, crate::teams::REMOTE_SEAT_TTL);
+        assert_eq!(teams.remote_seat_ttl, crate::teams::config::REMOTE_SEAT_TTL);
         let teams = with("remote_seat_ttl_s = 0.6").unwrap().teams.unwrap();
         assert_eq!(teams.remote_seat_ttl, std::time::Duration::from_millis(600));
         let err = with("remote_seat_ttl_s = 0").unwrap_err().to_string();

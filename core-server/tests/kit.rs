@@ -1,5 +1,5 @@
 //! A mission kit for tests and the load generator, made by the same code as
-//! `xface-core init --out DIR --agents N` ([`xface_core::provision::init`]): `ca.pem`,
+//! `xface-core init --out DIR --agents N` ([`xface_core::security::provision::init`]): `ca.pem`,
 //! `ca.key`, `core/core.pem`, `core/core.key`, `core/tokens` (hashes only), `agent-N/token`,
 //! `agent-N/ca.pem`. [`Ca`] makes a foreign CA, for tests of a certificate the agent must
 //! refuse. Included by `#[path]` where needed (one copy).
@@ -12,7 +12,7 @@ use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose,
 };
-use xface_core::provision::{self, NewMission};
+use xface_core::security::provision::{self, NewMission};
 /// A mission kit on disk.
 #[derive(Clone, Debug)]
 pub struct Kit {

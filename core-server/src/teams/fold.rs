@@ -10,7 +10,7 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use xface_protocol::belief::CellCounts;
 
-use super::wire::{SeatMsg, Shared};
+use super::messages::{SeatMsg, Shared};
 
 /// Most other teams one core tracks; messages of further teams are refused (a bound on memory
 /// whatever arrives).

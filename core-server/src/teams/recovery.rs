@@ -850,5 +850,4 @@ impl Watchdog {
 
 /// Unit tests under tokio's paused clock, against a scripted [`SourceControl`].
 #[cfg(test)]
-#[path = "recovery_tests.rs"]
 mod tests;

@@ -43,7 +43,7 @@ async fn read_routes_answer() {
     let doc = app.get_json("/openapi.json").await;
     assert_eq!(doc["openapi"], "3.1.0");
     // Every documented route exists (answers something other than 404/405 without a body).
-    for (method, path) in xface_core::openapi::ROUTES {
+    for (method, path) in xface_core::api::openapi::ROUTES {
         let url = app.url(&path.replace("{id}", "1"));
         let r = match *method {
             "get" => app

@@ -10,8 +10,8 @@ use tokio::sync::oneshot;
 use x509_parser::extensions::GeneralName;
 use x509_parser::pem::parse_x509_pem;
 use xface_core::Application;
-use xface_core::auth::TokenStore;
-use xface_core::provision::{self, Layout, NewMission, TOKEN_PREFIX};
+use xface_core::api::auth::TokenStore;
+use xface_core::security::provision::{self, Layout, NewMission, TOKEN_PREFIX};
 
 use crate::harness::{Fixture, TestApp, free_cells};
 
@@ -131,7 +131,7 @@ fn init_writes_a_ca_a_core_certificate_for_the_sans_and_hashed_tokens() {
 
     // The token file keeps hashes only; each kit has its token and the CA.
     let file = read(l.tokens());
-    let parsed = xface_core::auth::Tokens::parse(&file, "tokens").unwrap();
+    let parsed = xface_core::api::auth::Tokens::parse(&file, "tokens").unwrap();
     assert_eq!(parsed.ids(), vec![1, 2, 3]);
     assert!(parsed.plain_lines().is_empty());
     for id in 1..=3 {

@@ -7,6 +7,9 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use xface_protocol::wire::ErrorBody;
 
+use crate::operation::command::WriteError;
+use crate::operation::federation::UploadError;
+
 /// A failed request, named by what the caller did wrong (4xx) or what broke inside (5xx).
 #[derive(Debug, thiserror::Error)]
 pub enum AppError {
@@ -104,4 +107,25 @@ impl From<BytesRejection> for AppError {
 
 fn is_too_large(r: &BytesRejection) -> bool {
     r.status() == StatusCode::PAYLOAD_TOO_LARGE
+}
+
+/// The writer's refusals as the caller sees them.
+impl From<WriteError> for AppError {
+    fn from(e: WriteError) -> Self {
+        match e {
+            WriteError::UnknownAgent(id) => AppError::NotFound(format!(
+                "agent {id} has not joined; POST /v1/agents/{id}/join first"
+            )),
+            WriteError::Upload(
+                e @ (UploadError::Stale { .. } | UploadError::FutureRound { .. }),
+            ) => AppError::Conflict(e.to_string()),
+            WriteError::Upload(e @ UploadError::WrongAgent { .. }) => {
+                AppError::Forbidden(e.to_string())
+            }
+            WriteError::Upload(e) => AppError::Invalid(e.to_string()),
+            WriteError::NotDurable => AppError::Unavailable(
+                "journal write failed; retry later (the core recovers by itself)".into(),
+            ),
+        }
+    }
 }

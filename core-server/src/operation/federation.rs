@@ -25,7 +25,7 @@
 //!   still bumped so the round is closed.
 //! - **Retention.** The newest `keep_models` global models are kept (in memory, in the journal
 //!   and in snapshots); `GET /v1/model` serves the newest.
-//! - **Team and region models** (`--team`/`--nats`, [`crate::teams::models`]). A round that
+//! - **Team and region models** (`--team`/`--nats`, [`crate::teams::region_models`]). A round that
 //!   merged at least one upload makes the *team model* (its model, the number of uploads it
 //!   merged and their mean Eq. 3 weight), which the teams task shares. A region merge of the
 //!   teams' models is installed as the next global version ([`Federation::install_region`])
@@ -196,7 +196,7 @@ pub struct RegionInput {
 }
 
 /// The last region merge installed (of the teams' models, or of their priors:
-/// [`crate::mission::Mission::region_prior`]).
+/// [`crate::operation::board::Mission::region_prior`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RegionMerge {
     /// The global version it was installed as (a region prior: its own count of installs).

@@ -1,13 +1,13 @@
-//! Durable storage in `--data-dir`: an append-only journal with group commit, snapshots, and
-//! the global model files.
+//! The journal in `--data-dir`: append-only segments with group commit, snapshots, and the
+//! global model files.
 //!
 //! # Why a journal
 //!
 //! The mission state is a fold of a few kinds of event (join, report, upload, round closed),
-//! and [`crate::mission::Mission`] replays them deterministically; so the natural store is
+//! and [`crate::operation::board::Mission`] replays them deterministically; so the natural store is
 //! the event log itself, not tables. A hand-rolled log of length- and CRC-framed postcard
 //! records costs one `write` and one `fdatasync` per *batch* of requests (group commit in
-//! [`crate::writer`]), needs no dependency beyond the workspace's `postcard` and `crc32fast`,
+//! [`crate::operation::writer`]), needs no dependency beyond the workspace's `postcard` and `crc32fast`,
 //! and keeps recovery a plain replay. An embedded database (redb, SQLite) would add a second
 //! representation of the same state and, per transaction, at least as many syncs.
 //!
@@ -37,9 +37,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-pub mod layout;
-
-use layout::{StoredCell, StoredKind, StoredReport};
+use super::layout::{StoredCell, StoredKind, StoredReport};
 
 /// Largest frame accepted on recovery (an upload holds a whole model).
 pub const MAX_FRAME: usize = 64 << 20;
@@ -85,7 +83,7 @@ pub enum Record {
     RegionMerged {
         version: u64,
         at_ms: u64,
-        teams: Vec<layout::StoredRegionInput>,
+        teams: Vec<super::layout::StoredRegionInput>,
         skipped: Vec<String>,
         model: Vec<u8>,
     },
@@ -95,7 +93,7 @@ pub enum Record {
     RegionPriorMerged {
         version: u64,
         at_ms: u64,
-        teams: Vec<layout::StoredRegionInput>,
+        teams: Vec<super::layout::StoredRegionInput>,
         skipped: Vec<String>,
         model: Vec<u8>,
     },

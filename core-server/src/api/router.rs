@@ -23,17 +23,15 @@ use xface_protocol::wire::{
     PROTOCOL_MAJOR, ProtocolVersion, ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
-use crate::auth::{RateLimiter, TokenStore};
-use crate::error::AppError;
-use crate::events::EventHub;
-use crate::federation;
-use crate::geo::GeoFrame;
-use crate::state::{Shared, now_ms};
-use crate::view::MissionView;
-use crate::writer::Command;
-
-/// Most scans one report may carry.
-pub const MAX_SCANS_PER_REPORT: usize = 4096;
+use crate::api::auth::{RateLimiter, TokenStore};
+use crate::api::error::AppError;
+use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
+use crate::api::live::EventHub;
+use crate::operation::command::{Command, WriteError};
+use crate::operation::federation;
+use crate::operation::state::{Shared, now_ms};
+use crate::outputs::geo::GeoFrame;
+use crate::outputs::view::MissionView;
 
 /// What every handler reaches.
 #[derive(Clone)]
@@ -85,7 +83,7 @@ pub struct Limits {
 pub fn app(state: AppState, limits: Limits) -> Router {
     // The document describes this core (its grid, limits and auth mode): built and encoded
     // once, served as the same bytes.
-    let doc = crate::openapi::document(&crate::openapi::DocConfig {
+    let doc = crate::api::openapi::document(&crate::api::openapi::DocConfig {
         dims: state.dims,
         json_bytes: limits.json_bytes,
         upload_bytes: limits.upload_bytes,
@@ -199,9 +197,6 @@ async fn guard_reads(State(st): State<AppState>, req: Request, next: Next) -> Re
     next.run(req).await
 }
 
-/// The cookie a browser keeps its viewer token in (an EventSource cannot set headers).
-pub const VIEW_COOKIE: &str = "xface_token";
-
 /// With `--protect-reads`, the page, the events and the exports need a token too: in the
 /// `Authorization` header, the [`VIEW_COOKIE`] cookie, or a `?token=` query. Opening the page
 /// with `?token=` stores it in the cookie and redirects to the bare URL, so the token leaves
@@ -260,7 +255,7 @@ fn cookie<'a>(headers: &'a axum::http::HeaderMap, name: &str) -> Option<&'a str>
 }
 
 /// The live map page, embedded in the binary.
-pub const PAGE: &str = include_str!("../assets/live.html");
+pub const PAGE: &str = include_str!("../../assets/live.html");
 
 async fn page() -> Response {
     (
@@ -330,7 +325,7 @@ fn file_stem(name: &str) -> String {
 
 async fn export_geojson(State(st): State<AppState>) -> Result<Response, AppError> {
     let (view, frame) = export_view(&st)?;
-    let body = crate::export::geojson(&view, &frame);
+    let body = crate::outputs::export::geojson(&view, &frame);
     Ok(export_response(
         "application/geo+json",
         &file_stem(&st.scenario_name),
@@ -341,7 +336,8 @@ async fn export_geojson(State(st): State<AppState>) -> Result<Response, AppError
 
 async fn export_gpx(State(st): State<AppState>) -> Result<Response, AppError> {
     let (view, frame) = export_view(&st)?;
-    let body = crate::export::gpx(&view, &frame).map_err(|e| AppError::Internal(e.to_string()))?;
+    let body = crate::outputs::export::gpx(&view, &frame)
+        .map_err(|e| AppError::Internal(e.to_string()))?;
     Ok(export_response(
         "application/gpx+xml",
         &file_stem(&st.scenario_name),
@@ -352,7 +348,8 @@ async fn export_gpx(State(st): State<AppState>) -> Result<Response, AppError> {
 
 async fn export_kml(State(st): State<AppState>) -> Result<Response, AppError> {
     let (view, frame) = export_view(&st)?;
-    let body = crate::export::kml(&view, &frame).map_err(|e| AppError::Internal(e.to_string()))?;
+    let body = crate::outputs::export::kml(&view, &frame)
+        .map_err(|e| AppError::Internal(e.to_string()))?;
     Ok(export_response(
         "application/vnd.google-earth.kml+xml",
         &file_stem(&st.scenario_name),
@@ -430,7 +427,7 @@ fn check_battery(b: f64) -> Result<(), AppError> {
 
 async fn send<T>(
     st: &AppState,
-    make: impl FnOnce(oneshot::Sender<Result<T, AppError>>) -> Command,
+    make: impl FnOnce(oneshot::Sender<Result<T, WriteError>>) -> Command,
 ) -> Result<T, AppError> {
     if st.shared.is_poisoned() {
         return Err(AppError::Unavailable(
@@ -444,6 +441,7 @@ async fn send<T>(
         .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?;
     rx.await
         .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?
+        .map_err(AppError::from)
 }
 
 /// Just the version of a join, read before the rest: a join of another major may have
@@ -606,7 +604,7 @@ async fn health(State(st): State<AppState>) -> (StatusCode, Json<HealthResponse>
 
 async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
     let now = now_ms();
-    let mut body = crate::view::status(&st.shared.lock(), &st.scenario_name, now);
+    let mut body = crate::outputs::view::status(&st.shared.lock(), &st.scenario_name, now);
     body.teams = st.shared.teams.statuses(now);
     Json(body)
 }

@@ -21,8 +21,8 @@ use xface_protocol::wire::{
     StatusResponse,
 };
 
-use crate::mission::TrackPoint;
-use crate::state::Core;
+use crate::operation::board::TrackPoint;
+use crate::operation::state::Core;
 
 /// The mission picture at one moment.
 #[derive(Clone, Debug, Serialize)]
@@ -135,7 +135,9 @@ impl MissionView {
 }
 
 /// A region merge's teams, as `/status` shows them.
-fn region_teams(region: Option<&crate::federation::RegionMerge>) -> Vec<RegionTeamStatus> {
+fn region_teams(
+    region: Option<&crate::operation::federation::RegionMerge>,
+) -> Vec<RegionTeamStatus> {
     region
         .map(|r| {
             r.inputs
@@ -152,7 +154,7 @@ fn region_teams(region: Option<&crate::federation::RegionMerge>) -> Vec<RegionTe
 }
 
 /// The team model and the last region merge, as `/status` shows them.
-fn region_status(fed: &crate::federation::Federation) -> RegionModelStatus {
+fn region_status(fed: &crate::operation::federation::Federation) -> RegionModelStatus {
     let region = fed.region();
     RegionModelStatus {
         team_model_version: fed.team_model().map(|t| t.version),
@@ -163,7 +165,7 @@ fn region_status(fed: &crate::federation::Federation) -> RegionModelStatus {
 }
 
 /// The team prior and the last region prior, as `/status` shows them.
-fn region_prior_status(m: &crate::mission::Mission) -> RegionPriorStatus {
+fn region_prior_status(m: &crate::operation::board::Mission) -> RegionPriorStatus {
     let region = m.region_prior();
     let b = m.belief();
     RegionPriorStatus {

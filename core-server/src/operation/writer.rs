@@ -1,7 +1,8 @@
 //! The single writer: every state change passes through one OS thread, and every journal
 //! write through a second one that owns the journal.
 //!
-//! Handlers validate their input, then send a [`Command`] and await its answer. The *apply*
+//! Handlers validate their input, then send a [`Command`] ([`crate::operation::command`]) and
+//! await its answer. The *apply*
 //! thread takes whatever commands are queued (up to [`MAX_BATCH`]), applies each under the
 //! state lock and hands the resulting records and held-back answers to the *sync* thread,
 //! which appends every batch queued by then with one write and one `fdatasync` (group commit)
@@ -23,18 +24,14 @@ use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use tokio::sync::{mpsc, oneshot};
-use xface_protocol::belief::PriorModel;
+use tokio::sync::psc;_protocol::belief::PriorModel;
 use xface_protocol::wire::{
-    JoinRequest, JoinResponse, ProtocolVersion, ReportRequest, ReportResponse, UploadResponse,
-};
-
-use crate::error::AppError;
-use crate::federation::{Admission, Decoded, RegionMerge};
-use crate::mission::MissionError;
-use crate::state::{Core, Shared, now_ms};
-use crate::store::{Journal, Record};
-use crate::teams::models::Kind;
+    JoinResponsrsion, ReportResponse, Uploadse crate::operation::board::MissionError;
+use crate::operation::command::{Command, Reply, WriteError};
+use crate::operation::federation::{Admission, RegionMerge};
+use crate::operation::sre, Shared, now_ms};
+use crate::store::journal::{Journal, Record};
+use crate::teams::region_merge::{Kind, Merged};
 
 /// Most commands folded into one group commit.
 pub const MAX_BATCH: usize = 512;
@@ -46,59 +43,32 @@ pub const RECOVER_EVERY: Duration = Duration::from_secs(1);
 /// holds. An error says why it cannot yet (the disk still failing, say).
 pub type Rebuild = Box<dyn FnMut() -> Result<(Journal, Core), String> + Send>;
 
-type Reply<T> = oneshot::Sender<Result<T, AppError>>;
-
-/// A request for a state change.
-#[derive(Debug)]
-pub enum Command {
-    Join {
-        id: u32,
-        req: JoinRequest,
-        reply: Reply<JoinResponse>,
-    },
-    Report {
-        id: u32,
-        req: ReportRequest,
-        reply: Reply<ReportResponse>,
-    },
-    Upload {
-        id: u32,
-        decoded: Box<Decoded>,
-        body: Vec<u8>,
-        reply: Reply<UploadResponse>,
-    },
-    /// Install a region merge of the teams' models or priors (`crate::teams::models`), as the
-    /// next global version or the belief's anchor, if it is still due; answers the version it
-    /// was installed as, or `None`.
-    RegionMerge {
-        kind: Kind,
-        merge: Box<crate::teams::models::Merged>,
-        reply: oneshot::Sender<Option<u64>>,
-    },
-    /// Periodic upkeep: lost agents, sector refresh, round deadlines.
-    Tick,
-    /// Write a final snapshot and stop.
-    Shutdown { done: oneshot::Sender<()> },
-}
-
 /// An answer held back until the batch is durable.
 enum Pending {
-    Join(Reply<JoinResponse>, Result<JoinResponse, AppError>),
-    Report(Reply<ReportResponse>, Result<ReportResponse, AppError>),
-    Upload(Reply<UploadResponse>, Result<UploadResponse, AppError>),
+    Join(Reply<JoinResponse>, Result<JoinResponse, WriteError>),
+    Report(Reply<ReportResponse>, Result<ReportResponse, WriteError>),
+    Upload(Reply<UploadResponse>, Result<UploadResponse, WriteError>),
 }
 
 impl Pending {
-    fn send(self, fail: Option<&str>) {
+    /// Sends the answer, or [`WriteError::NotDurable`] when the batch's sync failed.
+    fn send(self, durable: bool) {
+        fn or_failed<T>(r: Result<T, WriteError>, durable: bool) -> Result<T, WriteError> {
+            if durable {
+                r
+            } else {
+                Err(WriteError::NotDurable)
+            }
+        }
         match self {
             Pending::Join(tx, r) => {
-                let _ = tx.send(fail.map_or(r, |f| Err(AppError::Unavailable(f.to_owned()))));
+                let _ = tx.send(or_failed(r, durable));
             }
             Pending::Report(tx, r) => {
-                let _ = tx.send(fail.map_or(r, |f| Err(AppError::Unavailable(f.to_owned()))));
+                let _ = tx.send(or_failed(r, durable));
             }
             Pending::Upload(tx, r) => {
-                let _ = tx.send(fail.map_or(r, |f| Err(AppError::Unavailable(f.to_owned()))));
+                let _ = tx.send(or_failed(r, durable));
             }
         }
     }
@@ -256,10 +226,8 @@ impl Syncer {
         if ok {
             self.shared.mark_durable(version);
         }
-        let fail =
-            (!ok).then_some("journal write failed; retry later (the core recovers by itself)");
         for r in replies.drain(..) {
-            r.send(fail);
+            r.send(ok);
         }
     }
 }
@@ -422,9 +390,7 @@ impl Writer {
                         }
                         Ok(answer)
                     }
-                    Err(MissionError::UnknownAgent(id)) => Err(AppError::NotFound(format!(
-                        "agent {id} has not joined; POST /v1/agents/{id}/join first"
-                    ))),
+                    Err(MissionError::UnknownAgent(id)) => Err(WriteError::UnknownAgent(id)),
                 };
                 replies.push(Pending::Report(reply, result));
             }
@@ -468,16 +434,7 @@ impl Writer {
                     }
                     Err(e) => {
                         m.reject(e.label());
-                        Err(match e {
-                            crate::federation::UploadError::Stale { .. }
-                            | crate::federation::UploadError::FutureRound { .. } => {
-                                AppError::Conflict(e.to_string())
-                            }
-                            crate::federation::UploadError::WrongAgent { .. } => {
-                                AppError::Forbidden(e.to_string())
-                            }
-                            _ => AppError::Invalid(e.to_string()),
-                        })
+                        Err(WriteError::Upload(e))
                     }
                 };
                 replies.push(Pending::Upload(reply, result));
@@ -507,7 +464,7 @@ impl Writer {
     fn install_region(
         &mut self,
         kind: Kind,
-        merge: crate::teams::models::Merged,
+        merge: Merged,
         records: &mut Vec<Record>,
         at_ms: u64,
     ) -> Option<u64> {
@@ -597,7 +554,7 @@ impl Writer {
     /// version is always durable. Returns whether a round closed.
     fn close_round(
         &mut self,
-        core: std::sync::MutexGuard<'_, crate::state::Core>,
+        core: std::sync::MutexGuard<'_, Core>,
         records: &mut Vec<Record>,
         at_ms: u64,
     ) -> bool {

@@ -4,7 +4,7 @@
 //! Two kinds of team object ([`Kind`]) travel the same way, each merged on its own:
 //!
 //! - **Team model** ([`OBJECT`], the policy). A local round that merged at least one upload
-//!   makes the team's model ([`crate::federation::TeamModel`]: the round's `.xfm`, the uploads
+//!   makes the team's model ([`crate::operation::federation::TeamModel`]: the round's `.xfm`, the uploads
 //!   merged, their mean Eq. 3 weight, the region merge it started from).
 //! - **Team prior** ([`PRIOR_OBJECT`], the survivor prior). After a refit of the belief, its
 //!   online-adapted prior weights (f32 `.xfm`, one `[1, 8]` tensor: exact, and 8 weights
@@ -37,7 +37,7 @@
 //!   When it is due ([`Kind::due`]) the writer journals it and installs it: a model merge
 //!   (`Record::RegionMerged`) as the next global version (`GET /v1/model`, the agents' usual
 //!   path), a prior merge (`Record::RegionPriorMerged`) as the belief's anchor
-//!   ([`crate::mission::Mission::install_region_prior`]). Replay gives the same state.
+//!   ([`crate::operation::board::Mission::install_region_prior`]). Replay gives the same state.
 //! - **Cut off.** Nothing here is needed for local rounds or refits: a cut team keeps its
 //!   own, and when the link returns the copies catch up and the next tick merges again.
 //!
@@ -45,342 +45,20 @@
 //! `xface_team_priors_rejected_total`) and skipped until that team puts another.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::Arc;
-use std::time::Duration;
-
-use async_nats::jetstream::{self, object_store, stream};
-use prometheus_client::metrics::counter::Counter;
+re, stream};
 use tokio::io::AsyncReadExt;
-use tokio::sync::{mpsc, oneshot};
-use tokio_stream::StreamExt;
-use xface_protocol::aggregate::{self, Outcome, Rule, Upload, ValidationConfig};
-use xface_protocol::belief::PriorModel;
-use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
-use xface_protocol::params::{Architecture, ParamSet};
-
-use crate::federation::{GlobalModel, RegionInput, TeamModel};
-use crate::metrics::Metrics;
-use crate::state::{Core, Shared};
-use crate::writer::Command;
-
-/// The object holding a team's model in its bucket.
-pub const OBJECT: &str = "team-model";
-/// The object holding a team's adapted prior, in the same bucket.
-pub const PRIOR_OBJECT: &str = "team-prior";
-/// Eq. 3 reliability of every team prior. A team's prior is a fit to its own labels, whose
-/// quality (the sensor's) is already inside their posteriors, and there is no held-out truth
-/// on a live mission to score a prior against; so teams weigh by evidence alone (`samples`).
-pub const PRIOR_RELIABILITY: f64 = 1.0;
-
-/// The kinds of team object, each merged over the teams on its own.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Kind {
-    /// The policy: a merge is installed as the next global model version.
-    Model,
-    /// The survivor prior: a merge is installed as the belief's anchor.
-    Prior,
-}
-
-impl Kind {
-    pub const ALL: [Kind; 2] = [Kind::Model, Kind::Prior];
-
-    /// The object's name in a team's bucket.
-    pub fn object(self) -> &'static str {
-        match self {
-            Kind::Model => OBJECT,
-            Kind::Prior => PRIOR_OBJECT,
-        }
-    }
-
-    pub fn label(self) -> &'static str {
-        match self {
-            Kind::Model => "team model",
-            Kind::Prior => "team prior",
-        }
-    }
-
-    /// Whether `merged` is worth installing over the last install of this kind. A model
-    /// merge is, when another team's model is newer than the last one took in (the own
-    /// round's model is already served, and each install is a version agents fetch). A prior
-    /// merge is, when any team's prior is (own included): so every core, once no team
-    /// refits, holds the merge of every team's newest prior, the same bits everywhere; an
-    /// install costs one pass over the cells and is no refit, so it publishes nothing.
-    pub fn due(self, core: &Core, merged: &Merged) -> bool {
-        match self {
-            Kind::Model => core.fed.region_due(&merged.others),
-            Kind::Prior => {
-                let all: Vec<(String, u64)> = merged
-                    .inputs
-                    .iter()
-                    .map(|i| (i.team.clone(), i.version))
-                    .collect();
-                crate::federation::region_due(core.mission.region_prior(), &all)
-            }
-        }
-    }
-
-    /// The version the next install of this kind gets: the next global model version, or
-    /// the next region prior (counted from 1).
-    pub fn next_version(self, core: &Core) -> u64 {
-        match self {
-            Kind::Model => core.fed.next_version(),
-            Kind::Prior => core.mission.region_prior().map_or(1, |r| r.version + 1),
-        }
-    }
-
-    fn published(self, m: &Metrics) -> &Counter {
-        match self {
-            Kind::Model => &m.team_models_published,
-            Kind::Prior => &m.team_priors_published,
-        }
-    }
-
-    fn rejected(self, m: &Metrics) -> &Counter {
-        match self {
-            Kind::Model => &m.team_models_rejected,
-            Kind::Prior => &m.team_priors_rejected,
-        }
-    }
-}
-
-/// Largest model object read (the default model: 37 KB as shipped, AASQ; 217 KB as f32,
-/// RESULTS.md).
-pub const MAX_MODEL_BYTES: usize = 16 << 20;
-/// Bound of every bucket and copy: room for a few models; copies do not see the origin's
-/// purges, so they drop their oldest messages instead.
-pub const BUCKET_BYTES: i64 = 64 << 20;
-/// Most teams merged (as many as the map fold takes).
-pub const MAX_TEAMS: usize = super::fold::MAX_TEAMS;
-/// How long one object read may take.
-pub const READ_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// The bucket of `team`.
-pub fn bucket(team: &str) -> String {
-    format!("models_{team}")
-}
-
-/// The stream behind the bucket of `team`.
-pub fn bucket_stream(team: &str) -> String {
-    format!("OBJ_models_{team}")
-}
-
-/// The team a bucket stream belongs to, if `name` is one.
-pub fn team_of_stream(name: &str) -> Option<&str> {
-    name.strip_prefix("OBJ_models_")
-        .filter(|t| super::wire::valid_team(t))
-}
-
-/// Why a team model could not be used, or a merge not made.
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    #[error("metadata `{0}` is missing or malformed")]
-    Metadata(&'static str),
-    #[error("object of {0} bytes is larger than {MAX_MODEL_BYTES}")]
-    TooLarge(usize),
-    #[error("model: {0}")]
-    Decode(#[from] xface_protocol::codec::DecodeError),
-    #[error("reading the object: {0}")]
-    Read(String),
-    #[error("no team model is usable ({0} skipped)")]
-    Nothing(usize),
-    #[error("encoding the merge: {0}")]
-    Encode(String),
-}
-
-/// One team's newest model, decoded.
-#[derive(Clone, Debug)]
-pub struct TeamEntry {
-    pub team: String,
-    pub version: u64,
-    pub samples: u64,
-    pub reliability: f64,
-    pub params: Arc<ParamSet>,
-}
-
-impl TeamEntry {
-    /// Eq. 3's weight of a team: its uploads times their mean reliability.
-    pub fn weight(&self) -> f64 {
-        self.samples as f64 * self.reliability
-    }
-}
-
-/// A region merge, ready for the writer.
-#[derive(Debug)]
-pub struct Merged {
-    pub params: ParamSet,
-    /// The teams merged, sorted by id.
-    pub inputs: Vec<RegionInput>,
-    /// Teams skipped (architecture, weight or values), sorted by id.
-    pub skipped: Vec<String>,
-    /// The merged teams other than this one, with their versions: what makes it worth
-    /// installing ([`crate::federation::Federation::region_due`]).
-    pub others: Vec<(String, u64)>,
-}
-
-impl Merged {
-    /// The merge as an f32 `.xfm` of `version`: a global model (like a round's), or a
-    /// region prior.
-    pub fn model(&self, version: u64) -> Result<GlobalModel, ModelError> {
-        let meta = ModelMeta {
-            model_version: version,
-            scheme: "f32".into(),
-            created_by: "xface-core region merge".into(),
-            layer_sigmas: Vec::new(),
-        };
-        let bytes = QuantModel::f32(&self.params, meta)
-            .map_err(|e| ModelError::Encode(e.to_string()))?
-            .to_bytes()
-            .map_err(|e| ModelError::Encode(e.to_string()))?;
-        Ok(GlobalModel {
-            version,
-            bytes: Arc::new(bytes),
-            params: Arc::new(self.params.clone()),
-        })
-    }
-}
-
-/// Eq. 3 over the teams' models, in team-id order (so every core gets the same bits from the
-/// same inputs), against architecture `arch`; `own` is this core's team.
-pub fn merge(own: &str, arch: &Architecture, entries: &[TeamEntry]) -> Result<Merged, ModelError> {
-    let mut sorted: Vec<&TeamEntry> = entries.iter().collect();
-    sorted.sort_by(|a, b| a.team.cmp(&b.team));
-    sorted.dedup_by(|a, b| a.team == b.team);
-    let uploads: Vec<Upload<'_>> = sorted
-        .iter()
-        .enumerate()
-        .map(|(i, e)| Upload {
-            agent_id: i as u32,
-            params: &e.params,
-            weight: e.weight(),
-        })
-        .collect();
-    // Team models are rounds' results, already validated; there is no common reference for
-    // a norm bound, so only architecture, weight and finiteness are checked.
-    let cfg = ValidationConfig {
-        max_update_ratio: f64::INFINITY,
-        min_reference_norm: 0.0,
-    };
-    let agg = aggregate::aggregate(
-        &ParamSet::zeros(arch.clone()),
-        &uploads,
-        Rule::WeightedMean,
-        &cfg,
-    );
-    let mut skipped: Vec<String> = agg
-        .rejected
-        .iter()
-        .map(|r| sorted[r.agent_id as usize].team.clone())
-        .collect();
-    skipped.sort();
-    if agg.outcome != Outcome::Merged {
-        return Err(ModelError::Nothing(skipped.len()));
-    }
-    let inputs: Vec<RegionInput> = agg
-        .accepted
-        .iter()
-        .map(|&(i, _)| {
-            let e = sorted[i as usize];
-            RegionInput {
-                team: e.team.clone(),
-                version: e.version,
-                samples: e.samples,
-                reliability: e.reliability,
-            }
-        })
-        .collect();
-    let others = inputs
-        .iter()
-        .filter(|i| i.team != own)
-        .map(|i| (i.team.clone(), i.version))
-        .collect();
-    Ok(Merged {
-        params: agg.params,
-        inputs,
-        skipped,
-        others,
-    })
-}
-
-/// The object metadata of a team model or prior.
-fn metadata(t: &TeamModel) -> HashMap<String, String> {
-    let mut m = HashMap::new();
-    m.insert("version".into(), t.version.to_string());
-    m.insert("samples".into(), t.samples.to_string());
-    m.insert("reliability".into(), t.reliability.to_string());
-    if let Some(b) = t.region_base {
-        m.insert("region_base".into(), b.to_string());
-    }
-    m
-}
-
-/// Version, samples and reliability from an object's metadata.
-pub fn parse_metadata(m: &HashMap<String, String>) -> Result<(u64, u64, f64), ModelError> {
-    let version = m
-        .get("version")
-        .and_then(|v| v.parse().ok())
-        .ok_or(ModelError::Metadata("version"))?;
-    let samples = m
-        .get("samples")
-        .and_then(|v| v.parse().ok())
-        .ok_or(ModelError::Metadata("samples"))?;
-    let reliability = m
-        .get("reliability")
-        .and_then(|v| v.parse::<f64>().ok())
-        .filter(|r| r.is_finite() && *r >= 0.0)
-        .ok_or(ModelError::Metadata("reliability"))?;
-    Ok((version, samples, reliability))
-}
-
-/// Decodes a team object's bytes (any architecture: the merge checks it).
-pub fn decode(team: &str, meta: (u64, u64, f64), bytes: &[u8]) -> Result<TeamEntry, ModelError> {
-    let params = decode_params(bytes, None)?;
-    Ok(TeamEntry {
-        team: team.to_owned(),
-        version: meta.0,
-        samples: meta.1,
-        reliability: meta.2,
-        params: Arc::new(params),
-    })
-}
-
-/// The team's own adapted prior `model` as it is shared, version `refits` (`None` before the
-/// first refit), behind `labelled` own cells, adapted under region prior `region_base`.
-pub fn team_prior(
-    refits: u64,
-    labelled: u64,
-    region_base: Option<u64>,
-    model: &PriorModel,
-) -> Result<Option<TeamModel>, ModelError> {
-    if refits == 0 {
-        return Ok(None);
-    }
-    let meta = ModelMeta {
-        model_version: refits,
-        scheme: "f32".into(),
-        created_by: "xface-core team prior".into(),
-        layer_sigmas: Vec::new(),
-    };
-    let bytes = QuantModel::f32(&model.to_params(), meta)
-        .map_err(|e| ModelError::Encode(e.to_string()))?
-        .to_bytes()
-        .map_err(|e| ModelError::Encode(e.to_string()))?;
-    Ok(Some(TeamModel {
-        version: refits,
-        samples: labelled,
-        reliability: PRIOR_RELIABILITY,
-        region_base,
-        bytes: Arc::new(bytes),
-    }))
-}
-
-/// A copy of stream `name` in domain `domain`: a stream with that one source, bounded. Not a
-/// mirror: a mirror's source cannot be restarted, and after a hub restart its retry back-off
-/// (tens of seconds) holds the models back; a source can be removed and added back
-/// ([`super::recovery::SourceControl::restart`]), and then resumes after the last message it copied.
+use tokio_streaml;
+use xface_protocol::params_merge::*;
+use crate::operatir;
+use crate::operation::state::Shared;
+ one source, bounded. Not a
+// mirror: aource cannot be restarted, and  back-off
+/// (tens of seconds) hoce can beremoved and added back
+/// ([`super::recovery::SourceControl::restart`]), and then resuer thelast message it copied.
 fn copy_of(name: &str, domain: &str) -> stream::Config {
     stream::Config {
         name: name.to_owned(),
-        sources: Some(vec![super::source_in(name, domain)]),
+        sources: Some(vec![super::recovery::source_in(name, domain)]),
         max_bytes: BUCKET_BYTES,
         discard: stream::DiscardPolicy::Old,
         storage: stream::StorageType::File,
@@ -509,7 +187,7 @@ impl Models {
         js: &jetstream::Context,
         shared: &Shared,
         team: &str,
-        writer: &mpsc::Sender<Command>,
+        writer: &RegionMergeSender,
     ) {
         // Copies under the lock; everything else outside it.
         let (own_model, arch, prior) = {
@@ -579,7 +257,7 @@ impl Models {
         team: &str,
         arch: Option<Architecture>,
         shared: &Shared,
-        writer: &mpsc::Sender<Command>,
+        writer: &RegionMergeSender,
     ) {
         let ch = self.channel(kind);
         if !ch.dirty {
@@ -619,18 +297,9 @@ impl Models {
             ch.dirty = false;
             return;
         }
-        let (tx, rx) = oneshot::channel();
-        let cmd = Command::RegionMerge {
-            kind,
-            merge: Box::new(merged),
-            reply: tx,
-        };
-        if writer.send(cmd).await.is_err() {
-            return;
-        }
         // `None`: not durable (a failing disk) or overtaken; the next tick tries again while
         // it is still due.
-        if let Ok(Some(_)) = rx.await {
+        if writer.install(kind, merged).await.is_some() {
             ch.dirty = false;
         }
     }

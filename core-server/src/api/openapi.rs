@@ -23,7 +23,7 @@ use xface_protocol::belief::{FEATURE_NAMES, FEATURES};
 use xface_protocol::grid::Dims;
 use xface_protocol::wire::{MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR};
 
-use crate::http::MAX_SCANS_PER_REPORT;
+use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
 
 /// Every route as `(method, path)`, the router's and the document's.
 pub const ROUTES: &[(&str, &str)] = &[
@@ -695,7 +695,7 @@ pub fn document(cfg: &DocConfig) -> Value {
     if cfg.auth {
         doc["components"]["securitySchemes"] = json!({
             "bearer": {"type": "http", "scheme": "bearer", "description": "a token of the core's token file; it names the agent"},
-            "viewer_cookie": {"type": "apiKey", "in": "cookie", "name": crate::http::VIEW_COOKIE},
+            "viewer_cookie": {"type": "apiKey", "in": "cookie", "name": VIEW_COOKIE},
             "viewer_query": {"type": "apiKey", "in": "query", "name": "token"}});
     }
     doc
@@ -777,7 +777,7 @@ mod tests {
 
     #[test]
     fn every_error_code_the_core_sends_is_documented() {
-        use crate::error::AppError;
+        use crate::api::error::AppError;
         let all = [
             AppError::Unauthorized(String::new()),
             AppError::Forbidden(String::new()),

@@ -24,7 +24,7 @@ use axum::http::HeaderMap;
 use sha2::{Digest, Sha256};
 use subtle::{Choice, ConditionallySelectable, ConstantTimeEq};
 
-use crate::error::AppError;
+use crate::api::error::AppError;
 
 /// The prefix of a hashed secret in the token file.
 pub const HASH_PREFIX: &str = "sha256:";
@@ -530,7 +530,7 @@ mod tests {
     #[test]
     fn the_shipped_example_is_hashed_and_parses() {
         let t = Tokens::parse(
-            include_str!("../../deploy/tokens.example"),
+            include_str!("../../../deploy/tokens.example"),
             "tokens.example",
         )
         .unwrap();

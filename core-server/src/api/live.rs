@@ -37,9 +37,9 @@ use tokio_stream::{Stream, StreamExt};
 use xface_protocol::grid::Cell;
 use xface_protocol::wire::{AgentStatus, Confirmation};
 
-use crate::geo::GeoFrame;
-use crate::state::{Shared, now_ms};
-use crate::view::MissionView;
+use crate::operation::state::{Shared, now_ms};
+use crate::outputs::geo::GeoFrame;
+use crate::outputs::view::MissionView;
 
 /// Events a viewer may fall behind before it is dropped.
 pub const CHANNEL: usize = 256;

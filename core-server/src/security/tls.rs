@@ -220,7 +220,7 @@ struct FailureLog {
 
 impl FailureLog {
     fn note(&self, peer: SocketAddr, reason: &str) {
-        let now = crate::state::now_ms();
+        let now = crate::operation::state::now_ms();
         let last = self.last_ms.load(Ordering::Relaxed);
         if last != 0 && now.saturating_sub(last) < FAILURE_LOG_EVERY_MS {
             self.suppressed.fetch_add(1, Ordering::Relaxed);

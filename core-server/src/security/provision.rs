@@ -16,7 +16,7 @@
 //! default); both certificates start a day in the past, so that a device whose clock lags
 //! (no NTP in the field) still accepts them. Tokens are 256 bits from the operating system's
 //! generator, hex-encoded behind the `xf1_` prefix, and never stored by the core: it keeps
-//! their SHA-256 ([`crate::auth`]).
+//! their SHA-256 ([`crate::api::auth`]).
 //!
 //! Every file is written to a temporary file beside it, synced and renamed into place, so a
 //! reader (the core on SIGHUP, an operator copying a kit) never sees half a file. `init`
@@ -39,7 +39,7 @@ use rcgen::{
 use time::OffsetDateTime;
 use xface_protocol::scenario::MAX_AGENTS;
 
-use crate::auth::{Tokens, format_hash, hash_token};
+use crate::api::auth::{Tokens, format_hash, hash_token};
 
 /// What every token starts with: says what it is, and its format version.
 pub const TOKEN_PREFIX: &str = "xf1_";
@@ -96,7 +96,7 @@ pub enum ProvisionError {
     #[error("{file} already lists {MAX_AGENTS} agents, the most the core holds; revoke one first")]
     Full { file: String },
     #[error("token file: {0}")]
-    Tokens(#[from] crate::auth::TokenFileError),
+    Tokens(#[from] crate::api::auth::TokenFileError),
     #[error("certificate: {0}")]
     Cert(#[from] rcgen::Error),
     #[error("the operating system's random number generator failed: {0}")]

@@ -1,0 +1,8 @@
+//! The HTTP face of the core: routes, auth, errors, the OpenAPI document and the live page.
+
+pub mod auth;
+pub mod error;
+pub mod limits;
+pub mod live;
+pub mod openapi;
+pub mod router;
