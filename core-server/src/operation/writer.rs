@@ -24,12 +24,14 @@ use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use tokio::sync::psc;_protocol::belief::PriorModel;
-use xface_protocol::wire::{
-    JoinResponsrsion, ReportResponse, Uploadse crate::operation::board::MissionError;
+use tokio::sync::mpsc;
+use xface_protocol::belief::PriorModel;
+use xface_protocol::wire::{JoinResponse, ProtocolVersion, ReportResponse, UploadResponse};
+
+use crate::operation::board::MissionError;
 use crate::operation::command::{Command, Reply, WriteError};
 use crate::operation::federation::{Admission, RegionMerge};
-use crate::operation::sre, Shared, now_ms};
+use crate::operation::state::{Core, Shared, now_ms};
 use crate::store::journal::{Journal, Record};
 use crate::teams::region_merge::{Kind, Merged};
 

@@ -468,9 +468,9 @@ impl Journal {
 }
 
 #[derive(Serialize)]
-struct EntryRef<'a> {
-    lsn: u64,
-    record: &'a Record,
+pub(super) struct EntryRef<'a> {
+    pub(super) lsn: u64,
+    pub(super) record: &'a Record,
 }
 
 #[cfg(test)]

@@ -50,8 +50,8 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
-:Ordering;
-use std::tim, Instan};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 
 use async_nats::jetstream::{self, consumer, stream};
 use tokio_stream::StreamExt;
@@ -60,9 +60,10 @@ use xface_protocol::belief::CellCounts;
 use xface_protocol::grid::Cell;
 
 use super::config::*;
-use super::fMsg;
+use super::fold::Remote;
+use super::messages::SeatMsg;
 use super::recovery::{
-    Health, NatsControl, ObservedSource, Place, Pod, source_in,
+    Health, NatsControl, ObservedSource, Place, PolicyConfig, Wanted, Watchdog, Watched, source_in,
 };
 use super::roster::Roster;
 use crate::operation::region_sender::RegionMergeSender;

@@ -2,15 +2,19 @@
 //! and decoding, and Eq. 3 over the teams' newest objects. Pure, no IO: the teams task
 //! computes a [`Merged`] and the writer installs it when it is still due.
 
-use crate::metrics::Metrics;
-use crate::operation::federation::{GlobalModel, RegionInput, TeamModel};
-use crate::operation::state::ore;etheus_client::metrics::counter::Counter;
 use std::collections::HashMap;
-uc::Arc;use std::time::Duration;
+use std::sync::Arc;
+use std::time::Duration;
+
+use prometheus_client::metrics::counter::Counter;
 use xface_protocol::aggregate::{self, Outcome, Rule, Upload, ValidationConfig};
 use xface_protocol::belief::PriorModel;
 use xface_protocol::model::{ModelMeta, QuantModel, decode_params};
 use xface_protocol::params::{Architecture, ParamSet};
+
+use crate::metrics::Metrics;
+use crate::operation::federation::{GlobalModel, RegionInput, TeamModel};
+use crate::operation::state::Core;
 
 /// The object holding a team's model in its bucket.
 pub const OBJECT: &str = "team-model";

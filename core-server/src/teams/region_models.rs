@@ -44,17 +44,22 @@
 //! A malformed object (metadata, size, model) is counted (`xface_team_models_rejected_total`,
 //! `xface_team_priors_rejected_total`) and skipped until that team puts another.
 
+use async_nats::jetstream::{self, object_store, stream};
 use std::collections::{BTreeMap, HashMap};
-re, stream};
 use tokio::io::AsyncReadExt;
-use tokio_streaml;
-use xface_protocol::params_merge::*;
-use crate::operatir;
+use tokio_stream::StreamExt;
+use xface_protocol::belief::PriorModel;
+use xface_protocol::params::Architecture;
+
+use super::region_merge::*;
+use crate::operation::federation::TeamModel;
+use crate::operation::region_sender::RegionMergeSender;
 use crate::operation::state::Shared;
- one source, bounded. Not a
-// mirror: aource cannot be restarted, and  back-off
-/// (tens of seconds) hoce can beremoved and added back
-/// ([`super::recovery::SourceControl::restart`]), and then resuer thelast message it copied.
+
+/// A copy of stream `name` in domain `domain`: a stream with that one source, bounded. Not a
+/// mirror: a mirror's source cannot be restarted, and after a hub restart its retry back-off
+/// (tens of seconds) holds the models back; a source can be removed and added back
+/// ([`super::recovery::SourceControl::restart`]), and then resumes after the last message it copied.
 fn copy_of(name: &str, domain: &str) -> stream::Config {
     stream::Config {
         name: name.to_owned(),
@@ -436,8 +441,11 @@ async fn read(
 
 #[cfg(test)]
 mod tests {
+    use std::sync::Arc;
+
     use super::*;
-    use xface_protocol::params::TensorSpec;
+    use xface_protocol::model::{ModelMeta, QuantModel};
+    use xface_protocol::params::{ParamSet, TensorSpec};
 
     fn arch(n: u32) -> Architecture {
         Architecture {

@@ -6,7 +6,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use xface_protocol::wire::TeamStatus;
 
-use super::config::EMOTE_SEAT_TTL;ld::Remote;
+use super::config::REMOTE_SEAT_TTL;
+use super::fold::Remote;
 use super::recovery;
 
 /// One other team as last folded.

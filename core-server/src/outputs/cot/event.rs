@@ -1,19 +1,26 @@
 //! Pure builders: one piece of a mission view as one CoT 2.0 `<event>` (XML written and
 //! escaped by `quick-xml`), with the uids, callsigns, colours and stale times TAK tools read.
 
-use super::target::*;
-TrackPoint;
-use crate::outputs::geo::{GeoctorSummary;
-use geographiclib_rs::{Geodesic, InverseGeodesic};
-use quick_se quick_xml:events::BytesText;
 use std::io;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use xface_protocol::grid::Cell;
-{AgentStatus,WN: f64 = 9_999_999.0;
 
-pub const SECTOR_REFREg a long-gone allocation for long.
+use geographiclib_rs::{Geodesic, InverseGeodesic};
+use quick_xml::Writer;
+use quick_xml::events::BytesText;
+use xface_protocol::grid::Cell;
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::{AgentStatus, Confirmation, Find};
+
+use super::target::*;
+use crate::operation::board::TrackPoint;
+use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::view::SectorSummary;
+
+/// CoT's value for an unknown height or error ("9999999.0" in every TAK tool).
+pub const UNKNOWN: f64 = 9_999_999.0;
+/// Sectors are re-allocated every few seconds; 5 min keeps a map readable through a link
+/// outage without showing a long-gone allocation for long.
 pub const SECTOR_STALE_MS: u64 = 5 * 60_000;
-/// A find stays on the map for a day: it matters lt was reported.
+/// A find stays on the map for a day: it matters long after it was reported.
 pub const SURVIVOR_STALE_MS: u64 = 24 * 3_600_000;
 /// An agent goes stale after three missed sends, but never sooner than this.
 pub const AGENT_MIN_STALE_MS: u64 = 30_000;

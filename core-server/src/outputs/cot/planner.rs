@@ -1,17 +1,33 @@
 //! What is worth sending per captured view: changed agents, new survivors and sectors, their
 //! periodic refreshes, and the deletion of sectors that no longer exist.
 
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::Arc;
+use std::time::Duration;
+
+use xface_protocol::grid::Cell;
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::{AgentStatus, FindState};
+
 use super::event::*;
 use super::target::*;
-HashMap};
-use std::sync::rc;
-use uration;
-use xface_protocol:grid::Cell;cost this often even when nothing changed.
-pub const AGvivor is sent again onst SURVIVOR_REFRESH_MS:t AgentPrint {
+use crate::outputs::geo::GeoFrame;
+use crate::outputs::view::MissionView;
+
+/// A live agent is sent at least this often even when nothing changed.
+pub const AGENT_REFRESH_MS: u64 = 10_000;
+/// Every confirmed survivor is sent again this often, so late joiners see them all.
+pub const SURVIVOR_REFRESH_MS: u64 = 60_000;
+/// Every sector is sent again this often.
+pub const SECTOR_REFRESH_MS: u64 = 60_000;
+
+/// What makes an agent's event worth sending again before its refresh.
+#[derive(Clone, Debug, PartialEq)]
+pub(super) struct AgentPrint {
     pub(super) kind: AgentKind,
     pub(super) position: Cell,
     pub(super) battery_pct: u8,
- : bool,
+    pub(super) active: bool,
     pub(super) target: Option<Cell>,
     pub(super) sector_size: usize,
 }

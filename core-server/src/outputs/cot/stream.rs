@@ -1,23 +1,33 @@
 //! The stream: a producer capturing the view under the lock into a bounded queue, and a TCP or
 //! UDP sender that owns the link (reconnects with backoff, one warning per outage).
 
-;
+use std::io;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpStream, UdpSocket};
+use tokio::sync::mpsc;
+use tokio::sync::mpsc::error::TrySendError;
+use tokio::task::JoinHandle;
+
+use super::planner::*;
 use super::target::*;
 use crate::metrics::Metrics;
-use crate::operation:uts::geo::GeoFrame;
+use crate::operation::state::{Shared, now_ms};
+use crate::outputs::geo::GeoFrame;
 use crate::outputs::view::MissionView;
-use std::io;
-se std::ddr;
-use std::sync::Arc;
-usestd::sync::oor::TrySendError;
-use tokio::task::JoinHandle;
 
 /// Events waiting for the link; past this the producer drops rather than waits.
 pub const QUEUE_CAPACITY: usize = 512;
 
 pub(super) const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 /// A TAK server that stops reading must not hold the queue forever.
-pub(supt MAX_BACKOFF: Duration = Duration::from_secs(30);
+pub(super) const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
+pub(super) const MIN_BACKOFF: Duration = Duration::from_millis(500);
+pub(super) const MAX_BACKOFF: Duration = Duration::from_secs(30);
 
 /// Puts events in the queue without waiting: a full queue drops (counted in `cot_dropped`).
 /// Returns `false` once the sender is gone. Each event is followed by a newline, which TAK

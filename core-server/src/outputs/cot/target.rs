@@ -1,7 +1,29 @@
 //! Where the stream goes: a `--cot-url` (TCP or UDP, host and port), parsed and checked.
 
-rt: {reason}")]
-    Port {   Tcp,
+use std::fmt;
+use std::io;
+
+/// Why a CoT URL was refused, or an event could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum CotError {
+    #[error("`{0}` is not a CoT URL: expected tcp://HOST:PORT or udp://HOST:PORT")]
+    Scheme(String),
+    #[error("`{0}` has no host: expected tcp://HOST:PORT or udp://HOST:PORT")]
+    Host(String),
+    #[error("`{url}` has a bad port: {reason}")]
+    Port { url: String, reason: String },
+    #[error("`{0}` has more than HOST:PORT (no user, path, query or fragment)")]
+    Extra(String),
+    /// Writing to memory does not fail, but the XML writer's API is fallible.
+    #[error("writing CoT XML: {0}")]
+    Xml(#[from] io::Error),
+}
+
+/// How events travel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Transport {
+    /// A stream of events to a TAK server (plain TCP, 8087 by convention).
+    Tcp,
     /// One datagram per event.
     Udp,
 }

@@ -3,47 +3,30 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
-
-use quick_xml::events::{BytesStart, Event};
-use tokio::io::AsyncReadExt;
-use tokio::net::TcpListener;
-use xface_protocol::belief::PriorModel;
-use xface_protocol::grid::Dims;
-use xface_protocol::map::Map;
-use xface_protocol::scenario::{Geo, ScenarioFile};
-use xface_protocol::wire::{JoinRequest, ReportRequest, ScanReport};
-
-use crate::metrics::Metrics;
-use crate::operation::board::TrackPoint;
-use crate::operation::state::{Shared, now_ms};
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
-use crate::outputs::view::{MissionView, SectorSummary};
-use geographiclib_rs::{Geodesic, InverseGeodesic};
-use quick_xml::Writer;
-use quick_xml::events::BytesText;
-use std::collections::{BTreeMap, BTreeSet, HashMap};
-use std::fmt;
-use std::io;
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpStream, UdpSocket};
+
+use quick_xml::events::{BytesStart, Event};
+use tokio::io::AsyncReadExt;
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::mpsc;
-use tokio::sync::mpsc::error::TrySendError;
-use tokio::task::JoinHandle;
-use xface_protocol::grid::Cell;
-use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{AgentStatus, Confirmation, Find, FindState};
+use xface_protocol::belief::PriorModel;
+use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::map::Map;
+use xface_protocol::scenario::{AgentKind, Geo, ScenarioFile};
+use xface_protocol::wire::{AgentStatus, Confirmation, JoinRequest, ReportRequest, ScanReport};
 
 use super::event::*;
 use super::planner::*;
 use super::stream::*;
 use super::target::*;
-use crate::operation::board::{Mission, MissionConfig};
+use crate::metrics::Metrics;
+use crate::operation::board::{Mission, MissionConfig, TrackPoint};
 use crate::operation::federation::{FedConfig, Federation};
-use crate::operation::state::Core;
+use crate::operation::state::{Core, Shared, now_ms};
+use crate::outputs::geo::GeoFrame;
+use crate::outputs::view::{MissionView, SectorSummary};
 
 /// An element read back: name, attributes, children and text.
 #[derive(Debug, Default)]

@@ -1,14 +1,28 @@
 //! The picture as RFC 7946 GeoJSON (CalTopo and SARTopo, QGIS, geojson.io).
 
-use super::layers::*;
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
-Feature, FeatureCollection GeometryVa JsonValue, Position};
+use geojson::{Feature, FeatureCollection, GeometryValue, JsonObject, JsonValue, Position};
 use serde_json::json;
 
-pub(super) fn position(p: LatLonDeg) -> Positiollect()
+use super::layers::*;
+use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::view::MissionView;
+
+pub(super) fn position(p: LatLonDeg) -> Position {
+    Position::from([r7(p.lon), r7(p.lat)])
 }
 
-/// A Polyginates: rings(one),
+pub(super) fn rings(p: &GeoPolygon) -> Vec<Vec<Position>> {
+    std::iter::once(&p.outer)
+        .chain(&p.holes)
+        .map(|r| r.iter().copied().map(position).collect())
+        .collect()
+}
+
+/// A Polygon for one piece, a MultiPolygon for several (or, with `multi`, always).
+pub(super) fn area_geometry(polys: &[GeoPolygon], multi: bool) -> GeometryValue {
+    match polys {
+        [one] if !multi => GeometryValue::Polygon {
+            coordinates: rings(one),
         },
         many => GeometryValue::MultiPolygon {
             coordinates: many.iter().map(rings).collect(),

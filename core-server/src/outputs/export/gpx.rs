@@ -2,7 +2,25 @@
 
 use super::layers::*;
 use crate::outputs::geo::{GeoFrame, LatLonDeg};
- gpx_point(p: LatLonDeg) - gpx::Waypoay  };
+use crate::outputs::view::MissionView;
+
+pub(super) fn gpx_point(p: LatLonDeg) -> gpx::Waypoint {
+    gpx::Waypoint::new(geo_types::Point::new(r7(p.lon), r7(p.lat)))
+}
+
+pub(super) fn gpx_time(ms: u64) -> Option<gpx::Time> {
+    date_time(ms).map(gpx::Time::from)
+}
+
+/// GPX 1.1: one track per agent (`agent N (kind)`, points timed on the capture's clock, see
+/// [`MissionView::wall_ms`]) and a waypoint per confirmed survivor.
+pub fn gpx(view: &MissionView, frame: &GeoFrame) -> Result<String, ExportError> {
+    let layers = Layers::of(view, frame);
+    let mut doc = gpx::Gpx {
+        version: gpx::GpxVersion::Gpx11,
+        creator: Some("xface-core".to_owned()),
+        ..Default::default()
+    };
     doc.metadata = Some(gpx::Metadata {
         name: Some(format!("X-FACE mission {}", view.status.scenario)),
         description: Some(format!(

@@ -1,19 +1,31 @@
 //! The picture as KML 2.2 (Google Earth, ATAK's importer).
 
-use super::layers::*;
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
-::{
-    AltitudeMode, Coor, Element,  ant, PolyStyle, Polygon, Style,
+use std::collections::BTreeSet;
+
+use kml::types::{
+    AltitudeMode, Coord, Element, Folder, Geometry as KGeometry, LineString, LineStyle, LinearRing,
+    MultiGeometry, Placemark, Point as KPoint, PolyStyle, Polygon, Style,
 };
 use kml::{Kml, KmlDocument, KmlVersion};
-use std::collections::BTreeSet;
+
+use super::layers::*;
+use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::view::MissionView;
 
 pub(super) fn coord(p: LatLonDeg) -> Coord {
     Coord::new(r7(p.lon), r7(p.lat), None)
 }
 
-pub(super) fn kml_ring(r: &Ring) -> LRing {
-        coords: r.iter().
+pub(super) fn kml_ring(r: &Ring) -> LinearRing {
+    LinearRing {
+        coords: r.iter().copied().map(coord).collect(),
+        tessellate: true,
+        altitude_mode: AltitudeMode::ClampToGround,
+        ..Default::default()
+    }
+}
+
+pub(super) fn kml_polygons(polys: &[GeoPolygon]) -> KGeometry {
     let mut g: Vec<KGeometry> = polys
         .iter()
         .map(|p| {

@@ -1,10 +1,20 @@
 //! What every export draws, computed once per call: sectors, scanned ground, tracks, finds and
 //! agents on the globe, with the names, colours and texts the three formats share.
 
+use std::collections::BTreeSet;
+
+use time::OffsetDateTime;
+use time::format_description::well_known::Rfc3339;
+use xface_protocol::grid::{Cell, Dims};
+use xface_protocol::scenario::AgentKind;
+use xface_protocol::wire::{AgentStatus, FindState};
+
 use crate::outputs::geo::{GeoFrame, LatLonDeg};
 use crate::outputs::outline::{GridPolygon, outline};
 use crate::outputs::view::{MissionView, SectorSummary};
-t happen; these are the writers' own checks).
+
+/// Why an export could not be written. Only the XML writers can fail (an I/O error into a
+/// `Vec` cannot happen; these are the writers' own checks).
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
     #[error("GPX writer: {0}")]

@@ -4,33 +4,19 @@
 
 use std::collections::BTreeMap;
 
-use crate::outputs::outline::{ring_contains, signed_area};
-use geojson::GeoJson;
+use geojson::{Feature, FeatureCollection, GeoJson, GeometryValue, Position};
+use kml::Kml;
+use kml::types::{Geometry as KGeometry, LinearRing, Placemark};
 use serde_json::Value;
-use xface_protocol::belief::PriorModel;
-use xface_protocol::grid::Footprint;
-use xface_protocol::map::Map;
-use xface_protocol::scenario::{Geo, ScenarioFile};
-use xface_protocol::wire::{
-    Confirmation, CoverageResponse, Find, JoinRequest, ReportRequest, ScanReport, StatusResponse,
-};
-
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
-use crate::outputs::outline::{GridPolygon, outline};
-use crate::outputs::view::{MissionView, SectorSummary};
-use geojson::{Feature, FeatureCollection, GeometryValue, JsonObject, JsonValue, Position};
-use kml::types::{
-    AltitudeMode, Coord, Element, Folder, Geometry as KGeometry, LineString, LineStyle, LinearRing,
-    MultiGeometry, Placemark, Point as KPoint, PolyStyle, Polygon, Style,
-};
-use kml::{Kml, KmlDocument, KmlVersion};
-use serde_json::json;
-use std::collections::BTreeSet;
 use time::OffsetDateTime;
-use time::format_description::well_known::Rfc3339;
-use xface_protocol::grid::{Cell, Dims};
-use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{AgentStatus, FindState};
+use xface_protocol::belief::PriorModel;
+use xface_protocol::grid::{Cell, Dims, Footprint};
+use xface_protocol::map::Map;
+use xface_protocol::scenario::{AgentKind, Geo, ScenarioFile};
+use xface_protocol::wire::{
+    AgentStatus, Confirmation, CoverageResponse, Find, FindState, JoinRequest, ReportRequest,
+    ScanReport, StatusResponse,
+};
 
 use super::geojson::*;
 use super::gpx::*;
@@ -39,6 +25,9 @@ use super::layers::*;
 use crate::operation::board::{Mission, MissionConfig, TrackPoint};
 use crate::operation::federation::{FedConfig, Federation};
 use crate::operation::state::Core;
+use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::outline::{ring_contains, signed_area};
+use crate::outputs::view::MissionView;
 
 const SMALL: &str = r#"
 name = "export-unit"
