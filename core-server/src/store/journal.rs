@@ -46,7 +46,7 @@ pub const MAX_FRAME: usize = 64 << 20;
 /// it as it would fail the next batch.
 pub const PROBE_BYTES: usize = 64 << 10;
 
-/// One journal event. Only stored types ([`layout`]) and plain numbers and bytes: no wire type,
+/// One journal event. Only stored types ([`layout`](super::layout)) and plain numbers and bytes: no wire type,
 /// so the API can grow without touching what is on disk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Record {
@@ -133,7 +133,7 @@ pub enum StoreError {
 /// not self-describing, so data of another layout would decode as garbage: bump this on any
 /// change to [`Record`] or the snapshot's types, and such data is refused instead.
 ///
-/// 5: records hold the [`layout`] types instead of wire types (a report no longer stores
+/// 5: records hold the [`layout`](super::layout) types instead of wire types (a report no longer stores
 /// `known_version` and `known_sector`).
 /// 6: `RoundClosed` carries the contributors' reliability, `RegionMerged` is new, and the
 /// federation snapshot holds the team model and the last region merge.

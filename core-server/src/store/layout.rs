@@ -5,7 +5,7 @@
 //! When records held wire types (`ReportRequest` inside [`Record::Report`]), any field added to
 //! the JSON API (a new optional request field, say) silently changed the journal's layout, and
 //! a core reading an older data dir would decode garbage or refuse it. These types change only
-//! when the journal needs it, by a deliberate edit that bumps [`super::FORMAT`]; the golden
+//! when the journal needs it, by a deliberate edit that bumps [`super::journal::FORMAT`]; the golden
 //! bytes in the tests below fail on any other change. The conversions to and from the wire
 //! types are explicit (`From` impls), so a wire change shows up here as a compile error, not
 //! as a new layout.

@@ -10,7 +10,7 @@ pub const WATCH_EVERY: Duration = Duration::from_secs(5);
 /// How often the hub is looked for while it does not answer.
 pub const HUB_PROBE_EVERY: Duration = Duration::from_secs(1);
 /// How many times (at once, then one per [`HUB_PROBE_EVERY`]) a core that saw the hub come
-/// back tells the others ([`messages::hub_back_subject`]): a plain message is lost while a leaf
+/// back tells the others ([`super::messages::hub_back_subject`]): a plain message is lost while a leaf
 /// is still reconnecting to the hub. The first to arrive is acted on, the repeats are not.
 pub const HUB_BACK_SIGNALS: u32 = 3;
 /// A core's signals closer together than this repeat one return of the hub.

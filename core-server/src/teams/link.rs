@@ -6,7 +6,7 @@
 //! - **Publishing.** Every [`TeamsConfig::publish_every`] the task copies, under the state lock,
 //!   the own scan counts of the cells changed since its last look (only up to the map version
 //!   the journal has synced) and the new confirmations, then publishes them outside the lock
-//!   into `MAP_<team>` ([`wire`] for subjects and payloads). Only cells whose totals changed
+//!   into `MAP_<team>` ([`super::messages`] for subjects and payloads). Only cells whose totals changed
 //!   go out; a failed publish stays pending and is retried. The journal stays the copy of
 //!   record of the team's own data: NATS is never its only copy.
 //! - **Topology.** The hub's `REGION` stream sources every `MAP_<team>` (each core adds its own
@@ -30,7 +30,7 @@
 //!   with local requests; this team's in the hub's `REGION` and the hub's copy of its models,
 //!   every [`WATCH_EVERY`], or every [`HUB_PROBE_EVERY`] while something is stalled or a
 //!   recovery is under way) are compared with those they should have: a missing one is added
-//!   back, one silent for [`SOURCE_SILENT`] is removed and added back (after the hub or a leaf
+//!   back, one silent for [`super::recovery::SOURCE_SILENT`] is removed and added back (after the hub or a leaf
 //!   restarted, the server would otherwise retry only after a back-off of tens of seconds).
 //!   Nothing is restarted unless the hub answers (a cut link silences sources too). The
 //!   policy waits from 2 s, doubling to 16 s, only between recoveries of one source that did

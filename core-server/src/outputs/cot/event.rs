@@ -359,7 +359,7 @@ pub fn agent_event(
 
 /// A confirmed survivor: a red spot marker (`b-m-p-s-m`, `how="h-e"`: confirmed by the
 /// team's scans, which a person then acts on), numbered in confirmation order, a day stale.
-/// `confirmed_ms` is the wall time of the confirmation ([`MissionView::wall_ms`]).
+/// `confirmed_ms` is the wall time of the confirmation ([`crate::outputs::view::MissionView::wall_ms`]).
 pub fn survivor_event(
     ctx: &EventContext<'_>,
     number: usize,

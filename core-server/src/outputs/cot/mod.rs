@@ -4,7 +4,7 @@
 //! Three layers, each testable alone:
 //!
 //! - pure builders ([`agent_event`], [`survivor_event`], [`sector_event`], [`delete_event`])
-//!   that turn one piece of a [`MissionView`] into one CoT 2.0 `<event>` (XML written and
+//!   that turn one piece of a [`MissionView`](crate::outputs::view::MissionView) into one CoT 2.0 `<event>` (XML written and
 //!   escaped by `quick-xml`);
 //! - a planner that decides, per captured view, what is worth sending: agents that changed
 //!   (or every [`AGENT_REFRESH_MS`] anyway, so a TAK map never shows a live agent stale),

@@ -2,16 +2,16 @@
 //! and SARTopo, QGIS, geojson.io), GPX 1.1 (handhelds, gpsbabel) and KML 2.2 (Google Earth,
 //! ATAK's importer).
 //!
-//! Each export is a pure function of one [`MissionView`] and the mission's [`GeoFrame`], so the
+//! Each export is a pure function of one [`MissionView`](crate::outputs::view::MissionView) and the mission's [`GeoFrame`](crate::outputs::geo::GeoFrame), so the
 //! HTTP layer captures under the lock and renders outside it. All three draw from one set of
 //! layers, computed once per call, so they cannot disagree about where a sector or a find is:
 //!
-//! - sectors: each agent's cells as polygons ([`outline`]), with POA, POD and POS
-//!   ([`MissionView::sectors`]); "Sector A" is agent 1's, "Sector B" agent 2's, and so on, so a
+//! - sectors: each agent's cells as polygons ([`outline`](crate::outputs::outline::outline)), with POA, POD and POS
+//!   ([`MissionView::sectors`](crate::outputs::view::MissionView::sectors)); "Sector A" is agent 1's, "Sector B" agent 2's, and so on, so a
 //!   name keeps meaning the same team across exports;
 //! - survivors: confirmed finds at their cell centre, with time, confirming agents and MGRS;
 //! - pending: cells with unconfirmed positive detections (where to look again);
-//! - tracks: where each agent has been (cell centres, timed by [`MissionView::wall_ms`]);
+//! - tracks: where each agent has been (cell centres, timed by [`MissionView::wall_ms`](crate::outputs::view::MissionView::wall_ms));
 //! - agents: current positions; scanned: the ground with the required scans, as polygons;
 //! - area: the grid's boundary; mission: metadata (GeoJSON only, a feature without geometry,
 //!   which RFC 7946 allows).
