@@ -736,7 +736,8 @@ async fn durable_run(a: &Args, shape: Shape) {
     let anchor_dir = tempfile::tempdir_in(&parent).unwrap();
     let plain_anchor = anchor::Anchor::start(&anchor_dir.path().join("plain"), None).await;
     // The core's own TLS configuration, from the same certificate.
-    let config = xface_core::tls::server_config(&kit.core_cert(), &kit.core_key()).unwrap();
+    let config =
+        xface_core::security::tls::server_config(&kit.core_cert(), &kit.core_key()).unwrap();
     let tls_anchor = anchor::Anchor::start(&anchor_dir.path().join("tls"), Some(config)).await;
     join_agents(&plain, &plain_core.base, a.clients.max(8)).await;
     join_agents(&tls, &tls_core.base, a.clients.max(8)).await;

@@ -7,7 +7,7 @@
 //! answers only once the report is durable. Syncs are group commits, as in the core's store:
 //! one thread owns the journal, takes every report queued while the previous `fdatasync` ran,
 //! and covers them with one write and one `fdatasync`. Served over plain HTTP or over TLS
-//! through the core's own listener ([`xface_core::tls::TlsListener`]).
+//! through the core's own listener ([`xface_core::security::tls::TlsListener`]).
 //!
 //! Left out on purpose, since a durable report does not need them: the mission (heatmap,
 //! assignment, the `changes` list of the answer), authentication, metrics and the rest of the
@@ -76,7 +76,8 @@ impl Anchor {
                     .await
                     .unwrap(),
                 Some(config) => {
-                    let listener = xface_core::tls::TlsListener::new(listener, config).unwrap();
+                    let listener =
+                        xface_core::security::tls::TlsListener::new(listener, config).unwrap();
                     axum::serve(listener, router)
                         .with_graceful_shutdown(shutdown)
                         .await

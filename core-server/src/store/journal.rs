@@ -1,13 +1,13 @@
-//! Durable storage in `--data-dir`: an append-only journal with group commit, snapshots, and
-//! the global model files.
+//! The journal in `--data-dir`: append-only segments with group commit, snapshots, and the
+//! global model files.
 //!
 //! # Why a journal
 //!
 //! The mission state is a fold of a few kinds of event (join, report, upload, round closed),
-//! and [`crate::mission::Mission`] replays them deterministically; so the natural store is
+//! and [`crate::operation::board::Mission`] replays them deterministically; so the natural store is
 //! the event log itself, not tables. A hand-rolled log of length- and CRC-framed postcard
 //! records costs one `write` and one `fdatasync` per *batch* of requests (group commit in
-//! [`crate::writer`]), needs no dependency beyond the workspace's `postcard` and `crc32fast`,
+//! [`crate::operation::writer`]), needs no dependency beyond the workspace's `postcard` and `crc32fast`,
 //! and keeps recovery a plain replay. An embedded database (redb, SQLite) would add a second
 //! representation of the same state and, per transaction, at least as many syncs.
 //!
@@ -37,9 +37,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-pub mod layout;
-
-use layout::{StoredCell, StoredKind, StoredReport};
+use super::layout::{StoredCell, StoredKind, StoredReport};
 
 /// Largest frame accepted on recovery (an upload holds a whole model).
 pub const MAX_FRAME: usize = 64 << 20;
@@ -48,7 +46,7 @@ pub const MAX_FRAME: usize = 64 << 20;
 /// it as it would fail the next batch.
 pub const PROBE_BYTES: usize = 64 << 10;
 
-/// One journal event. Only stored types ([`layout`]) and plain numbers and bytes: no wire type,
+/// One journal event. Only stored types ([`layout`](super::layout)) and plain numbers and bytes: no wire type,
 /// so the API can grow without touching what is on disk.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Record {
@@ -85,7 +83,7 @@ pub enum Record {
     RegionMerged {
         version: u64,
         at_ms: u64,
-        teams: Vec<layout::StoredRegionInput>,
+        teams: Vec<super::layout::StoredRegionInput>,
         skipped: Vec<String>,
         model: Vec<u8>,
     },
@@ -95,7 +93,7 @@ pub enum Record {
     RegionPriorMerged {
         version: u64,
         at_ms: u64,
-        teams: Vec<layout::StoredRegionInput>,
+        teams: Vec<super::layout::StoredRegionInput>,
         skipped: Vec<String>,
         model: Vec<u8>,
     },
@@ -135,7 +133,7 @@ pub enum StoreError {
 /// not self-describing, so data of another layout would decode as garbage: bump this on any
 /// change to [`Record`] or the snapshot's types, and such data is refused instead.
 ///
-/// 5: records hold the [`layout`] types instead of wire types (a report no longer stores
+/// 5: records hold the [`layout`](super::layout) types instead of wire types (a report no longer stores
 /// `known_version` and `known_sector`).
 /// 6: `RoundClosed` carries the contributors' reliability, `RegionMerged` is new, and the
 /// federation snapshot holds the team model and the last region merge.
@@ -471,9 +469,9 @@ impl Journal {
 }
 
 #[derive(Serialize)]
-struct EntryRef<'a> {
-    lsn: u64,
-    record: &'a Record,
+pub(super) struct EntryRef<'a> {
+    pub(super) lsn: u64,
+    pub(super) record: &'a Record,
 }
 
 #[cfg(test)]
