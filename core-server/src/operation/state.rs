@@ -129,8 +129,8 @@ impl Core {
 
     /// Restores from a snapshot payload.
     pub fn restore(&mut self, payload: &[u8]) -> Result<(), RecoverError> {
-        let snap: CoreSnapshot =
-            postcard::from_bytes(payload).map_err(|e| RecoverError::Snapshot(e.to_string()))?;
+        let snap: CoreSnapshot = xface_protocol::codec::decode_body(payload)
+            .map_err(|e| RecoverError::Snapshot(e.to_string()))?;
         if !self.mission.restore(snap.mission) {
             return Err(RecoverError::WrongMap);
         }

@@ -318,7 +318,7 @@ impl Writer {
         }
         let bytes = {
             let core = self.shared.lock();
-            postcard::to_stdvec(&core.snapshot())
+            xface_protocol::codec::encode_body(&core.snapshot())
         };
         match bytes {
             Ok(b) => {

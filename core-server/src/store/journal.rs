@@ -121,7 +121,7 @@ pub enum StoreError {
         reason: String,
     },
     #[error("cannot encode a journal entry: {0}")]
-    Encode(#[from] postcard::Error),
+    Encode(#[from] xface_protocol::codec::EncodeError),
     #[error(
         "{path}: data written in store format {found}, this build reads format {FORMAT}; \
          start with an empty --data-dir (or the build that wrote it)"
@@ -336,7 +336,7 @@ impl Journal {
                     offset,
                     reason,
                 };
-                let entry = postcard::from_bytes::<Entry>(p)
+                let entry = xface_protocol::codec::decode_body::<Entry>(p)
                     .map_err(|e| bad(format!("intact frame, undecodable entry: {e}")))?;
                 if expect.is_some_and(|x| x != entry.lsn) {
                     return Err(bad(format!(
@@ -411,7 +411,7 @@ impl Journal {
         self.buf.clear();
         let mut lsn = self.next_lsn;
         for record in records {
-            let payload = postcard::to_stdvec(&EntryRef { lsn, record })?;
+            let payload = xface_protocol::codec::encode_body(&EntryRef { lsn, record })?;
             frame(&payload, &mut self.buf);
             lsn += 1;
         }

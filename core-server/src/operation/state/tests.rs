@@ -155,11 +155,11 @@ fn a_region_prior_moves_the_anchor_and_heat_replays_and_is_not_due_twice() {
     for r in recs {
         replayed.replay(r).unwrap();
     }
-    let bits = |c: &Core| postcard::to_stdvec(&c.mission.snapshot()).unwrap();
+    let bits = |c: &Core| xface_protocol::codec::encode_body(&c.mission.snapshot()).unwrap();
     assert_eq!(bits(&replayed), bits(&live));
     let mut restored = core();
     restored
-        .restore(&postcard::to_stdvec(&live.snapshot()).unwrap())
+        .restore(&xface_protocol::codec::encode_body(&live.snapshot()).unwrap())
         .unwrap();
     assert_eq!(restored.mission.region_prior(), Some(&region));
     assert_eq!(bits(&restored), bits(&live));

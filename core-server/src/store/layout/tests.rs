@@ -9,7 +9,7 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 fn entry(lsn: u64, record: &Record) -> String {
-    hex(&postcard::to_stdvec(&EntryRef { lsn, record }).unwrap())
+    hex(&xface_protocol::codec::encode_body(&EntryRef { lsn, record }).unwrap())
 }
 
 /// The stored layout, pinned: these bytes are what format 7 data dirs hold. If this test
@@ -122,12 +122,12 @@ fn the_protocol_types_inside_snapshots_are_pinned_too() {
         posterior: 0.5,
     };
     assert_eq!(
-        hex(&postcard::to_stdvec(&c).unwrap()),
+        hex(&xface_protocol::codec::encode_body(&c).unwrap()),
         "02ac02000000000000e03f020104000000000000e03f"
     );
     let kinds: Vec<String> = AgentKind::ALL
         .iter()
-        .map(|k| hex(&postcard::to_stdvec(k).unwrap()))
+        .map(|k| hex(&xface_protocol::codec::encode_body(k).unwrap()))
         .collect();
     assert_eq!(kinds, ["00", "01", "02"]);
 }
