@@ -3,7 +3,7 @@
 //! A [`ScenarioFile`] is what is on disk; any number may be a range `[low, high]` (training
 //! files), drawn uniformly per episode by [`ScenarioFile::resolve`] into a concrete
 //! [`Scenario`]. Unknown keys are rejected, and every error names the file, the field and the
-//! line (DESIGN.md, "Scenario files").
+//! line (docs/file-formats.md, "Scenario files").
 //!
 //! The file's top level is the team's nominal model. The `[truth]` table (what the world
 //! really is) is accepted here only so the same file loads everywhere, and is then thrown
@@ -126,7 +126,7 @@ impl Param<u32> {
     }
 }
 
-/// The kinds of agent (DESIGN.md, "Agent kinds").
+/// The kinds of agent (docs/file-formats.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum AgentKind {
@@ -290,7 +290,7 @@ fn default_street_cells() -> Param<u32> {
     Param::Fixed(1)
 }
 
-/// A scenario file as written on disk (DESIGN.md's keys).
+/// A scenario file as written on disk (the keys of docs/file-formats.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioFile {

@@ -1,4 +1,4 @@
-//! The JSON wire types of the core's HTTP API (DESIGN.md, "HTTP API of xface-core").
+//! The JSON wire types of the core's HTTP API (docs/http-api.md).
 //!
 //! Plain serde types shared by `xface-core` (which answers them) and `xface-agent` (which sends
 //! them). Cells travel as `[x, y]`; row-major arrays index `y * width + x`. Binary traffic (model

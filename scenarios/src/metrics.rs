@@ -1,4 +1,4 @@
-//! Mission metrics, computed from the detection curve (definitions are DESIGN.md contracts).
+//! Mission metrics, computed from the detection curve (definitions: docs/metrics.md).
 //!
 //! `D(t)` is confirmed survivors after tick `t` divided by survivors placed (1 when none were
 //! placed: there is nothing left to find). Times are the end of the tick in which the event

@@ -1,5 +1,5 @@
 //! What the world really is: the `[truth]` table of a scenario file, parsed here and only
-//! here (DESIGN.md, "What the team believes and what is true").
+//! here (docs/file-formats.md, `[truth]`).
 //!
 //! `xface-protocol` accepts `[truth]` and drops it unread, so the core and everything that
 //! decides from a [`Scenario`] cannot see it. This module reads the table again from the

@@ -26,7 +26,7 @@ pub struct AgentState {
     pub busy: u32,
     /// False once the battery is empty.
     pub active: bool,
-    /// Decisions taken (DESIGN.md's "agent steps").
+    /// Decisions taken (docs/metrics.md, "agent steps").
     pub steps: u64,
     flying: bool,
     drain_per_tick: f64,

@@ -1,4 +1,4 @@
-//! `xface-agent`: one live X-FACE agent (DESIGN.md, "Command-line contracts"). Parses flags
+//! `xface-agent`: one live X-FACE agent (docs/cli.md). Parses flags
 //! and runs [`xface_agent::runtime::run`]; exits 0 when its mission time is over.
 //!
 //! The simulated sensor senses the world as the scenario's `[truth]` table says it is; the

@@ -39,7 +39,7 @@ pub struct AgentConfig {
     pub seed: u64,
     pub data_dir: PathBuf,
     /// Decisions between model uploads; `None`: 1000 team steps shared over the scenario's
-    /// team (DESIGN.md: "every 1000 agent steps").
+    /// team (docs/paper.md: "every 1000 agent steps").
     pub sync_every: Option<u64>,
     /// Exploration rate of the live agent.
     pub epsilon: f32,

@@ -1,6 +1,6 @@
 //! `GeoFrame` against independent reference values: `tests/fixtures/geo_reference.json`,
 //! written by `tests/fixtures/geo_reference.py` with PROJ's geodesic (pyproj) and the
-//! GEOTRANS-derived `mgrs` package, from the rule DESIGN.md states rather than from geo.rs.
+//! GEOTRANS-derived `mgrs` package, from the rule docs/file-formats.md states rather than from geo.rs.
 //! Python is needed only to regenerate the file, never to run this test.
 
 use geoconvert::Mgrs;

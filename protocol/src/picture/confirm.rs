@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 /// Default [`ConfirmRule::posterior`] (the scenario key `confirm_posterior`).
 pub const DEFAULT_CONFIRM_POSTERIOR: f64 = 0.995;
 
-/// When the team calls a cell confirmed (DESIGN.md, "Confirmation").
+/// When the team calls a cell confirmed (docs/metrics.md).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ConfirmRule {
     /// Positive detections needed, from any agents (at least 1).

@@ -1,7 +1,7 @@
 //! Grid geometry: cells, directions, actions and Manhattan footprints.
 //!
 //! Cells are `[x, y]` with x the column, y the row and `[0, 0]` the north-west corner; row-major
-//! arrays index `y * width + x` (DESIGN.md).
+//! arrays index `y * width + x` (docs/http-api.md).
 
 use serde::{Deserialize, Serialize};
 
@@ -70,7 +70,7 @@ impl Direction {
     }
 }
 
-/// An agent's decision for one step: the paper's action set `A` (DESIGN.md: 5 actions).
+/// An agent's decision for one step: the paper's action set `A` (docs/paper.md: 5 actions).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Action {
     Move(Direction),

@@ -6,7 +6,7 @@
 //! whether the cell is confirmed.
 //!
 //! Update on a scan of a cell by an agent with detection probability `pd` and false-alarm
-//! probability `fa` (DESIGN.md, "Baseline policies"):
+//! probability `fa` (docs/cli.md, policies):
 //! - negative: `p <- p (1 - pd) / (1 - p pd)` (after k misses from `p0`:
 //!   `p0 (1-pd)^k / (1 - p0 + p0 (1-pd)^k)`), with a false-alarm term when `fa > 0`:
 //!   `p <- p (1 - pd) / (p (1 - pd) + (1 - p)(1 - fa))`;

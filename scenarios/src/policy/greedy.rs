@@ -2,7 +2,7 @@
 //!
 //! Each agent without a plan asks the protocol's [`Assigner`] for its next target: the cell
 //! whose scan yields the most expected detections per tick of travel plus scan, counting only
-//! cells no teammate's target claims (DESIGN.md's `greedy`). It walks the shortest path there
+//! cells no teammate's target claims (docs/cli.md, `greedy`). It walks the shortest path there
 //! and scans; a pending detection has P = 1 (no false alarms) and so draws agents back until
 //! confirmed. `greedy` looks anywhere; `assigned` looks in the agent's sector first, exactly
 //! as the core assigns targets, so it shows what following the core's assignment achieves.
