@@ -1,7 +1,7 @@
 //! A mission kit for tests and the load generator, made by the same code as
 //! `xface-core init --out DIR --agents N` ([`xface_core::security::provision::init`]): `ca.pem`,
 //! `ca.key`, `core/core.pem`, `core/core.key`, `core/tokens` (hashes only), `agent-N/token`,
-//! `agent-N/ca.pem`. [`Ca`] makes a foreign CA, for tests of a certificate the agent must
+//! `agent-N/ca.pem`. `Ca` makes a foreign CA, for tests of a certificate the agent must
 //! refuse. Included by `#[path]` where needed (one copy).
 
 #![allow(dead_code)]

@@ -129,7 +129,7 @@ impl TeamKnowledge {
     }
 
     /// Knowledge for `kind`; `Truth` is built by [`crate::episode`] only (see
-    /// [`TeamKnowledge::from_truth`]) and falls back to nominal here.
+    /// `TeamKnowledge::from_truth`) and falls back to nominal here.
     pub fn for_policy(kind: &Knowledge, scenario: &Scenario, map: &Map) -> Self {
         match kind {
             Knowledge::Belief { prior, config } => Self::with_belief(

@@ -290,7 +290,7 @@ impl DuelingNet {
     }
 
     /// Q-values of a batch, `[actions, batch]` (allocates; for tools and tests, not the
-    /// training loop, which uses preallocated [`BatchActs`]).
+    /// training loop, which uses preallocated `BatchActs`).
     pub fn forward_batch(&self, states: &DMatrix<f32>) -> Result<DMatrix<f32>, LearnerError> {
         if states.nrows() != self.topo.input {
             return Err(LearnerError::StateLen {

@@ -36,7 +36,7 @@ pub struct BeliefConfig {
     /// team is still near it.
     pub refit_on_find: u32,
     /// Whether the learned prior is weighed against the nominal (uniform) one by the evidence
-    /// of the team's scans ([`Belief::learned_share`]); `false`: the learned prior alone.
+    /// of the team's scans ([`Belief::learned_share`](super::team::Belief::learned_share)); `false`: the learned prior alone.
     pub weigh_nominal: bool,
     /// Log odds of the learned prior against the nominal one before any scan.
     pub learned_log_odds: f64,

@@ -84,7 +84,7 @@ impl Belief {
         llr
     }
 
-    /// The posterior confirmation compares with [`ConfirmRule::posterior`]: cell `i`'s scans
+    /// The posterior confirmation compares with [`ConfirmRule::posterior`](crate::picture::confirm::ConfirmRule::posterior): cell `i`'s scans
     /// under the cautious false-alarm rate, the told sensor mixed in ([`super::config::BeliefConfig::confirm_fa_z`]).
     pub fn confirm_posterior(&self, i: usize) -> f64 {
         if i >= self.prior.len() || !self.free[i] {
