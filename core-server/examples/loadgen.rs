@@ -977,16 +977,7 @@ async fn main() {
     let core = tokio::spawn(app.run_until(async {
         let _ = stop_rx.await;
     }));
-    for id in 1..=a.clients.max(8) {
-        let r = client
-            .post(format!("http://{addr}/v1/agents/{id}/join"))
-            .bearer_auth(format!("token-{id:04}"))
-            .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
-            .send()
-            .await
-            .unwrap();
-        assert!(r.status().is_success());
-    }
+    join_agents(&client, &format!("http://{addr}"), a.clients.max(8)).await;
 
     println!(
         "# report throughput, {} clients, {} s each, journal in {}",
@@ -1075,15 +1066,7 @@ async fn main() {
     let core = tokio::spawn(app.run_until(async {
         let _ = stop_rx.await;
     }));
-    for id in 1..=8u32 {
-        client
-            .post(format!("http://{addr}/v1/agents/{id}/join"))
-            .bearer_auth(format!("token-{id:04}"))
-            .json(&json!({"kind": "responder", "position": [0, 0], "battery": 1.0}))
-            .send()
-            .await
-            .unwrap();
-    }
+    join_agents(&client, &format!("http://{addr}"), 8).await;
     let params = model(0.6);
     println!(
         "# round latency, 8 uploads of {} parameters (f32 envelope {} bytes)",

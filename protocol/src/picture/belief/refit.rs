@@ -97,7 +97,7 @@ impl Belief {
         }
         self.refresh_prior();
         self.weigh_told(&counts);
-        self.rewrite_heat(pic);
+        self.rewrite_heat_weighed(pic);
     }
 
     /// One damped Newton step of the prior weights on the scanned cells' posteriors.

@@ -195,10 +195,24 @@ impl Belief {
 
     /// Writes the posterior of every free unconfirmed cell into `pic`'s heat.
     pub(super) fn rewrite_heat(&self, pic: &mut Picture) {
+        self.write_heat(pic, None);
+    }
+
+    /// [`Belief::rewrite_heat`] right after a weighing of the told sensor, whose global share
+    /// every cell then has (so no cell is weighed again).
+    pub(super) fn rewrite_heat_weighed(&self, pic: &mut Picture) {
+        self.write_heat(pic, Some(self.told_share()));
+    }
+
+    fn write_heat(&self, pic: &mut Picture, told_share: Option<f64>) {
         let ratios = self.log_ratios();
         for i in 0..self.prior.len() {
             if self.free[i] && !pic.confirmed[i] {
-                pic.heat[i] = self.mix_told(i, self.posterior(i, &ratios));
+                let learned = self.posterior(i, &ratios);
+                pic.heat[i] = match told_share {
+                    Some(w) => self.mix_told_at(i, learned, w),
+                    None => self.mix_told(i, learned),
+                };
             }
         }
     }
@@ -366,7 +380,8 @@ impl Belief {
         } else {
             self.neg[i][k] = self.neg[i][k].saturating_add(1);
         }
-        let effect = pic.settle_with(i, detected, self.posterior_of(i), self.confirm_posterior(i));
+        let (heat, confirm) = self.heat_and_confirm(i);
+        let effect = pic.settle_with(i, detected, heat, confirm);
         if effect == ScanEffect::Confirmed && self.mode == Mode::Adaptive {
             self.add_near_confirmed(cell);
         }

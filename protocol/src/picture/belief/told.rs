@@ -83,13 +83,43 @@ impl Belief {
     }
 
     /// `w P_told + (1 - w) learned` for cell `i`, `learned` its posterior under the learned
-    /// sensor (point or cautious).
+    /// sensor (point or cautious), `w` its told share as of now.
     pub(super) fn mix_told(&self, i: usize, learned: f64) -> f64 {
-        let w = self.told_share_at(i);
-        if w <= 0.0 {
-            return learned;
+        match self.told_weight(i, None) {
+            Some((w, told)) => mix(w, told, learned),
+            None => learned,
         }
-        (w * self.told_posterior(i) + (1.0 - w) * learned).clamp(0.0, 1.0)
+    }
+
+    /// [`Belief::mix_told`] with the told share `w` given: right after a weighing every
+    /// scanned cell's share is the global one, so a pass over the map need not weigh again.
+    pub(super) fn mix_told_at(&self, i: usize, learned: f64, w: f64) -> f64 {
+        match self.told_weight(i, Some(w)) {
+            Some((w, told)) => mix(w, told, learned),
+            None => learned,
+        }
+    }
+
+    /// The heat and the confirmation posterior of cell `i` (the report path): the told share
+    /// and the told posterior computed once for both.
+    pub(super) fn heat_and_confirm(&self, i: usize) -> (f64, f64) {
+        let learned = self.posterior_with_fa(i, self.estimate.fa);
+        let cautious = self.posterior_with_fa(i, self.fa_confirm.max(self.estimate.fa));
+        match self.told_weight(i, None) {
+            Some((w, told)) => (mix(w, told, learned), mix(w, told, cautious)),
+            None => (learned, cautious),
+        }
+    }
+
+    /// Cell `i`'s told share (`known`, or weighed as of now) and told posterior; `None` when
+    /// the told model does not enter: unscanned (both posteriors are the prior), or a share 0.
+    fn told_weight(&self, i: usize, known: Option<f64>) -> Option<(f64, f64)> {
+        let remote = self.remote.get(i).map_or([0; 3], |c| c.neg);
+        if self.pos[i] == [0; 3] && self.neg[i] == [0; 3] && remote == [0; 3] {
+            return None;
+        }
+        let w = known.unwrap_or_else(|| self.told_share_at(i));
+        (w > 0.0).then(|| (w, self.told_posterior(i)))
     }
 
     /// Weighs the told sensor against the learned one over every scanned cell (after the
@@ -141,6 +171,11 @@ impl Belief {
         }
         logistic(self.told_z)
     }
+}
+
+/// `w told + (1 - w) learned`, kept a probability.
+fn mix(w: f64, told: f64, learned: f64) -> f64 {
+    (w * told + (1.0 - w) * learned).clamp(0.0, 1.0)
 }
 
 /// `n ln x`, 0 when `n` is 0 (so `0 ln 0` is 0 and a rate of 0 with no events costs nothing).
