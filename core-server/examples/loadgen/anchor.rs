@@ -114,7 +114,7 @@ async fn report(
     let record = Record::Report {
         id,
         at_ms: now_ms(),
-        report: req.into(),
+        report: xface_core::api::mapping::agent_report(req).0.into(),
     };
     let (done, durable) = oneshot::channel();
     tx.send((record, done)).await.map_err(|_| unavailable)?;

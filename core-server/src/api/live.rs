@@ -388,7 +388,7 @@ impl Publisher {
                     u8::from(pic.confirmed[i]),
                 ));
             }
-            for mut a in m.agent_statuses(now) {
+            for mut a in crate::outputs::view::agent_statuses(m, now) {
                 let key = AgentKey::of(&a);
                 if self.agents.get(&a.id) != Some(&key) {
                     self.agents.insert(a.id, key);
@@ -401,7 +401,9 @@ impl Publisher {
                 .confirmations()
                 .get(self.confirmations..)
                 .unwrap_or_default()
-                .to_vec();
+                .iter()
+                .map(crate::outputs::view::confirmation)
+                .collect();
             self.confirmations = m.confirmations().len();
             status_line = (
                 m.active_count(),

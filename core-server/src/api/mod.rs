@@ -4,5 +4,6 @@ pub mod auth;
 pub mod error;
 pub mod limits;
 pub mod live;
+pub mod mapping;
 pub mod openapi;
 pub mod router;

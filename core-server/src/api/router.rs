@@ -27,6 +27,7 @@ use crate::api::auth::{RateLimiter, TokenStore};
 use crate::api::error::AppError;
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
 use crate::api::live::EventHub;
+use crate::api::mapping;
 use crate::operation::command::{Command, WriteError};
 use crate::operation::federation;
 use crate::operation::state::{Shared, now_ms};
@@ -489,9 +490,9 @@ async fn join(
     })?;
     check_cell(st.dims, req.position, "position")?;
     check_battery(req.battery)?;
-    Ok(Json(
-        send(&st, |reply| Command::Join { id, req, reply }).await?,
-    ))
+    let joining = mapping::joining(&req);
+    let answer = send(&st, |reply| Command::Join { id, joining, reply }).await?;
+    Ok(Json(mapping::join_response(answer)))
 }
 
 async fn report(
@@ -516,9 +517,15 @@ async fn report(
     for s in &req.scans {
         check_cell(st.dims, s.cell, "scanned cell")?;
     }
-    Ok(Json(
-        send(&st, |reply| Command::Report { id, req, reply }).await?,
-    ))
+    let (report, held) = mapping::agent_report(req);
+    let answer = send(&st, |reply| Command::Report {
+        id,
+        report,
+        held,
+        reply,
+    })
+    .await?;
+    Ok(Json(mapping::report_response(answer)))
 }
 
 async fn upload(
@@ -610,7 +617,7 @@ async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
 }
 
 async fn coverage(State(st): State<AppState>) -> Json<CoverageResponse> {
-    let body = st.shared.lock().mission.coverage();
+    let body = crate::outputs::view::coverage(&st.shared.lock().mission);
     Json(body)
 }
 

@@ -56,12 +56,12 @@ use xface_protocol::picture::grid::Cell;
 use xface_protocol::picture::map::Map;
 use xface_protocol::picture::{Picture, ScanEffect};
 use xface_protocol::scenario::{AgentKind, Scenario};
-use xface_protocol::wire::{
-    AgentStatus, Assignment, BeliefStatus, CellChange, Confirmation, CoverageResponse, Find,
-    FindState, JoinRequest, PENDING_FIND_POSTERIOR, ReportRequest, ReportResponse,
-    sector_fingerprint,
-};
+use xface_protocol::wire::{PENDING_FIND_POSTERIOR, sector_fingerprint};
 
+use crate::operation::exchange::{
+    AgentReport, CellState, ConfirmedCell, Finding, Held, JoinAnswer, Joining, ReportAnswer,
+    SensorReading, Tasking,
+};
 use crate::operation::federation::RegionMerge;
 
 /// Tunables of the mission state.
@@ -164,6 +164,8 @@ pub enum MissionError {
 /// What applying a report did.
 #[derive(Debug)]
 pub struct ReportOutcome {
+    /// The report's number.
+    pub seq: u64,
     pub duplicate: bool,
     pub scans_applied: u64,
     pub confirmed: Vec<Cell>,
@@ -182,7 +184,7 @@ pub struct MissionSnapshot {
     pub changed_at: Vec<u64>,
     pub version: u64,
     pub agents: BTreeMap<u32, AgentRecord>,
-    pub confirmations: Vec<Confirmation>,
+    pub confirmations: Vec<ConfirmedCell>,
     pub pending_agents: BTreeMap<u32, Vec<u32>>,
     /// Per cell with a positive of this team's agents, the mission time of the first one:
     /// the cells `/status` lists as finds.
@@ -390,13 +392,13 @@ impl Mission {
         self.state.scans_total
     }
 
-    pub fn confirmations(&self) -> &[Confirmation] {
+    pub fn confirmations(&self) -> &[ConfirmedCell] {
         &self.state.confirmations
     }
 
     /// The team's finds: every cell its agents detected that is confirmed, or unconfirmed
     /// with a posterior above [`PENDING_FIND_POSTERIOR`], in order of the first positive.
-    pub fn finds(&self) -> Vec<Find> {
+    pub fn finds(&self) -> Vec<Finding> {
         let st = &self.state;
         let pic = &st.picture;
         let posterior_at_confirmation: BTreeMap<usize, f64> = st
@@ -405,27 +407,27 @@ impl Mission {
             .filter(|c| pic.dims.contains(c.cell))
             .map(|c| (pic.dims.index(c.cell), c.posterior))
             .collect();
-        let mut finds: Vec<Find> = st
+        let mut finds: Vec<Finding> = st
             .first_positive_s
             .iter()
             .filter_map(|(&key, &first_s)| {
                 let i = key as usize;
                 let cell = pic.dims.cell(i);
-                let (state, posterior) = if pic.confirmed[i] {
-                    let p = posterior_at_confirmation.get(&i).copied().unwrap_or(1.0);
-                    (FindState::Confirmed, p)
+                let confirmed = pic.confirmed[i];
+                let posterior = if confirmed {
+                    posterior_at_confirmation.get(&i).copied().unwrap_or(1.0)
                 } else {
                     // What confirmation compares: the cautious posterior, not the heat.
                     let p = st.belief.confirm_posterior(i);
                     if p <= PENDING_FIND_POSTERIOR {
                         return None;
                     }
-                    (FindState::Pending, p)
+                    p
                 };
                 let counts = st.belief.local_counts(i);
-                Some(Find {
+                Some(Finding {
                     cell,
-                    state,
+                    confirmed,
                     posterior,
                     positives: counts.pos.iter().sum(),
                     scans: pic.scans[i],
@@ -446,7 +448,7 @@ impl Mission {
     }
 
     /// An agent (re)joins: registered or refreshed, active, sectors recomputed.
-    pub fn apply_join(&mut self, id: u32, req: &JoinRequest, at_ms: u64) {
+    pub fn apply_join(&mut self, id: u32, req: &Joining, at_ms: u64) {
         let rec = self.state.agents.entry(id).or_insert_with(|| AgentRecord {
             id,
             kind: req.kind,
@@ -477,7 +479,7 @@ impl Mission {
     pub fn apply_report(
         &mut self,
         id: u32,
-        req: &ReportRequest,
+        req: &AgentReport,
         at_ms: u64,
     ) -> Result<ReportOutcome, MissionError> {
         let rec = self
@@ -494,6 +496,7 @@ impl Mission {
                 self.reallocate(at_ms);
             }
             return Ok(ReportOutcome {
+                seq: req.seq,
                 duplicate: true,
                 scans_applied: 0,
                 confirmed: Vec::new(),
@@ -539,7 +542,7 @@ impl Mission {
                 ScanEffect::Confirmed => {
                     let mut agents = st.pending_agents.remove(&key).unwrap_or_default();
                     agents.push(id);
-                    st.confirmations.push(Confirmation {
+                    st.confirmations.push(ConfirmedCell {
                         cell: scan.cell,
                         time_s,
                         agents,
@@ -576,6 +579,7 @@ impl Mission {
             self.reallocate(at_ms);
         }
         Ok(ReportOutcome {
+            seq: req.seq,
             duplicate: false,
             scans_applied: applied,
             confirmed,
@@ -664,24 +668,22 @@ impl Mission {
         changed
     }
 
-    /// The answer to agent `id`'s report: assignment and the cells changed after
-    /// `known_version` (default: how far the core's last answer to this agent got), at most
-    /// about [`MissionConfig::max_changes`] of them.
+    /// The answer to agent `id`'s report: its tasking and the cells changed after the version
+    /// it holds (default: how far the core's last answer to this agent got), at most about
+    /// [`MissionConfig::max_changes`] of them.
     pub fn answer(
         &mut self,
         id: u32,
-        seq: u64,
         outcome: &ReportOutcome,
-        known_version: Option<u64>,
-        known_sector: Option<u64>,
+        held: Held,
         model_version: Option<u64>,
-    ) -> ReportResponse {
-        let assignment = self.assignment_for(id, known_sector);
-        let since = known_version
+    ) -> ReportAnswer {
+        let tasking = self.tasking(id, held.sector);
+        let since = held
+            .map_version
             .or_else(|| self.state.agents.get(&id).map(|a| a.synced_version))
             .unwrap_or(0);
         let (changes, through) = self.changes_since(since);
-        let version = self.state.version;
         if let Some(a) = self.state.agents.get_mut(&id) {
             a.synced_version = through;
         }
@@ -692,25 +694,37 @@ impl Mission {
             .filter(|a| a.active && a.id != id)
             .map(|a| a.position)
             .collect();
-        ReportResponse {
-            seq,
+        ReportAnswer {
+            seq: outcome.seq,
             duplicate: outcome.duplicate,
-            assignment,
-            map_version: version,
+            tasking,
+            map_version: self.state.version,
             changes,
+            changes_through: through,
             confirmed: outcome.confirmed.clone(),
             model_version,
-            truncated: through < version,
-            changes_through: Some(through),
             teammates,
-            belief: Some(BeliefStatus::of(&self.state.belief)),
+            belief: SensorReading::of(&self.state.belief),
+        }
+    }
+
+    /// The answer to agent `id`'s join (after [`Mission::apply_join`]): its tasking with the
+    /// whole sector, and where its numbering and the map stand.
+    pub fn join_answer(&mut self, id: u32, model_version: Option<u64>) -> JoinAnswer {
+        let tasking = self.tasking(id, None);
+        JoinAnswer {
+            id,
+            last_seq: self.state.agents.get(&id).map_or(0, |a| a.last_seq),
+            tasking,
+            map_version: self.state.version,
+            model_version,
         }
     }
 
     /// The cells changed after version `since`, oldest change first, and the version the list
     /// is complete through: the current version, or less when it was cut at
     /// [`MissionConfig::max_changes`] (always at a version boundary).
-    pub fn changes_since(&self, since: u64) -> (Vec<CellChange>, u64) {
+    pub fn changes_since(&self, since: u64) -> (Vec<CellState>, u64) {
         let version = self.state.version;
         let st = &self.state;
         let dims = self.map.dims;
@@ -727,7 +741,7 @@ impl Mission {
                 return (out, last);
             }
             last = v;
-            out.push(CellChange {
+            out.push(CellState {
                 cell: dims.cell(i),
                 heat: pic.heat[i],
                 scans: pic.scans[i],
@@ -750,18 +764,18 @@ impl Mission {
             .collect()
     }
 
-    /// Agent `id`'s sector and target. The target is kept until the agent completes a scan
-    /// (or (re)joins) or the target is confirmed; then [`Assigner::next_target`] chooses and
-    /// claims the next one.
-    pub fn assignment(&mut self, id: u32) -> Assignment {
-        self.assignment_for(id, None)
-    }
-
-    /// As [`Mission::assignment`], leaving the sector's cells out when `known_sector` is its
-    /// fingerprint (the agent holds it already).
-    pub fn assignment_for(&mut self, id: u32, known_sector: Option<u64>) -> Assignment {
+    /// Agent `id`'s sector and target: the one way answers enter the [`Assigner`]. The target
+    /// is kept until the agent completes a scan (or (re)joins) or the target is confirmed;
+    /// then [`Assigner::next_target`] chooses and claims the next one. The sector's cells are
+    /// left out when `held_sector` is its fingerprint (the agent holds them already).
+    fn tasking(&mut self, id: u32, held_sector: Option<u64>) -> Tasking {
         let Some(rec) = self.state.agents.get(&id) else {
-            return Assignment::default();
+            return Tasking {
+                sector_version: self.sector_version,
+                sector: Some(Vec::new()),
+                fingerprint: 0,
+                next_target: None,
+            };
         };
         let pic = &self.state.picture;
         let current = self.assigner.target_of(id);
@@ -776,12 +790,10 @@ impl Mission {
             Some(s) => (&s.cells[..], s.fingerprint),
             None => (&[][..], sector_fingerprint(&[])),
         };
-        let omitted = known_sector == Some(fingerprint);
-        Assignment {
+        Tasking {
             sector_version: self.sector_version,
-            sector: if omitted { Vec::new() } else { cells.to_vec() },
-            sector_fingerprint: fingerprint,
-            sector_omitted: omitted,
+            sector: (held_sector != Some(fingerprint)).then(|| cells.to_vec()),
+            fingerprint,
             next_target,
         }
     }
@@ -916,44 +928,9 @@ impl Mission {
         self.assigner.target_of(id)
     }
 
-    /// Agent rows for `/status`.
-    pub fn agent_statuses(&self, now_ms: u64) -> Vec<AgentStatus> {
-        self.state
-            .agents
-            .values()
-            .map(|a| AgentStatus {
-                id: a.id,
-                kind: a.kind,
-                position: a.position,
-                battery: a.battery,
-                active: a.active,
-                last_seen_s: now_ms.saturating_sub(a.last_seen_ms) as f64 / 1000.0,
-                comm_success_rate: a.comm_success_rate(),
-                reports: a.reports,
-                scans: a.scans_received,
-                scans_applied: a.scans_applied,
-                last_seq: a.last_seq,
-                step: a.step,
-                sector_size: self.sectors.get(&a.id).map_or(0, |s| s.cells.len()),
-                next_target: self.assigner.target_of(a.id),
-            })
-            .collect()
-    }
-
-    /// The `/coverage` body.
-    pub fn coverage(&self) -> CoverageResponse {
-        let pic = &self.state.picture;
-        CoverageResponse {
-            width: pic.dims.width,
-            height: pic.dims.height,
-            obstacles: pic.obstacles.clone(),
-            scans: pic.scans.clone(),
-            heatmap: pic.heat.clone(),
-            sectors: self.public_owner.clone(),
-            confirmed: pic.confirmed.clone(),
-            confirmations: self.state.confirmations.clone(),
-            map_version: self.state.version,
-        }
+    /// The number of cells in agent `id`'s sector (0 without one).
+    pub fn sector_size(&self, id: u32) -> usize {
+        self.sectors.get(&id).map_or(0, |s| s.cells.len())
     }
 }
 

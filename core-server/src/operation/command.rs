@@ -2,9 +2,9 @@
 //! typed refusals it answers with (the API layer maps them to a status and a JSON body).
 
 use tokio::sync::oneshot;
-use xface_protocol::wire::{
-    JoinRequest, JoinResponse, ReportRequest, ReportResponse, UploadResponse,
-};
+use xface_protocol::wire::UploadResponse;
+
+use crate::operation::exchange::{AgentReport, Held, JoinAnswer, Joining, ReportAnswer};
 
 use crate::operation::federation::{Decoded, UploadError};
 use crate::teams::region_merge::{Kind, Merged};
@@ -31,13 +31,14 @@ pub type Reply<T> = oneshot::Sender<Result<T, WriteError>>;
 pub enum Command {
     Join {
         id: u32,
-        req: JoinRequest,
-        reply: Reply<JoinResponse>,
+        joining: Joining,
+        reply: Reply<JoinAnswer>,
     },
     Report {
         id: u32,
-        req: ReportRequest,
-        reply: Reply<ReportResponse>,
+        report: AgentReport,
+        held: Held,
+        reply: Reply<ReportAnswer>,
     },
     Upload {
         id: u32,

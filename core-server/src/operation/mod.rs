@@ -2,6 +2,7 @@
 
 pub mod board;
 pub mod command;
+pub mod exchange;
 pub mod federation;
 pub mod region_sender;
 pub mod state;

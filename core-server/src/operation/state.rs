@@ -15,6 +15,7 @@ use xface_protocol::picture::belief::PriorModel;
 
 use crate::metrics::Metrics;
 use crate::operation::board::{Mission, MissionSnapshot};
+use crate::operation::exchange::{AgentReport, Joining};
 use crate::operation::federation::{self, FedSnapshot, Federation, RegionMerge};
 use crate::store::journal::Record;
 
@@ -56,17 +57,18 @@ impl Core {
                 battery,
                 at_ms,
             } => {
-                let req = xface_protocol::wire::JoinRequest {
+                let joining = Joining {
                     kind: kind.into(),
                     position: position.into(),
                     battery,
-                    protocol: None,
                 };
-                self.mission.apply_join(id, &req, at_ms);
+                self.mission.apply_join(id, &joining, at_ms);
             }
             Record::Report { id, at_ms, report } => {
                 // Only acknowledged reports are journaled; each applied once at write time.
-                let _ = self.mission.apply_report(id, &report.into(), at_ms);
+                let _ = self
+                    .mission
+                    .apply_report(id, &AgentReport::from(report), at_ms);
             }
             Record::Upload { agent, at_ms, body } => {
                 let arch = self.fed.architecture();

@@ -26,10 +26,11 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::mpsc;
 use xface_protocol::picture::belief::PriorModel;
-use xface_protocol::wire::{JoinResponse, ProtocolVersion, ReportResponse, UploadResponse};
+use xface_protocol::wire::UploadResponse;
 
 use crate::operation::board::MissionError;
 use crate::operation::command::{Command, Reply, WriteError};
+use crate::operation::exchange::{JoinAnswer, ReportAnswer};
 use crate::operation::federation::{Admission, RegionMerge};
 use crate::operation::state::{Core, Shared, now_ms};
 use crate::store::journal::{Journal, Record};
@@ -47,8 +48,9 @@ pub type Rebuild = Box<dyn FnMut() -> Result<(Journal, Core), String> + Send>;
 
 /// An answer held back until the batch is durable.
 enum Pending {
-    Join(Reply<JoinResponse>, Result<JoinResponse, WriteError>),
-    Report(Reply<ReportResponse>, Result<ReportResponse, WriteError>),
+    Join(Reply<JoinAnswer>, Result<JoinAnswer, WriteError>),
+    /// Boxed: an answer is several times the size of the others, and batches hold hundreds.
+    Report(Reply<ReportAnswer>, Box<Result<ReportAnswer, WriteError>>),
     Upload(Reply<UploadResponse>, Result<UploadResponse, WriteError>),
 }
 
@@ -67,7 +69,7 @@ impl Pending {
                 let _ = tx.send(or_failed(r, durable));
             }
             Pending::Report(tx, r) => {
-                let _ = tx.send(or_failed(r, durable));
+                let _ = tx.send(or_failed(*r, durable));
             }
             Pending::Upload(tx, r) => {
                 let _ = tx.send(or_failed(r, durable));
@@ -334,49 +336,34 @@ impl Writer {
         let shared = Arc::clone(&self.shared);
         let m = &shared.metrics;
         match cmd {
-            Command::Join { id, req, reply } => {
+            Command::Join { id, joining, reply } => {
                 let mut core = shared.lock();
-                core.mission.apply_join(id, &req, at_ms);
-                let rec = &core.mission.agents()[&id];
-                let last_seq = rec.last_seq;
+                core.mission.apply_join(id, &joining, at_ms);
                 let model_version = core.fed.version();
-                let assignment = core.mission.assignment(id);
-                let map_version = core.mission.version();
+                let answer = core.mission.join_answer(id, model_version);
                 m.agents_active.set(core.mission.active_count() as i64);
                 drop(core);
                 m.joins.inc();
                 records.push(Record::Join {
                     id,
-                    kind: req.kind.into(),
-                    position: req.position.into(),
-                    battery: req.battery,
+                    kind: joining.kind.into(),
+                    position: joining.position.into(),
+                    battery: joining.battery,
                     at_ms,
                 });
-                replies.push(Pending::Join(
-                    reply,
-                    Ok(JoinResponse {
-                        id,
-                        last_seq,
-                        assignment,
-                        map_version,
-                        model_version,
-                        protocol: Some(ProtocolVersion::CURRENT),
-                    }),
-                ));
+                replies.push(Pending::Join(reply, Ok(answer)));
             }
-            Command::Report { id, req, reply } => {
+            Command::Report {
+                id,
+                report,
+                held,
+                reply,
+            } => {
                 let mut core = shared.lock();
-                let result = match core.mission.apply_report(id, &req, at_ms) {
+                let result = match core.mission.apply_report(id, &report, at_ms) {
                     Ok(outcome) => {
                         let mv = core.fed.version();
-                        let answer = core.mission.answer(
-                            id,
-                            req.seq,
-                            &outcome,
-                            req.known_version,
-                            req.known_sector,
-                            mv,
-                        );
+                        let answer = core.mission.answer(id, &outcome, held, mv);
                         drop(core);
                         if outcome.duplicate {
                             m.report_replays.inc();
@@ -387,14 +374,14 @@ impl Writer {
                             records.push(Record::Report {
                                 id,
                                 at_ms,
-                                report: req.into(),
+                                report: report.into(),
                             });
                         }
                         Ok(answer)
                     }
                     Err(MissionError::UnknownAgent(id)) => Err(WriteError::UnknownAgent(id)),
                 };
-                replies.push(Pending::Report(reply, result));
+                replies.push(Pending::Report(reply, Box::new(result)));
             }
             Command::Upload {
                 id,

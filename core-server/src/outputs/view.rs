@@ -17,11 +17,12 @@ use serde::Serialize;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{
-    BeliefStatus, CoverageResponse, RegionModelStatus, RegionPriorStatus, RegionTeamStatus,
-    StatusResponse,
+    AgentStatus, BeliefStatus, Confirmation, CoverageResponse, Find, FindState, RegionModelStatus,
+    RegionPriorStatus, RegionTeamStatus, StatusResponse,
 };
 
-use crate::operation::board::TrackPoint;
+use crate::operation::board::{Mission, TrackPoint};
+use crate::operation::exchange::{ConfirmedCell, Finding};
 use crate::operation::state::Core;
 
 /// The mission picture at one moment.
@@ -64,7 +65,7 @@ impl MissionView {
         let m = &core.mission;
         Self {
             status: status(core, scenario_name, now_ms),
-            coverage: m.coverage(),
+            coverage: coverage(m),
             positives: m.picture().positives.clone(),
             prior: m.belief().prior().to_vec(),
             scan_requirement: m.picture().scan_requirement,
@@ -184,7 +185,7 @@ fn region_prior_status(m: &crate::operation::board::Mission) -> RegionPriorStatu
 pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
     let m = &core.mission;
     StatusResponse {
-        agents: m.agent_statuses(now_ms),
+        agents: agent_statuses(m, now_ms),
         agents_active: m.active_count(),
         confirmed_survivors: m.picture().confirmed_count(),
         coverage_ratio: m.picture().coverage(),
@@ -199,6 +200,69 @@ pub fn status(core: &Core, scenario_name: &str, now_ms: u64) -> StatusResponse {
         teams: Vec::new(),
         region_model: region_status(&core.fed),
         region_prior: region_prior_status(m),
-        finds: m.finds(),
+        finds: m.finds().into_iter().map(find).collect(),
+    }
+}
+
+/// Agent rows for `/status` and the live page.
+pub fn agent_statuses(m: &Mission, now_ms: u64) -> Vec<AgentStatus> {
+    m.agents()
+        .values()
+        .map(|a| AgentStatus {
+            id: a.id,
+            kind: a.kind,
+            position: a.position,
+            battery: a.battery,
+            active: a.active,
+            last_seen_s: now_ms.saturating_sub(a.last_seen_ms) as f64 / 1000.0,
+            comm_success_rate: a.comm_success_rate(),
+            reports: a.reports,
+            scans: a.scans_received,
+            scans_applied: a.scans_applied,
+            last_seq: a.last_seq,
+            step: a.step,
+            sector_size: m.sector_size(a.id),
+            next_target: m.target_of(a.id),
+        })
+        .collect()
+}
+
+/// The `/coverage` body.
+pub fn coverage(m: &Mission) -> CoverageResponse {
+    let pic = m.picture();
+    CoverageResponse {
+        width: pic.dims.width,
+        height: pic.dims.height,
+        obstacles: pic.obstacles.clone(),
+        scans: pic.scans.clone(),
+        heatmap: pic.heat.clone(),
+        sectors: m.sectors().to_vec(),
+        confirmed: pic.confirmed.clone(),
+        confirmations: m.confirmations().iter().map(confirmation).collect(),
+        map_version: m.version(),
+    }
+}
+
+pub fn confirmation(c: &ConfirmedCell) -> Confirmation {
+    Confirmation {
+        cell: c.cell,
+        time_s: c.time_s,
+        agents: c.agents.clone(),
+        posterior: c.posterior,
+    }
+}
+
+pub fn find(f: Finding) -> Find {
+    Find {
+        cell: f.cell,
+        state: if f.confirmed {
+            FindState::Confirmed
+        } else {
+            FindState::Pending
+        },
+        posterior: f.posterior,
+        positives: f.positives,
+        scans: f.scans,
+        first_s: f.first_s,
     }
 }

@@ -6,17 +6,17 @@
 //! the JSON API (a new optional request field, say) silently changed the journal's layout, and
 //! a core reading an older data dir would decode garbage or refuse it. These types change only
 //! when the journal needs it, by a deliberate edit that bumps [`super::journal::FORMAT`]; the golden
-//! bytes in the tests below fail on any other change. The conversions to and from the wire
-//! types are explicit (`From` impls), so a wire change shows up here as a compile error, not
-//! as a new layout.
+//! bytes in the tests below fail on any other change. They convert to and from the board's own
+//! types (`crate::operation::exchange`, explicit `From` impls), which replay applies as the
+//! live path does: no wire type is rebuilt to replay a record.
 //!
 //! [`Record::Report`]: super::Record::Report
 
 use serde::{Deserialize, Serialize};
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{ReportRequest, ScanReport};
 
+use crate::operation::exchange::{AgentReport, Scan};
 use crate::operation::federation::RegionInput;
 
 /// A grid cell as stored: two coordinates.
@@ -84,8 +84,8 @@ pub struct StoredReport {
     pub scans: Vec<StoredScan>,
 }
 
-impl From<ReportRequest> for StoredReport {
-    fn from(r: ReportRequest) -> Self {
+impl From<AgentReport> for StoredReport {
+    fn from(r: AgentReport) -> Self {
         Self {
             seq: r.seq,
             step: r.step,
@@ -103,7 +103,7 @@ impl From<ReportRequest> for StoredReport {
     }
 }
 
-impl From<StoredReport> for ReportRequest {
+impl From<StoredReport> for AgentReport {
     fn from(r: StoredReport) -> Self {
         Self {
             seq: r.seq,
@@ -113,13 +113,11 @@ impl From<StoredReport> for ReportRequest {
             scans: r
                 .scans
                 .into_iter()
-                .map(|s| ScanReport {
+                .map(|s| Scan {
                     cell: s.cell.into(),
                     detected: s.detected,
                 })
                 .collect(),
-            known_version: None,
-            known_sector: None,
         }
     }
 }

@@ -2,8 +2,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+use crate::operation::exchange::Scan;
 use xface_protocol::scenario::ScenarioFile;
-use xface_protocol::wire::ScanReport;
 
 use super::*;
 
@@ -32,30 +32,27 @@ fn mission(config: MissionConfig) -> Mission {
 }
 
 fn join(m: &mut Mission, id: u32, at_ms: u64) {
-    let req = JoinRequest {
+    let req = Joining {
         kind: AgentKind::Responder,
         position: Cell::new(0, 0),
         battery: 1.0,
-        protocol: None,
     };
     m.apply_join(id, &req, at_ms);
 }
 
-fn report(m: &mut Mission, id: u32, seq: u64, pos: Cell, scans: &[(Cell, bool)]) -> ReportResponse {
-    let req = ReportRequest {
+fn report(m: &mut Mission, id: u32, seq: u64, pos: Cell, scans: &[(Cell, bool)]) -> ReportAnswer {
+    let req = AgentReport {
         seq,
         step: seq,
         position: pos,
         battery: 1.0,
         scans: scans
             .iter()
-            .map(|&(cell, detected)| ScanReport { cell, detected })
+            .map(|&(cell, detected)| Scan { cell, detected })
             .collect(),
-        known_version: None,
-        known_sector: None,
     };
     let outcome = m.apply_report(id, &req, seq).unwrap();
-    m.answer(id, seq, &outcome, None, None, None)
+    m.answer(id, &outcome, Held::default(), None)
 }
 
 fn footprint(m: &Mission, c: Cell) -> Vec<(Cell, bool)> {
@@ -70,7 +67,7 @@ fn remote_ground_reaches_answers_targets_and_confirmations_once() {
     let mut m = mission(MissionConfig::default());
     join(&mut m, 1, 0);
     let r = report(&mut m, 1, 1, Cell::new(0, 0), &[(Cell::new(0, 0), false)]);
-    let target = r.assignment.next_target.unwrap();
+    let target = r.tasking.next_target.unwrap();
     // Another team searched everything around the agent's target thoroughly.
     let searched = CellCounts {
         pos: [0; 3],
@@ -99,7 +96,7 @@ fn remote_ground_reaches_answers_targets_and_confirmations_once() {
     assert_eq!(m.picture().scans[i], 6);
     // The next target avoids the ground searched by the other team.
     let r = report(&mut m, 1, 2, Cell::new(0, 0), &[(Cell::new(0, 1), false)]);
-    let next = r.assignment.next_target.unwrap();
+    let next = r.tasking.next_target.unwrap();
     assert!(
         !around.iter().any(|&(c, _)| c == next),
         "{next:?} lies on ground another team searched around {target:?}"
@@ -125,7 +122,7 @@ fn another_teams_target_is_claimed_like_a_teammates() {
         }
         // A completed scan: the agent is due a new target.
         let r = report(&mut m, 1, 2, Cell::new(0, 0), &[(Cell::new(0, 1), false)]);
-        r.assignment.next_target.unwrap()
+        r.tasking.next_target.unwrap()
     };
     let alone = second_target(None);
     let claimed = second_target(Some(alone));
@@ -161,8 +158,7 @@ fn other_teams_agents_keep_their_share_of_the_ground() {
     // team's own sectors only.
     assert_eq!(m.sectors()[dims.index(far)], -1);
     assert!(m.sectors().iter().all(|&o| o == 1 || o == -1));
-    assert!(m.coverage().sectors.iter().all(|&o| o == 1 || o == -1));
-    assert_eq!(m.sectors[&1].cells.len(), shared);
+        assert_eq!(m.sectors[&1].cells.len(), shared);
     // A team that is planned around no more gives the ground back.
     m.set_remote_seats(&[]);
     assert!(m.sweep(2 * m.config.sector_period_ms).is_empty());
@@ -173,20 +169,21 @@ fn other_teams_agents_keep_their_share_of_the_ground() {
 fn a_sector_the_agent_holds_is_left_out_until_it_changes() {
     let mut m = mission(MissionConfig::default());
     join(&mut m, 1, 0);
-    let full = m.assignment(1);
-    assert!(!full.sector.is_empty() && !full.sector_omitted);
-    assert_eq!(full.sector_fingerprint, sector_fingerprint(&full.sector));
-    let print = Some(full.sector_fingerprint);
-    let same = m.assignment_for(1, print);
-    assert!(same.sector_omitted && same.sector.is_empty());
-    assert_eq!(same.sector_fingerprint, full.sector_fingerprint);
+    let full = m.tasking(1, None);
+    let full_cells = full.sector.clone().unwrap();
+    assert!(!full_cells.is_empty());
+    assert_eq!(full.fingerprint, sector_fingerprint(&full_cells));
+    let print = Some(full.fingerprint);
+    let same = m.tasking(1, print);
+    assert!(same.sector.is_none());
+    assert_eq!(same.fingerprint, full.fingerprint);
     // A second agent splits the map: agent 1's sector changes and is sent again.
     join(&mut m, 2, 1);
-    let split = m.assignment_for(1, print);
-    assert!(!split.sector_omitted);
-    assert!(!split.sector.is_empty() && split.sector.len() < full.sector.len());
+    let split = m.tasking(1, print);
+    let split_cells = split.sector.unwrap();
+    assert!(!split_cells.is_empty() && split_cells.len() < full_cells.len());
     // A wrong fingerprint never withholds the cells.
-    assert!(!m.assignment_for(2, print).sector_omitted);
+    assert!(m.tasking(2, print).sector.is_some());
 }
 
 #[test]
@@ -213,25 +210,24 @@ fn answers_name_where_the_active_teammates_stand() {
 fn a_target_is_kept_until_a_completed_scan() {
     let mut m = mission(MissionConfig::default());
     join(&mut m, 1, 0);
-    let t0 = m.assignment(1).next_target.unwrap();
+    let t0 = m.tasking(1, None).next_target.unwrap();
     // Moving (no scans) keeps the target, even from a place where another would be better.
     let r = report(&mut m, 1, 1, Cell::new(9, 9), &[]);
-    assert_eq!(r.assignment.next_target, Some(t0));
+    assert_eq!(r.tasking.next_target, Some(t0));
     let r = report(&mut m, 1, 2, Cell::new(5, 0), &[]);
-    assert_eq!(r.assignment.next_target, Some(t0));
+    assert_eq!(r.tasking.next_target, Some(t0));
     // A replay of a scan report changes nothing either.
     let scans = footprint(&m, t0);
     let r = report(&mut m, 1, 3, t0, &scans);
-    let t1 = r.assignment.next_target.unwrap();
+    let t1 = r.tasking.next_target.unwrap();
     assert_ne!(
         t1, t0,
         "a completed scan there makes the target choose anew"
     );
     let r = report(&mut m, 1, 3, t0, &scans);
     assert!(r.duplicate);
-    assert_eq!(r.assignment.next_target, Some(t1));
+    assert_eq!(r.tasking.next_target, Some(t1));
     assert_eq!(m.target_of(1), Some(t1));
-    assert_eq!(m.agent_statuses(0)[0].next_target, Some(t1));
 }
 
 /// `/status` finds: a positive makes a pending find with its posterior, the rule's
@@ -250,7 +246,7 @@ fn finds_are_pending_then_confirmed_or_dismissed() {
     assert!(
         finds
             .iter()
-            .all(|f| f.state == FindState::Pending && f.posterior > 0.5)
+            .all(|f| !f.confirmed && f.posterior > 0.5)
     );
     assert_eq!((finds[0].positives, finds[0].scans), (1, 1));
     report(
@@ -262,7 +258,7 @@ fn finds_are_pending_then_confirmed_or_dismissed() {
     );
     let finds = m.finds();
     assert_eq!(finds.len(), 1, "b dismissed: {finds:?}");
-    assert_eq!((finds[0].cell, finds[0].state), (a, FindState::Confirmed));
+    assert_eq!((finds[0].cell, finds[0].confirmed), (a, true));
     assert!(finds[0].posterior >= 0.9);
     assert_eq!(m.confirmations()[0].posterior, finds[0].posterior);
     assert!(finds[0].first_s > 0.0);
@@ -273,8 +269,8 @@ fn a_confirmed_target_is_replaced_and_teammates_are_deconflicted() {
     let mut m = mission(MissionConfig::default());
     join(&mut m, 1, 0);
     join(&mut m, 2, 0);
-    let t1 = m.assignment(1).next_target.unwrap();
-    let t2 = m.assignment(2).next_target.unwrap();
+    let t1 = m.tasking(1, None).next_target.unwrap();
+    let t2 = m.tasking(2, None).next_target.unwrap();
     assert!(
         t1.manhattan(t2) > 2,
         "claimed footprints overlap: {t1} {t2}"
@@ -284,22 +280,23 @@ fn a_confirmed_target_is_replaced_and_teammates_are_deconflicted() {
     report(&mut m, 2, 2, t1, &[(t1, true)]);
     assert!(m.picture().confirmed[m.map.dims.index(t1)]);
     let r = report(&mut m, 1, 1, Cell::new(0, 0), &[]);
-    assert_ne!(r.assignment.next_target, Some(t1));
-    assert!(r.assignment.next_target.is_some());
+    assert_ne!(r.tasking.next_target, Some(t1));
+    assert!(r.tasking.next_target.is_some());
 }
 
 #[test]
 fn sectors_follow_joins_and_losses() {
     let mut m = mission(MissionConfig::default());
     join(&mut m, 1, 0);
-    let v1 = m.assignment(1).sector_version;
-    assert_eq!(m.assignment(1).sector.len(), 100);
+    let v1 = m.tasking(1, None).sector_version;
+    assert_eq!(m.tasking(1, None).sector.unwrap().len(), 100);
     join(&mut m, 2, 0);
-    let a1 = m.assignment(1);
-    let a2 = m.assignment(2);
+    let a1 = m.tasking(1, None);
+    let a2 = m.tasking(2, None);
     assert!(a1.sector_version > v1);
-    assert_eq!(a1.sector.len() + a2.sector.len(), 100);
-    assert!(a1.sector.len().abs_diff(a2.sector.len()) < 30);
+    let (n1, n2) = (a1.sector.unwrap().len(), a2.sector.unwrap().len());
+    assert_eq!(n1 + n2, 100);
+    assert!(n1.abs_diff(n2) < 30);
     assert!(m.target_of(2).is_some());
     // Agent 1 keeps reporting, agent 2 falls silent: lost, sector and claim handed over.
     report(&mut m, 1, 1, Cell::new(0, 0), &[]);
@@ -308,13 +305,13 @@ fn sectors_follow_joins_and_losses() {
     assert_eq!(m.sweep(timeout + 1), vec![2]);
     assert!(m.sectors().iter().all(|&o| o != 2));
     assert_eq!(m.target_of(2), None);
-    assert_eq!(m.assignment(1).sector.len(), 100);
+    assert_eq!(m.tasking(1, None).sector.unwrap().len(), 100);
     // It comes back: a report from a lost agent reallocates.
-    let before = m.assignment(1).sector_version;
+    let before = m.tasking(1, None).sector_version;
     let r = report(&mut m, 2, 1, Cell::new(0, 0), &[]);
-    assert!(r.assignment.sector_version > before);
-    assert!(!r.assignment.sector.is_empty());
-    assert!(r.assignment.next_target.is_some());
+    assert!(r.tasking.sector_version > before);
+    assert!(!r.tasking.sector.unwrap().is_empty());
+    assert!(r.tasking.next_target.is_some());
 }
 
 #[test]
@@ -351,8 +348,8 @@ fn changes_are_bounded_and_paged() {
         pages += 1;
         assert!(r.changes.len() <= 4);
         seen.extend(r.changes.iter().map(|c| c.cell));
-        assert_eq!(r.truncated, r.changes_through != Some(r.map_version));
-        if !r.truncated {
+        let truncated = r.changes_through < r.map_version;
+        if !truncated {
             break;
         }
     }
@@ -362,11 +359,11 @@ fn changes_are_bounded_and_paged() {
     want.sort_unstable();
     assert_eq!(seen, want);
     let r = report(&mut m, 1, 5, Cell::new(0, 0), &[]);
-    assert!(r.changes.is_empty() && !r.truncated);
+    assert!(r.changes.is_empty() && r.changes_through == r.map_version);
 }
 
 /// Agent 1's picture as it applies the changes of its answers.
-fn track(mirror: &mut [f64], m: &Mission, r: &ReportResponse) {
+fn track(mirror: &mut [f64], m: &Mission, r: &ReportAnswer) {
     for c in &r.changes {
         mirror[m.map.dims.index(c.cell)] = c.heat;
     }
@@ -400,7 +397,7 @@ fn refits_send_every_cell_whose_heat_moved() {
         let before = m.belief().refits();
         let r = report(&mut m, 1, seq, Cell::new(0, 0), &sweep_rows(seq, hot));
         track(&mut mirror, &m, &r);
-        assert_eq!(r.belief, Some(BeliefStatus::of(m.belief())));
+        assert_eq!(r.belief, SensorReading::of(m.belief()));
         if m.belief().refits() > before {
             refits_seen += 1;
             // The refit lowered the false-alarm estimate: the pending cell, not scanned
@@ -443,7 +440,7 @@ fn a_restored_snapshot_continues_the_same_belief() {
         assert_eq!(a.changes, b.changes);
         assert_eq!(a.belief, b.belief);
     }
-    assert_eq!(back.coverage().heatmap, m.coverage().heatmap);
+    assert_eq!(back.picture().heat, m.picture().heat);
     assert_eq!(back.belief(), m.belief());
     // A snapshot that does not fit the map is refused.
     let mut snap = m.snapshot();

@@ -15,7 +15,7 @@ use xface_protocol::picture::belief::PriorModel;
 use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{AgentKind, Geo, ScenarioFile};
-use xface_protocol::wire::{AgentStatus, Confirmation, JoinRequest, ReportRequest, ScanReport};
+use xface_protocol::wire::{AgentStatus, Confirmation};
 
 use super::event::*;
 use super::planner::*;
@@ -23,6 +23,7 @@ use super::stream::*;
 use super::target::*;
 use crate::metrics::Metrics;
 use crate::operation::board::{Mission, MissionConfig, TrackPoint};
+use crate::operation::exchange::{AgentReport, Joining, Scan};
 use crate::operation::federation::{FedConfig, Federation};
 use crate::operation::state::{Core, Shared, now_ms};
 use crate::outputs::geo::GeoFrame;
@@ -436,27 +437,24 @@ fn core() -> (Core, GeoFrame) {
 }
 
 fn join(core: &mut Core, id: u32, kind: AgentKind, at_ms: u64) {
-    let req = JoinRequest {
+    let req = Joining {
         kind,
         position: Cell::new(0, 0),
         battery: 1.0,
-        protocol: None,
     };
     core.mission.apply_join(id, &req, at_ms);
 }
 
 fn report(core: &mut Core, id: u32, seq: u64, pos: Cell, scans: &[(Cell, bool)], at: u64) {
-    let req = ReportRequest {
+    let req = AgentReport {
         seq,
         step: seq,
         position: pos,
         battery: 0.9,
         scans: scans
             .iter()
-            .map(|&(cell, detected)| ScanReport { cell, detected })
+            .map(|&(cell, detected)| Scan { cell, detected })
             .collect(),
-        known_version: None,
-        known_sector: None,
     };
     core.mission.apply_report(id, &req, at).unwrap();
 }

@@ -14,8 +14,7 @@ use xface_protocol::picture::grid::{Cell, Dims, Footprint};
 use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{AgentKind, Geo, ScenarioFile};
 use xface_protocol::wire::{
-    AgentStatus, Confirmation, CoverageResponse, Find, FindState, JoinRequest, ReportRequest,
-    ScanReport, StatusResponse,
+    AgentStatus, Confirmation, CoverageResponse, Find, FindState, StatusResponse,
 };
 
 use super::geojson::*;
@@ -23,6 +22,7 @@ use super::gpx::*;
 use super::kml::*;
 use super::layers::*;
 use crate::operation::board::{Mission, MissionConfig, TrackPoint};
+use crate::operation::exchange::{AgentReport, Joining, Scan};
 use crate::operation::federation::{FedConfig, Federation};
 use crate::operation::state::Core;
 use crate::outputs::geo::{GeoFrame, LatLonDeg};
@@ -83,27 +83,24 @@ fn build(toml: &str, seed: u64, drive: impl FnOnce(&mut Mission)) -> Built {
 }
 
 fn join(m: &mut Mission, id: u32, kind: AgentKind) {
-    let req = JoinRequest {
+    let req = Joining {
         kind,
         position: Cell::new(0, 0),
         battery: 1.0,
-        protocol: None,
     };
     m.apply_join(id, &req, CAPTURED_MS - 60_000);
 }
 
 fn report(m: &mut Mission, id: u32, seq: u64, pos: Cell, scans: &[(Cell, bool)]) {
-    let req = ReportRequest {
+    let req = AgentReport {
         seq,
         step: seq * 3,
         position: pos,
         battery: 0.9,
         scans: scans
             .iter()
-            .map(|&(cell, detected)| ScanReport { cell, detected })
+            .map(|&(cell, detected)| Scan { cell, detected })
             .collect(),
-        known_version: None,
-        known_sector: None,
     };
     m.apply_report(id, &req, CAPTURED_MS - 1000).unwrap();
 }
@@ -131,6 +128,36 @@ fn small() -> Built {
         report(m, 2, 2, Cell::new(6, 5), &[(s, true)]);
         report(m, 2, 3, p, &[(p, true)]);
     })
+}
+
+/// The view's rows are the board's state as it stands: sectors, targets, finds.
+#[test]
+fn the_view_maps_the_boards_own_rows() {
+    let mut seen = None;
+    let built = build(SMALL, 1, |m| {
+        join(m, 1, AgentKind::Responder);
+        join(m, 2, AgentKind::Drone);
+        let s = Cell::new(5, 5);
+        report(m, 2, 1, s, &[(s, true)]);
+        report(m, 2, 2, Cell::new(6, 5), &[(s, true)]);
+        seen = Some((
+            [m.target_of(1), m.target_of(2)],
+            [m.sector_size(1), m.sector_size(2)],
+            m.sectors().to_vec(),
+            m.confirmations().len(),
+        ));
+    });
+    let (targets, sizes, sectors, confirmed) = seen.unwrap();
+    let agents = &built.view.status.agents;
+    assert_eq!([agents[0].next_target, agents[1].next_target], targets);
+    assert_eq!([agents[0].sector_size, agents[1].sector_size], sizes);
+    assert!(sizes.iter().all(|&n| n > 0));
+    assert_eq!(built.view.coverage.sectors, sectors);
+    assert_eq!(built.view.coverage.confirmations.len(), confirmed);
+    assert_eq!(confirmed, 1);
+    let finds = &built.view.status.finds;
+    assert_eq!(finds[0].state, FindState::Confirmed);
+    assert_eq!(finds[0].cell, Cell::new(5, 5));
 }
 
 /// serde_json's reader may land one ulp off the written shortest form.

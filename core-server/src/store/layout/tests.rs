@@ -109,13 +109,13 @@ fn the_stored_layout_is_pinned_by_golden_bytes() {
     );
 }
 
-/// Snapshots still hold a few protocol types (`MissionSnapshot`: agents' kinds and cells,
-/// `wire::Confirmation`): pinned here too, so a change to them fails this test and gets a
-/// `FORMAT` bump instead of silently moving the snapshot layout.
+/// Snapshots hold a few types of the board and the protocol (`MissionSnapshot`: agents' kinds
+/// and cells, the board's `ConfirmedCell`): pinned here too, so a change to them fails this test
+/// and gets a `FORMAT` bump instead of silently moving the snapshot layout.
 #[test]
-fn the_protocol_types_inside_snapshots_are_pinned_too() {
-    use xface_protocol::wire::Confirmation;
-    let c = Confirmation {
+fn the_types_inside_snapshots_are_pinned_too() {
+    use crate::operation::exchange::ConfirmedCell;
+    let c = ConfirmedCell {
         cell: Cell::new(2, 300),
         time_s: 0.5,
         agents: vec![1, 4],
@@ -134,26 +134,19 @@ fn the_protocol_types_inside_snapshots_are_pinned_too() {
 
 #[test]
 fn a_report_survives_the_trip_through_the_stored_layout() {
-    let wire = ReportRequest {
+    let report = AgentReport {
         seq: 9,
         step: 11,
         position: Cell::new(4, 5),
         battery: 0.75,
-        scans: vec![ScanReport {
+        scans: vec![Scan {
             cell: Cell::new(6, 7),
             detected: true,
         }],
-        known_version: Some(3),
-        known_sector: Some(99),
     };
-    let back = ReportRequest::from(StoredReport::from(wire.clone()));
     assert_eq!(
-        back,
-        ReportRequest {
-            known_version: None,
-            known_sector: None,
-            ..wire
-        }
+        AgentReport::from(StoredReport::from(report.clone())),
+        report
     );
     for k in AgentKind::ALL {
         assert_eq!(AgentKind::from(StoredKind::from(k)), k);
