@@ -158,7 +158,7 @@ fn other_teams_agents_keep_their_share_of_the_ground() {
     // team's own sectors only.
     assert_eq!(m.sectors()[dims.index(far)], -1);
     assert!(m.sectors().iter().all(|&o| o == 1 || o == -1));
-        assert_eq!(m.sectors[&1].cells.len(), shared);
+    assert_eq!(m.sectors[&1].cells.len(), shared);
     // A team that is planned around no more gives the ground back.
     m.set_remote_seats(&[]);
     assert!(m.sweep(2 * m.config.sector_period_ms).is_empty());
@@ -243,11 +243,7 @@ fn finds_are_pending_then_confirmed_or_dismissed() {
     report(&mut m, 1, 1, a, &[(a, true), (b, true)]);
     let finds = m.finds();
     assert_eq!(finds.len(), 2, "{finds:?}");
-    assert!(
-        finds
-            .iter()
-            .all(|f| !f.confirmed && f.posterior > 0.5)
-    );
+    assert!(finds.iter().all(|f| !f.confirmed && f.posterior > 0.5));
     assert_eq!((finds[0].positives, finds[0].scans), (1, 1));
     report(
         &mut m,
