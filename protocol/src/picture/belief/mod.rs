@@ -83,6 +83,7 @@ mod tests;
 pub use config::{BeliefConfig, SensorEstimate};
 pub use survivor_prior::{
     FEATURE_NAMES, FEATURES, NEAR_CONFIRMED, NEAR_DENSE_RUBBLE, PRIOR_TENSOR, PriorData,
-    PriorError, PriorModel, accumulate_prior_step, map_features, newton_update, prior_map,
+    PriorError, PriorModel, accumulate_prior_step, accumulate_prior_step_masked, map_features,
+    newton_update, prior_map,
 };
 pub use team::{Belief, CellCounts, Mode};

@@ -44,6 +44,31 @@ impl Belief {
         )
     }
 
+    /// Each scanned cell's prior log odds, in the order of `scanned` (`-inf` where the prior
+    /// is 0): what [`Belief::posterior_at_logit`] takes.
+    pub(super) fn scanned_prior_logits(&self) -> Vec<f64> {
+        self.scanned
+            .iter()
+            .map(|&i| {
+                let p = self.prior[i as usize];
+                if p <= 0.0 {
+                    f64::NEG_INFINITY
+                } else {
+                    (p / (1.0 - p)).ln()
+                }
+            })
+            .collect()
+    }
+
+    /// [`Belief::posterior`] with the prior's log odds given: the same arithmetic, bit for
+    /// bit.
+    pub(super) fn posterior_at_logit(&self, i: usize, logit: f64, ratios: &[(f64, f64); 3]) -> f64 {
+        if logit == f64::NEG_INFINITY {
+            return 0.0;
+        }
+        logistic(logit + self.llr_by(i, |k| ratios[k].0, |k| ratios[k].1))
+    }
+
     /// `logit pi_i + sum_k pos_ik hit(k) + neg_ik miss(k)`, through the logistic.
     pub(super) fn posterior_by(
         &self,

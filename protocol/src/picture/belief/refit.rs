@@ -4,7 +4,8 @@
 use super::config::{FA_RANGE, PD_RANGE};
 use super::odds::{log_mixture, logistic};
 use super::survivor_prior::{
-    FEATURES, MAX_PRIOR, NEAR_CONFIRMED, PriorData, accumulate_prior_step, newton_update, prior_map,
+    FEATURES, MAX_PRIOR, NEAR_CONFIRMED, PriorData, accumulate_prior_step_masked, newton_update,
+    prior_map,
 };
 use super::team::{Belief, Mode};
 use super::told::SoftCounts;
@@ -59,14 +60,17 @@ impl Belief {
         let s_fa = self.config.fa_strength.max(1e-6);
         let fa0 = self.nominal.fa.max(self.config.fa_floor);
         let mut counts = SoftCounts::default();
+        // The prior holds still until `refresh_prior`: its log odds are taken once for every
+        // E-step and the prior's labels, not once per cell and pass.
+        let logits = self.scanned_prior_logits();
         for _ in 0..self.config.em_rounds.max(1) {
             let ratios = self.log_ratios();
             let mut hit = [0.0; 3];
             let mut looks = [0.0; 3];
             let (mut false_pos, mut empty_looks) = (0.0, 0.0);
-            for &i in &self.scanned {
+            for (&i, &logit) in self.scanned.iter().zip(&logits) {
                 let i = i as usize;
-                let r = self.posterior(i, &ratios);
+                let r = self.posterior_at_logit(i, logit, &ratios);
                 for k in 0..3 {
                     let (p, n) = (f64::from(self.pos[i][k]), f64::from(self.neg[i][k]));
                     hit[k] += r * p;
@@ -91,8 +95,11 @@ impl Belief {
         }
         self.refresh_near(pic);
         if self.config.adapt_prior {
+            // The labels are the scanned cells' posteriors under the refitted sensor and the
+            // prior as it stood: the same for every step.
+            let labels = self.prior_labels(&logits);
             for _ in 0..self.config.prior_steps.max(1) {
-                self.adapt_prior();
+                self.adapt_prior(&labels);
             }
         }
         self.refresh_prior();
@@ -100,28 +107,43 @@ impl Belief {
         self.rewrite_heat_weighed(pic);
     }
 
-    /// One damped Newton step of the prior weights on the scanned cells' posteriors.
-    pub(super) fn adapt_prior(&mut self) {
+    /// Per cell, the label of the prior's step: a scanned free cell's posterior with weight 1,
+    /// `(0, 0)` for every other cell. `logits` are the scanned cells' prior log odds
+    /// ([`Belief::scanned_prior_logits`]).
+    pub(super) fn prior_labels(&self, logits: &[f64]) -> Vec<(f64, f64)> {
         let ratios = self.log_ratios();
-        let labels: Vec<(f64, f64)> = (0..self.prior.len())
-            .map(|i| {
-                if self.free[i] && (self.pos[i] != [0; 3] || self.neg[i] != [0; 3]) {
-                    (self.posterior(i, &ratios), 1.0)
-                } else {
-                    (0.0, 0.0)
-                }
-            })
-            .collect();
+        let mut labels = vec![(0.0, 0.0); self.prior.len()];
+        for (&i, &logit) in self.scanned.iter().zip(logits) {
+            let i = i as usize;
+            if self.free[i] && (self.pos[i] != [0; 3] || self.neg[i] != [0; 3]) {
+                labels[i] = (self.posterior_at_logit(i, logit, &ratios), 1.0);
+            }
+        }
+        labels
+    }
+
+    /// One damped Newton step of the prior weights on the scanned cells' posteriors
+    /// ([`Belief::prior_labels`]).
+    pub(super) fn adapt_prior(&mut self, labels: &[(f64, f64)]) {
         let data = PriorData {
             features: &self.features,
             free: &self.free,
             expected: self.expected,
-            labels: &labels,
+            labels,
         };
         let mut grad = [0.0; FEATURES];
         let mut fisher = [0.0; FEATURES * FEATURES];
         let mut pi = Vec::new();
-        accumulate_prior_step(&data, &self.model.weights, &mut pi, &mut grad, &mut fisher);
+        let mask = self.config.adapt_mask & ((1 << FEATURES) - 1);
+        accumulate_prior_step_masked(
+            &data,
+            &self.model.weights,
+            mask,
+            false,
+            &mut pi,
+            &mut grad,
+            &mut fisher,
+        );
         // A frozen weight: no gradient, no coupling, unit curvature, so its step is 0.
         for j in 0..FEATURES {
             if self.config.adapt_mask & (1 << j) == 0 {

@@ -230,11 +230,29 @@ pub fn accumulate_prior_step(
     grad: &mut [f64; FEATURES],
     fisher: &mut [f64; FEATURES * FEATURES],
 ) -> f64 {
+    let all = (1 << FEATURES) - 1;
+    accumulate_prior_step_masked(data, weights, all, true, pi, grad, fisher).unwrap_or(0.0)
+}
+
+/// [`accumulate_prior_step`] for the weights in `mask` (bit `j`: weight `j`) only: the other
+/// entries of `grad` and `fisher` are left as they are. The belief adapts one weight by
+/// default, so its refit skips 63 of the Fisher's 64 products per cell, and the
+/// log-likelihood (two `ln` per cell) unless `with_ll`. The entries it does touch get exactly
+/// the sums the full step would.
+pub fn accumulate_prior_step_masked(
+    data: &PriorData<'_>,
+    weights: &[f64; FEATURES],
+    mask: u32,
+    with_ll: bool,
+    pi: &mut Vec<f64>,
+    grad: &mut [f64; FEATURES],
+    fisher: &mut [f64; FEATURES * FEATURES],
+) -> Option<f64> {
     prior_map(data.features, data.free, weights, data.expected, pi);
     // Softmax-weighted feature mean: the normalisation's share of every derivative.
     let total: f64 = pi.iter().sum();
     if total <= 0.0 {
-        return 0.0;
+        return None;
     }
     let mut mean = [0.0; FEATURES];
     for (x, &p) in data.features.iter().zip(pi.iter()) {
@@ -245,27 +263,36 @@ pub fn accumulate_prior_step(
     for m in &mut mean {
         *m /= total;
     }
+    let mut active = [0usize; FEATURES];
+    let mut n_active = 0;
+    for j in (0..FEATURES).filter(|j| mask & (1 << j) != 0) {
+        active[n_active] = j;
+        n_active += 1;
+    }
+    let active = &active[..n_active];
     let mut ll = 0.0;
     for ((x, &p), &(r, wt)) in data.features.iter().zip(pi.iter()).zip(data.labels) {
         if wt <= 0.0 || p <= 0.0 {
             continue;
         }
         let p = p.min(MAX_PRIOR);
-        ll += wt * (r * p.ln() + (1.0 - r) * (1.0 - p).ln());
+        if with_ll {
+            ll += wt * (r * p.ln() + (1.0 - r) * (1.0 - p).ln());
+        }
         let c = wt * (r - p) / (1.0 - p);
         let f = wt * p / (1.0 - p);
         let mut d = [0.0; FEATURES];
         for ((d, &v), m) in d.iter_mut().zip(x).zip(&mean) {
             *d = f64::from(v) - m;
         }
-        for a in 0..FEATURES {
+        for &a in active {
             grad[a] += c * d[a];
-            for b in 0..FEATURES {
+            for &b in active {
                 fisher[a * FEATURES + b] += f * d[a] * d[b];
             }
         }
     }
-    ll
+    Some(ll)
 }
 
 /// Solves `(fisher + lambda I) delta = grad - lambda (w - anchor)` and returns the weights

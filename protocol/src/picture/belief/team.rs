@@ -205,14 +205,21 @@ impl Belief {
     }
 
     fn write_heat(&self, pic: &mut Picture, told_share: Option<f64>) {
+        // Logs of both sensors and each cell's prior log odds taken once for the pass.
         let ratios = self.log_ratios();
+        let told = self.told_ratios();
         for i in 0..self.prior.len() {
             if self.free[i] && !pic.confirmed[i] {
-                let learned = self.posterior(i, &ratios);
-                pic.heat[i] = match told_share {
-                    Some(w) => self.mix_told_at(i, learned, w),
-                    None => self.mix_told(i, learned),
+                let p = self.prior[i];
+                let logit = if p <= 0.0 {
+                    f64::NEG_INFINITY
+                } else {
+                    (p / (1.0 - p)).ln()
                 };
+                let learned = self.posterior_at_logit(i, logit, &ratios);
+                pic.heat[i] = self.mix_told_with(i, learned, told_share, || {
+                    self.posterior_at_logit(i, logit, &told)
+                });
             }
         }
     }
@@ -348,8 +355,9 @@ impl Belief {
         self.shipped.weights = weights;
         self.model.weights = weights;
         if self.config.adapt_prior {
+            let labels = self.prior_labels(&self.scanned_prior_logits());
             for _ in 0..self.config.prior_steps.max(1) {
-                self.adapt_prior();
+                self.adapt_prior(&labels);
             }
         }
         self.refresh_prior();

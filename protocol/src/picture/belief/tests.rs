@@ -5,9 +5,12 @@ use proptest::prelude::*;
 
 use super::config::{BeliefConfig, SensorEstimate};
 use super::odds::{log_mixture, logistic};
-use super::survivor_prior::{FEATURE_NAMES, FEATURES, NEAR_CONFIRMED, PriorModel};
+use super::survivor_prior::{
+    FEATURE_NAMES, FEATURES, NEAR_CONFIRMED, PriorData, PriorModel, accumulate_prior_step,
+    accumulate_prior_step_masked,
+};
 use super::team::{Belief, CellCounts};
-use super::told::{beta_occam, ln_gamma};
+use super::told::{SensorLogs, beta_occam, ln_gamma};
 use crate::picture::grid::Cell;
 use crate::picture::map::Map;
 use crate::picture::shared::{Picture, ScanEffect};
@@ -561,4 +564,80 @@ fn unexplained_positives_sink_the_told_model() {
         b.apply(&mut pic, c, AgentKind::Responder, true),
         ScanEffect::Confirmed
     );
+}
+
+/// The refit's passes take each sensor's logs and each cell's prior log odds once; the values
+/// must be those of the per-cell arithmetic of the report path, bit for bit (a stored told
+/// term is later subtracted from a fresh one), also for a file with no false alarms.
+#[test]
+fn the_refits_cached_logs_give_the_per_cell_arithmetic_bit_for_bit() {
+    for fa in [0.0, 0.03] {
+        let (_, map, mut b, mut pic) = setup(fa);
+        let free: Vec<Cell> = map.free_cells().collect();
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..600 {
+            let c = free[(next() % free.len() as u64) as usize];
+            let kind = AgentKind::ALL[(next() % 3) as usize];
+            b.apply(&mut pic, c, kind, next() % 9 == 0);
+            b.maybe_refit(&mut pic);
+        }
+        let told = b.told_sensor();
+        let told_logs = SensorLogs::of(&told.0, told.1);
+        let learned = (b.estimate().pd, b.estimate().fa);
+        let learned_logs = SensorLogs::of(&learned.0, learned.1);
+        let (ratios, told_ratios) = (b.log_ratios(), b.told_ratios());
+        let logits = b.scanned_prior_logits();
+        assert_eq!(logits.len(), b.scanned.len());
+        for (&i, &logit) in b.scanned.iter().zip(&logits) {
+            let i = i as usize;
+            for (logs, (pd, fa)) in [(&told_logs, told), (&learned_logs, learned)] {
+                let (cached, fresh) = (b.cell_log_lik_logs(i, logs), b.cell_log_lik(i, &pd, fa));
+                assert_eq!(cached.to_bits(), fresh.to_bits(), "cell {i}, fa {fa}");
+            }
+            let at = b.posterior_at_logit(i, logit, &told_ratios);
+            assert_eq!(at.to_bits(), b.told_posterior(i).to_bits());
+            let at = b.posterior_at_logit(i, logit, &ratios);
+            assert_eq!(at.to_bits(), b.posterior(i, &ratios).to_bits());
+        }
+    }
+}
+
+/// The belief's prior step touches only the weights it adapts, with exactly the full step's
+/// sums there.
+#[test]
+fn a_masked_prior_step_is_the_full_step_on_its_weights() {
+    let (_, map, b, _) = setup(0.02);
+    let labels: Vec<(f64, f64)> = (0..map.dims.cells())
+        .map(|i| ((i % 7) as f64 / 7.0, f64::from(u8::from(i % 3 != 0))))
+        .collect();
+    let data = PriorData {
+        features: &b.features,
+        free: &b.free,
+        expected: 20.0,
+        labels: &labels,
+    };
+    let weights = [0.1, -0.2, 0.3, 0.05, -0.1, 0.2, 0.0, 0.4];
+    let mut pi = Vec::new();
+    let (mut grad, mut fisher) = ([0.0; FEATURES], [0.0; FEATURES * FEATURES]);
+    let ll = accumulate_prior_step(&data, &weights, &mut pi, &mut grad, &mut fisher);
+    assert!(ll < 0.0);
+    let mask = 0b1010_0100u32;
+    let (mut g, mut f) = ([0.0; FEATURES], [0.0; FEATURES * FEATURES]);
+    let none = accumulate_prior_step_masked(&data, &weights, mask, false, &mut pi, &mut g, &mut f);
+    assert_eq!(none, Some(0.0), "no log-likelihood asked for");
+    for a in 0..FEATURES {
+        let on = mask & (1 << a) != 0;
+        assert_eq!(g[a].to_bits(), if on { grad[a] } else { 0.0 }.to_bits());
+        for c in 0..FEATURES {
+            let both = on && mask & (1 << c) != 0;
+            let want = if both { fisher[a * FEATURES + c] } else { 0.0 };
+            assert_eq!(f[a * FEATURES + c].to_bits(), want.to_bits());
+        }
+    }
 }

@@ -34,7 +34,7 @@ pub(super) struct SoftCounts {
 impl Belief {
     /// The told sensor: the file's values, the detection probabilities kept in range, the
     /// false-alarm rate as given (0 allowed).
-    fn told_sensor(&self) -> ([f64; 3], f64) {
+    pub(super) fn told_sensor(&self) -> ([f64; 3], f64) {
         (
             self.nominal.pd.map(|p| p.clamp(PD_RANGE.0, PD_RANGE.1)),
             self.nominal.fa.clamp(0.0, FA_RANGE.1),
@@ -42,7 +42,7 @@ impl Belief {
     }
 
     /// `ln P(cell i's scans | sensor)`, the cell holding a survivor with its prior or not.
-    fn cell_log_lik(&self, i: usize, pd: &[f64; 3], fa: f64) -> f64 {
+    pub(super) fn cell_log_lik(&self, i: usize, pd: &[f64; 3], fa: f64) -> f64 {
         let p = self.prior[i];
         let remote = self.remote.get(i).copied().unwrap_or_default();
         let (mut empty, mut held) = (0.0, 0.0);
@@ -51,6 +51,21 @@ impl Belief {
             let neg = f64::from(self.neg[i][k].saturating_add(remote.neg[k]));
             empty += ln_power(fa, pos) + ln_power(1.0 - fa, neg);
             held += ln_power(pd, pos) + ln_power(1.0 - pd, neg);
+        }
+        log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held)
+    }
+
+    /// [`Belief::cell_log_lik`] with the sensor's logs taken once ([`SensorLogs`]): the same
+    /// value, bit for bit, without a `ln` of a rate per cell.
+    pub(super) fn cell_log_lik_logs(&self, i: usize, logs: &SensorLogs) -> f64 {
+        let p = self.prior[i];
+        let remote = self.remote.get(i).copied().unwrap_or_default();
+        let (mut empty, mut held) = (0.0, 0.0);
+        for k in 0..3 {
+            let pos = f64::from(self.pos[i][k]);
+            let neg = f64::from(self.neg[i][k].saturating_add(remote.neg[k]));
+            empty += times(logs.fa, pos) + times(logs.quiet, neg);
+            held += times(logs.pd[k], pos) + times(logs.miss[k], neg);
         }
         log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held)
     }
@@ -82,6 +97,14 @@ impl Belief {
         )
     }
 
+    /// [`Belief::told_posterior`]'s log ratios, for a pass over many cells
+    /// ([`Belief::posterior_at_logit`] with them is `told_posterior`, bit for bit).
+    pub(super) fn told_ratios(&self) -> [(f64, f64); 3] {
+        let (pd, fa) = self.told_sensor();
+        let fa = fa.max(f64::MIN_POSITIVE);
+        pd.map(|pd| ((pd / fa).ln(), ((1.0 - pd) / (1.0 - fa)).ln()))
+    }
+
     /// `w P_told + (1 - w) learned` for cell `i`, `learned` its posterior under the learned
     /// sensor (point or cautious), `w` its told share as of now.
     pub(super) fn mix_told(&self, i: usize, learned: f64) -> f64 {
@@ -91,12 +114,24 @@ impl Belief {
         }
     }
 
-    /// [`Belief::mix_told`] with the told share `w` given: right after a weighing every
-    /// scanned cell's share is the global one, so a pass over the map need not weigh again.
-    pub(super) fn mix_told_at(&self, i: usize, learned: f64, w: f64) -> f64 {
-        match self.told_weight(i, Some(w)) {
-            Some((w, told)) => mix(w, told, learned),
-            None => learned,
+    /// [`Belief::mix_told`] for a pass over many cells: the told share `w` given when known
+    /// (right after a weighing every scanned cell's share is the global one, so the pass need
+    /// not weigh again), and the told posterior computed by `told` only where it enters.
+    pub(super) fn mix_told_with(
+        &self,
+        i: usize,
+        learned: f64,
+        w: Option<f64>,
+        told: impl FnOnce() -> f64,
+    ) -> f64 {
+        if !self.scanned_any(i) {
+            return learned;
+        }
+        let w = w.unwrap_or_else(|| self.told_share_at(i));
+        if w > 0.0 {
+            mix(w, told(), learned)
+        } else {
+            learned
         }
     }
 
@@ -114,12 +149,17 @@ impl Belief {
     /// Cell `i`'s told share (`known`, or weighed as of now) and told posterior; `None` when
     /// the told model does not enter: unscanned (both posteriors are the prior), or a share 0.
     fn told_weight(&self, i: usize, known: Option<f64>) -> Option<(f64, f64)> {
-        let remote = self.remote.get(i).map_or([0; 3], |c| c.neg);
-        if self.pos[i] == [0; 3] && self.neg[i] == [0; 3] && remote == [0; 3] {
+        if !self.scanned_any(i) {
             return None;
         }
         let w = known.unwrap_or_else(|| self.told_share_at(i));
         (w > 0.0).then(|| (w, self.told_posterior(i)))
+    }
+
+    /// Whether cell `i` has a scan of any team (else every sensor gives it its prior).
+    fn scanned_any(&self, i: usize) -> bool {
+        let remote = self.remote.get(i).map_or([0; 3], |c| c.neg);
+        self.pos[i] != [0; 3] || self.neg[i] != [0; 3] || remote != [0; 3]
     }
 
     /// Weighs the told sensor against the learned one over every scanned cell (after the
@@ -132,10 +172,13 @@ impl Belief {
             self.told_terms = vec![0.0; self.free.len()];
         }
         let mut z = self.config.told_log_odds;
+        let (pd, fa) = self.told_sensor();
+        let told = SensorLogs::of(&pd, fa);
+        let learned = SensorLogs::of(&self.estimate.pd, self.estimate.fa);
         for j in 0..self.scanned.len() {
             let i = self.scanned[j] as usize;
             let term = if self.free[i] {
-                self.told_cell_term(i)
+                self.cell_log_lik_logs(i, &told) - self.cell_log_lik_logs(i, &learned)
             } else {
                 0.0
             };
@@ -173,6 +216,31 @@ impl Belief {
     }
 }
 
+/// A sensor's rates as logs (`ln pd`, `ln (1 - pd)` per kind, `ln fa`, `ln (1 - fa)`), taken
+/// once for a pass over many cells.
+pub(super) struct SensorLogs {
+    pd: [f64; 3],
+    miss: [f64; 3],
+    fa: f64,
+    quiet: f64,
+}
+
+impl SensorLogs {
+    pub(super) fn of(pd: &[f64; 3], fa: f64) -> Self {
+        Self {
+            pd: pd.map(f64::ln),
+            miss: pd.map(|p| (1.0 - p).ln()),
+            fa: fa.ln(),
+            quiet: (1.0 - fa).ln(),
+        }
+    }
+}
+
+/// `n ln_x`, 0 when `n` is 0: [`ln_power`] with the log taken beforehand.
+fn times(ln_x: f64, n: f64) -> f64 {
+    if n <= 0.0 { 0.0 } else { n * ln_x }
+}
+
 /// `w told + (1 - w) learned`, kept a probability.
 fn mix(w: f64, told: f64, learned: f64) -> f64 {
     (w * told + (1.0 - w) * learned).clamp(0.0, 1.0)
@@ -189,7 +257,9 @@ fn log_add_exp(a: f64, b: f64) -> f64 {
     if m == f64::NEG_INFINITY {
         return m;
     }
-    m + ((a - m).exp() + (b - m).exp()).ln()
+    // The larger term's `exp(0)` is exactly 1: one `exp` saved, the same value.
+    let other = if a >= b { b } else { a };
+    m + (1.0 + (other - m).exp()).ln()
 }
 
 /// `ln L(theta_hat) - ln M`: a Bernoulli rate with Beta(`a`, `b`) prior after `h` successes in
