@@ -2,6 +2,9 @@
 //! (35x35, 30 % rubble, 8 responders, scan range 2), each agent in turn, the footprint of the
 //! previous choice scanned negative in between (so the cached values must be patched); the
 //! first choice of a batch fills the cache from scratch. Per choice: the time / 64.
+//! `with 6 pending finds`: the same with six far-apart cells made hot by two positives each, as
+//! pending finds make them on a mission (the search cannot stop at the first good cell while a
+//! hotter one may lie farther on).
 //!
 //! `cargo bench -p xface-protocol --bench assign`
 
@@ -41,14 +44,38 @@ fn bench(c: &mut Criterion) {
         })
         .collect();
     assigner.allocate(&map, &picture, &seats);
+    let mut hot = picture.clone();
+    for k in 0..6 {
+        let cell = free[(k * 211 + 50) % free.len()];
+        for _ in 0..2 {
+            hot.apply(cell, true, scenario.detection_prob, 0.05);
+        }
+    }
+    for (name, picture) in [
+        ("next_target/D, 64 choices", &picture),
+        ("next_target/D with 6 pending finds, 64 choices", &hot),
+    ] {
+        choices(c, name, &map, &assigner, picture, &seats, &footprint);
+    }
+}
+
+fn choices(
+    c: &mut Criterion,
+    name: &str,
+    map: &Map,
+    assigner: &Assigner,
+    picture: &Picture,
+    seats: &[Seat],
+    footprint: &Footprint,
+) {
     // A fresh mission each batch, so the map never wears out: 64 choices, 8 per agent.
-    c.bench_function("next_target/D, 64 choices", |b| {
+    c.bench_function(name, |b| {
         b.iter_batched(
-            || (assigner.clone(), picture.clone(), seats.clone()),
+            || (assigner.clone(), picture.clone(), seats.to_vec()),
             |(mut assigner, mut picture, mut seats)| {
                 for k in 0..64 {
                     let seat = &mut seats[k % 8];
-                    if let Some(t) = assigner.next_target(&map, &picture, seat) {
+                    if let Some(t) = assigner.next_target(map, &picture, seat) {
                         for f in footprint.cells(map.dims, t) {
                             picture.apply(f, false, seat.pd, 0.0);
                         }

@@ -98,6 +98,8 @@ pub struct Assigner {
     dirty: Vec<usize>,
     dist: Vec<u32>,
     queue: VecDeque<Cell>,
+    /// [`Assigner::next_target`]'s BFS queue, by cell index.
+    frontier: VecDeque<u32>,
 }
 
 impl Assigner {
@@ -123,6 +125,7 @@ impl Assigner {
             dirty: Vec::new(),
             dist: Vec::new(),
             queue: VecDeque::new(),
+            frontier: VecDeque::new(),
         }
     }
 
@@ -300,26 +303,41 @@ impl Assigner {
             let vmax = values.iter().copied().fold(0.0f64, f64::max);
             self.dist.clear();
             self.dist.resize(dims.cells(), u32::MAX);
-            self.queue.clear();
+            self.frontier.clear();
             let start = dims.index(seat.position);
             self.dist[start] = 0;
-            self.queue.push_back(seat.position);
-            while let Some(c) = self.queue.pop_front() {
-                let i = dims.index(c);
+            self.frontier.push_back(start as u32);
+            let (w, h) = (dims.width as usize, dims.height as usize);
+            // The bound changes with the BFS level only: one division per level.
+            let mut level = u32::MAX;
+            let mut bound = f64::INFINITY;
+            while let Some(i) = self.frontier.pop_front() {
+                let i = i as usize;
                 let d = self.dist[i];
-                if let (Some(f), Some((r, _))) = (factor, best) {
-                    if vmax / (f64::from(d) + scan) * f < r {
+                if let Some(f) = factor {
+                    if d != level {
+                        level = d;
+                        bound = vmax / (f64::from(d) + scan) * f;
+                    }
+                    if best.is_some_and(|(r, _)| bound < r) {
                         break;
                     }
                 }
                 if !picture.obstacles[i] {
                     consider(&mut best, i, d);
                 }
-                for n in dims.neighbours(c) {
-                    let ni = dims.index(n);
+                // The four neighbours in `Direction::ALL`'s order (N, E, S, W), by index.
+                let (x, y) = (i % w, i / w);
+                let neighbours = [
+                    (y > 0).then(|| i - w),
+                    (x + 1 < w).then_some(i + 1),
+                    (y + 1 < h).then_some(i + w),
+                    (x > 0).then(|| i - 1),
+                ];
+                for ni in neighbours.into_iter().flatten() {
                     if !map.obstacles[ni] && self.dist[ni] == u32::MAX {
                         self.dist[ni] = d + 1;
-                        self.queue.push_back(n);
+                        self.frontier.push_back(ni as u32);
                     }
                 }
             }
