@@ -23,6 +23,8 @@
 //! - [`teams`]: several teams' cores sharing maps, models and priors over NATS JetStream.
 //! - [`security`]: HTTPS and `xface-core init` (a mission's CA, certificates, token file and
 //!   agent kits).
+//! - [`fieldmap`]: `xface-core map import`: a real area from an OpenStreetMap extract as a
+//!   scenario file.
 //! - [`metrics`]: the Prometheus registry.
 //!
 //! One scan's path: `POST /v1/agents/{id}/report` ([`api::router`]) is validated, sent to
@@ -32,6 +34,7 @@
 
 pub mod api;
 pub mod app;
+pub mod fieldmap;
 pub mod metrics;
 pub mod operation;
 pub mod outputs;

@@ -1,5 +1,5 @@
-//! `xface-core`: parses flags and runs the daemon, or with `init` provisions a mission (see
-//! the library for everything else).
+//! `xface-core`: parses flags and runs the daemon, with `init` provisions a mission, with
+//! `map import` writes a real area's scenario file (see the library for everything else).
 
 use anyhow::Context;
 use clap::Parser;
@@ -9,8 +9,18 @@ use xface_core::settings::Cli;
 fn main() -> std::process::ExitCode {
     // `init` is a separate command line of its own (`xface_core::security::provision`); the daemon's
     // flags take no positional argument, so a first argument `init` cannot mean anything else.
-    let result = if std::env::args_os().nth(1).is_some_and(|a| a == "init") {
+    let mut args = std::env::args_os().skip(1);
+    let (first, second) = (args.next(), args.next());
+    let result = if first.as_ref().is_some_and(|a| a == "init") {
         init()
+    } else if first.as_ref().is_some_and(|a| a == "map") {
+        if second.as_ref().is_some_and(|a| a == "import") {
+            map_import()
+        } else {
+            Err(anyhow::anyhow!(
+                "`xface-core map` takes one command: `import` (see `xface-core map import --help`)"
+            ))
+        }
     } else {
         run()
     };
@@ -30,6 +40,21 @@ fn init() -> anyhow::Result<()> {
     let cli = xface_core::security::provision::InitCli::parse_from(std::env::args_os().skip(1));
     let summary = cli.run().context("init")?;
     print!("{summary}");
+    Ok(())
+}
+
+/// `xface-core map import ...`: a scenario file from an OpenStreetMap extract.
+fn map_import() -> anyhow::Result<()> {
+    let cli = xface_core::fieldmap::ImportCli::parse_from(
+        std::iter::once(std::ffi::OsString::from("xface-core map import"))
+            .chain(std::env::args_os().skip(3)),
+    );
+    let imported = cli.run().context("map import")?;
+    if cli.json {
+        println!("{}", serde_json::to_string(&imported.summary)?);
+    } else {
+        print!("{}", imported.summary.text(&cli.out.display().to_string()));
+    }
     Ok(())
 }
 

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::picture::grid::{Cell, Dims};
+use crate::picture::terrain::{Terrain, TerrainGrid};
 
 /// Largest accepted grid side, so that maps stay small enough to generate and send.
 pub const MAX_SIDE: u32 = 256;
@@ -254,6 +255,19 @@ pub enum MapKind {
     Scatter,
     /// Rectangular buildings on a block grid separated by streets, rubble along their edges.
     Urban,
+    /// A real area cell by cell (the `[grid]` table, as `xface-core map import` writes it).
+    Grid,
+}
+
+/// `[grid]`: a real area's cells (`map = "grid"`), see [`crate::picture::terrain`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridTable {
+    /// One string per row, row y = 0 first, one class letter per cell.
+    pub rows: Vec<String>,
+    /// Expected people trapped per cell, one array per row (default: the same everywhere).
+    #[serde(default)]
+    pub occupancy: Option<Vec<Vec<f64>>>,
 }
 
 /// The `[truth]` table, accepted and dropped: it holds nothing, so no code that reads a
@@ -281,6 +295,10 @@ pub struct Geo {
 
 fn default_confirm_posterior() -> f64 {
     crate::picture::confirm::DEFAULT_CONFIRM_POSTERIOR
+}
+
+fn no_obstacles() -> Param<f64> {
+    Param::Fixed(0.0)
 }
 
 fn default_building_cells() -> [u32; 2] {
@@ -316,6 +334,8 @@ pub struct ScenarioFile {
     pub scan_range: Param<u32>,
     #[serde(default = "default_scan_s")]
     pub scan_s: Param<f64>,
+    /// Share of obstacle cells (generated maps; a `grid` map's come from its cells).
+    #[serde(default = "no_obstacles")]
     pub obstacle_ratio: Param<f64>,
     #[serde(default)]
     pub base: [u32; 2],
@@ -336,6 +356,8 @@ pub struct ScenarioFile {
     pub truth: Option<TruthTable>,
     #[serde(default)]
     pub geo: Option<Geo>,
+    #[serde(default)]
+    pub grid: Option<GridTable>,
 }
 
 /// A concrete scenario: every range drawn, everything validated.
@@ -368,6 +390,8 @@ pub struct Scenario {
     /// Urban maps: street width in cells.
     pub street_cells: u32,
     pub geo: Option<Geo>,
+    /// Grid maps: the area's cells (shared: evaluation clones scenarios per mission).
+    pub grid: Option<std::sync::Arc<TerrainGrid>>,
 }
 
 impl Scenario {
@@ -392,6 +416,9 @@ impl Scenario {
 
     /// Number of obstacle cells the map holds.
     pub fn obstacle_count(&self) -> usize {
+        if let Some(g) = &self.grid {
+            return g.blocked.iter().filter(|&&b| b).count();
+        }
         let cells = self.dims().cells();
         ((self.obstacle_ratio * cells as f64).round() as usize).min(cells.saturating_sub(1))
     }
@@ -521,9 +548,17 @@ impl ScenarioFile {
             building_cells: self.building_cells,
             street_cells: 1,
             geo: self.geo,
+            grid: self
+                .grid
+                .as_ref()
+                .map(|g| std::sync::Arc::new(terrain_grid(g, width, height, self.base))),
         };
         if let Some(e) = &self.expected_survivors {
             s.expected_survivors = e.draw(rng);
+        }
+        if let Some(g) = &s.grid {
+            s.obstacle_ratio =
+                g.blocked.iter().filter(|&&b| b).count() as f64 / g.blocked.len() as f64;
         }
         // Drawn after every older key, so files without the urban keys draw as before.
         if self.map == MapKind::Urban {
@@ -671,6 +706,7 @@ impl ScenarioFile {
                 return Err(fail("geo.rotation_deg", "must be a finite number".into()));
             }
         }
+        self.validate_grid(&fail)?;
         // Cross-field checks on the extremes of every range.
         let (w_lo, _) = self.width.bounds();
         let (h_lo, _) = self.height.bounds();
@@ -709,6 +745,99 @@ impl ScenarioFile {
             ));
         }
         let _ = (cell_hi, speed_lo);
+        Ok(())
+    }
+}
+
+/// The `[grid]` table as a validated grid (validation checked the shape, letters and values).
+fn terrain_grid(g: &GridTable, width: u16, height: u16, base: [u32; 2]) -> TerrainGrid {
+    let dims = Dims::new(width, height);
+    let cells: Vec<Terrain> = g
+        .rows
+        .iter()
+        .flat_map(|r| {
+            r.chars()
+                .map(|c| Terrain::from_letter(c).unwrap_or(Terrain::Open))
+        })
+        .collect();
+    let occupancy = match &g.occupancy {
+        Some(rows) => rows.iter().flatten().copied().collect(),
+        None => vec![1.0; cells.len()],
+    };
+    TerrainGrid::new(
+        cells,
+        occupancy,
+        dims,
+        Cell::new(base[0] as u16, base[1] as u16),
+    )
+}
+
+impl ScenarioFile {
+    fn validate_grid(
+        &self,
+        fail: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
+        let Some(g) = &self.grid else {
+            if self.map == MapKind::Grid {
+                return Err(fail("map", "map = \"grid\" needs a [grid] table".into()));
+            }
+            return Ok(());
+        };
+        if self.map != MapKind::Grid {
+            return Err(fail("grid", "a [grid] table needs map = \"grid\"".into()));
+        }
+        let (Param::Fixed(w), Param::Fixed(h)) = (self.width, self.height) else {
+            return Err(fail(
+                "width",
+                "a grid map's width and height are fixed numbers".into(),
+            ));
+        };
+        if g.rows.len() != h as usize {
+            return Err(fail(
+                "grid.rows",
+                format!("{} rows for a height of {h}", g.rows.len()),
+            ));
+        }
+        for (y, row) in g.rows.iter().enumerate() {
+            if row.chars().count() != w as usize {
+                return Err(fail(
+                    "grid.rows",
+                    format!(
+                        "row {y} has {} cells for a width of {w}",
+                        row.chars().count()
+                    ),
+                ));
+            }
+            if let Some(c) = row.chars().find(|&c| Terrain::from_letter(c).is_none()) {
+                return Err(fail(
+                    "grid.rows",
+                    format!("row {y}: `{c}` is no class letter (. r b d x w)"),
+                ));
+            }
+        }
+        if let Some(occ) = &g.occupancy {
+            if occ.len() != h as usize || occ.iter().any(|r| r.len() != w as usize) {
+                return Err(fail(
+                    "grid.occupancy",
+                    format!("must be {h} rows of {w} numbers"),
+                ));
+            }
+            if occ.iter().flatten().any(|v| !v.is_finite() || *v < 0.0) {
+                return Err(fail(
+                    "grid.occupancy",
+                    "every value must be a finite number >= 0".into(),
+                ));
+            }
+        }
+        let [bx, by] = self.base;
+        if let Some(c) = g
+            .rows
+            .get(by as usize)
+            .and_then(|r| r.chars().nth(bx as usize))
+            && Terrain::from_letter(c).is_some_and(Terrain::blocks_ground)
+        {
+            return Err(fail("base", format!("[{bx}, {by}] is water")));
+        }
         Ok(())
     }
 }
@@ -817,6 +946,94 @@ responder = 4
             }) => (line, field, reason),
             other => panic!("expected an error, got {other:?}"),
         }
+    }
+
+    const GRID: &str = r#"
+name = "g"
+map = "grid"
+width = 4
+height = 3
+hours = 2.0
+survivors = 2
+detection_prob = 0.8
+scan_requirement = 1
+scan_range = 1
+base = [0, 0]
+[agents]
+responder = 1
+[grid]
+rows = ["..bw", "rdxw", "..ww"]
+occupancy = [[0.0, 1.0, 2.0, 0.0], [0.0, 3.0, 4.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+"#;
+
+    #[test]
+    fn a_grid_map_is_its_cells_and_water_is_the_obstacle() {
+        let s = ScenarioFile::parse(GRID, "g.toml")
+            .unwrap()
+            .resolve_seeded(1);
+        let g = s.grid.as_ref().unwrap();
+        assert_eq!(g.cells[2], Terrain::Building);
+        assert_eq!(g.cells[5], Terrain::Damaged);
+        assert_eq!(g.cells[6], Terrain::Rubble);
+        assert_eq!(g.occupancy[6], 4.0);
+        assert_eq!(s.obstacle_count(), 4);
+        assert_eq!(s.free_cells(), 8);
+        let map = crate::picture::map::Map::generate(&s, 1).unwrap();
+        let water: Vec<bool> = g.cells.iter().map(|t| *t == Terrain::Water).collect();
+        assert_eq!(map.obstacles, water);
+    }
+
+    #[test]
+    fn a_grid_that_does_not_fit_is_refused_by_name() {
+        let cases = [
+            (
+                GRID.replace("map = \"grid\"\n", ""),
+                "grid",
+                "needs map = \"grid\"",
+            ),
+            (
+                GRID.replace("\"..ww\"]", "\"..w\"]"),
+                "grid.rows",
+                "row 2 has 3 cells",
+            ),
+            (
+                GRID.replace("\"rdxw\"", "\"rdqw\""),
+                "grid.rows",
+                "`q` is no class letter",
+            ),
+            (
+                GRID.replace("\"..ww\"]", "]"),
+                "grid.rows",
+                "2 rows for a height of 3",
+            ),
+            (
+                GRID.replace("4.0, 0.0]", "-4.0, 0.0]"),
+                "grid.occupancy",
+                "finite number >= 0",
+            ),
+            (
+                GRID.replace("[0.0, 0.0, 0.0, 0.0]]", "]"),
+                "grid.occupancy",
+                "3 rows of 4",
+            ),
+            (
+                GRID.replace("base = [0, 0]", "base = [3, 0]"),
+                "base",
+                "is water",
+            ),
+            (
+                GRID.replace("width = 4", "width = [4, 5]"),
+                "width",
+                "fixed numbers",
+            ),
+        ];
+        for (src, field, reason) in cases {
+            let (_, f, r) = err(&src);
+            assert_eq!(f, field, "{r}");
+            assert!(r.contains(reason), "{r}");
+        }
+        let (_, f, _) = err(&A.replace("[agents]", "map = \"grid\"\n[agents]"));
+        assert_eq!(f, "map");
     }
 
     #[test]

@@ -211,7 +211,7 @@ fn false_alarms_can_confirm_empty_cells_and_are_counted_apart() {
     let mut truth = crate::truth::WorldTruth::nominal(&s);
     truth.false_alarm_prob = 0.3;
     let walk = || policy::baseline("random-walk").unwrap();
-    let m = episode::run_with_truth(&s, truth, 2, walk().as_mut()).unwrap();
+    let m = episode::run_with_truth(&s, truth.clone(), 2, walk().as_mut()).unwrap();
     assert!(m.false_confirmations > 0);
     assert!(m.survivors_found <= 2);
     let told = scenario(12, 3, 0, 0, 2, 0.8, 0.3, 1, 2, 0.0, 2.0);
@@ -278,7 +278,7 @@ fn sharing_teams_install_a_region_prior_of_both_teams() {
         .unwrap()
         .resolve_seeded(4);
     let run = |sharing| {
-        let mut world = World::with_truth(s.clone(), truth, 4).unwrap();
+        let mut world = World::with_truth(s.clone(), truth.clone(), 4).unwrap();
         world.reset(4).unwrap();
         let mut teams = Teams::new(sharing, Default::default(), Default::default());
         let starts = teams.starts(&s, world.map()).unwrap();

@@ -38,6 +38,15 @@ impl WorldFile {
             toml::from_str(src).map_err(|e| ScenarioError::from_toml(src, file, &e))?;
         let truth = doc.truth.unwrap_or_default();
         truth.validate(src, file)?;
+        if truth.placement.kind == PlacementKind::Occupancy && scenario.grid.is_none() {
+            return Err(ScenarioError::at(
+                src,
+                file,
+                "truth.placement.kind",
+                "\"occupancy\" places survivors by a grid map's occupancy: needs map = \"grid\""
+                    .into(),
+            ));
+        }
         Ok(Self { scenario, truth })
     }
 
@@ -88,10 +97,12 @@ pub enum PlacementKind {
     Uniform,
     Rubble,
     Hotspots,
+    /// By a real area's occupancy (`map = "grid"`): where people were, weighted by damage.
+    Occupancy,
 }
 
 /// Where survivors really are.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Placement {
     /// Uniform over free cells (the nominal model).
     Uniform,
@@ -105,10 +116,13 @@ pub enum Placement {
     /// Each survivor picks one of `count` centres, then a free cell with weight
     /// `exp(-d^2 / (2 sigma^2))`.
     Hotspots { count: u32, sigma: f64 },
+    /// Distinct free cells drawn with probability in proportion to these weights (a grid
+    /// map's occupancy, row-major), without replacement.
+    Occupancy(std::sync::Arc<[f64]>),
 }
 
 /// The truth of one mission: all ranges drawn.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct WorldTruth {
     /// Base detection probability (kind multipliers apply).
     pub detection_prob: f64,
@@ -193,6 +207,13 @@ impl TruthFile {
                 misplaced("radius", p.radius.is_some(), "\"rubble\"")?;
                 misplaced("neighbours", p.neighbours.is_some(), "\"rubble\"")?;
             }
+            PlacementKind::Occupancy => {
+                misplaced("share", p.share.is_some(), "\"rubble\"")?;
+                misplaced("radius", p.radius.is_some(), "\"rubble\"")?;
+                misplaced("neighbours", p.neighbours.is_some(), "\"rubble\"")?;
+                misplaced("count", p.count.is_some(), "\"hotspots\"")?;
+                misplaced("sigma", p.sigma.is_some(), "\"hotspots\"")?;
+            }
         }
         Ok(())
     }
@@ -217,6 +238,11 @@ impl TruthFile {
             PlacementKind::Hotspots => Placement::Hotspots {
                 count: p.count.map_or(3, |v| v.draw(rng)),
                 sigma: p.sigma.map_or(3.0, |v| v.draw(rng)),
+            },
+            // Validation made sure the file has a grid; without one, uniform.
+            PlacementKind::Occupancy => match &s.grid {
+                Some(g) => Placement::Occupancy(g.occupancy.as_slice().into()),
+                None => Placement::Uniform,
             },
         };
         t
@@ -265,7 +291,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
         part
     };
     let mut part_of = vec![None; dims.cells()];
-    let (cells, parts) = match *placement {
+    let (cells, parts) = match placement {
         Placement::Uniform => {
             let picked = sample_from(&free, n, rng);
             for &i in &picked {
@@ -273,7 +299,7 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             }
             (picked, vec![uniform_part(&free, n)])
         }
-        Placement::Rubble {
+        &Placement::Rubble {
             share,
             radius,
             neighbours,
@@ -292,7 +318,23 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
             let parts = vec![uniform_part(&inside, k_in), uniform_part(&outside, k_out)];
             (picked, parts)
         }
-        Placement::Hotspots { count, sigma } => {
+        Placement::Occupancy(weights) => {
+            let picked = sample_weighted(&free, weights, n, rng);
+            for &i in &picked {
+                part_of[i] = Some(0);
+            }
+            let total: f64 = free.iter().map(|&i| weight_at(weights, i)).sum();
+            let mut part = vec![0.0; dims.cells()];
+            if total > 0.0 {
+                for &i in &free {
+                    part[i] = (n as f64 * weight_at(weights, i) / total).min(0.999);
+                }
+            } else {
+                part = uniform_part(&free, n);
+            }
+            (picked, vec![part])
+        }
+        &Placement::Hotspots { count, sigma } => {
             let centres = sample_from(&free, (count as usize).max(1), rng);
             let weights: Vec<Vec<f64>> = centres
                 .iter()
@@ -367,6 +409,39 @@ pub fn place(map: &Map, n: usize, placement: &Placement, rng: &mut impl Rng) -> 
     }
 }
 
+fn weight_at(weights: &[f64], i: usize) -> f64 {
+    weights
+        .get(i)
+        .copied()
+        .filter(|w| w.is_finite())
+        .unwrap_or(0.0)
+        .max(0.0)
+}
+
+/// `n` distinct cells of `free`, each drawn with probability in proportion to its weight among
+/// those not yet drawn (Efraimidis and Spirakis: the `n` largest `ln(u) / w`); cells of weight
+/// 0 only once the weighted ones run out, uniformly.
+fn sample_weighted(free: &[usize], weights: &[f64], n: usize, rng: &mut impl Rng) -> Vec<usize> {
+    let mut keyed: Vec<(f64, usize)> = Vec::with_capacity(free.len());
+    let mut rest = Vec::new();
+    for &i in free {
+        let u: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
+        let w = weight_at(weights, i);
+        if w > 0.0 {
+            keyed.push((u.ln() / w, i));
+        } else {
+            rest.push(i);
+        }
+    }
+    keyed.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    let mut picked: Vec<usize> = keyed.iter().take(n).map(|&(_, i)| i).collect();
+    if picked.len() < n {
+        picked.extend(sample_from(&rest, n - picked.len(), rng));
+    }
+    picked.sort_unstable();
+    picked
+}
+
 /// `exp(-d^2 / (2 sigma^2))` from `centre` for each of `free`, `d` Euclidean in cells.
 fn gaussian_weights(dims: Dims, free: &[usize], centre: usize, sigma: f64) -> Vec<f64> {
     let c = dims.cell(centre);
@@ -402,6 +477,66 @@ mod tests {
 
     fn parse(extra: &str) -> Result<WorldFile, ScenarioError> {
         WorldFile::parse(&format!("{BASE}{extra}"), "t.toml")
+    }
+
+    /// Occupancy placement: survivors in proportion to the grid's weights, never where the
+    /// weight is 0 while weighted cells remain, and only on a grid map.
+    #[test]
+    fn occupancy_places_survivors_where_the_people_were() {
+        let row = |heavy: bool| {
+            let cells: Vec<String> = (0..20)
+                .map(|x| {
+                    if heavy && x < 5 {
+                        "9.0"
+                    } else if x < 10 {
+                        "1.0"
+                    } else {
+                        "0.0"
+                    }
+                    .to_owned()
+                })
+                .collect();
+            format!("[{}]", cells.join(", "))
+        };
+        let rows: Vec<String> = (0..20).map(|y| row(y < 5)).collect();
+        let grid = format!(
+            "name = \"o\"\nmap = \"grid\"\nwidth = 20\nheight = 20\nhours = 2.0\nsurvivors = 40\n\
+             detection_prob = 0.7\nscan_requirement = 2\nscan_range = 1\n[agents]\nresponder = 2\n\
+             [grid]\nrows = [{}]\noccupancy = [{}]\n[truth.placement]\nkind = \"occupancy\"\n",
+            vec![format!("\"{}\"", ".".repeat(20)); 20].join(", "),
+            rows.join(", ")
+        );
+        let f = WorldFile::parse(&grid, "o.toml").unwrap();
+        let (mut heavy, mut light, mut empty) = (0, 0, 0);
+        for seed in 0..20 {
+            let (s, t) = f.resolve_seeded(seed);
+            let map = Map::generate(&s, seed).unwrap();
+            let placed = place(
+                &map,
+                40,
+                &t.placement,
+                &mut seed::rng(seed, Stream::Survivors),
+            );
+            assert_eq!(placed.cells.len(), 40);
+            for &i in &placed.cells {
+                let (x, y) = (i % 20, i / 20);
+                match (x < 5 && y < 5, x < 10) {
+                    (true, _) => heavy += 1,
+                    (false, true) => light += 1,
+                    _ => empty += 1,
+                }
+            }
+            let total: f64 = placed.density.iter().sum();
+            assert!((total - 40.0).abs() < 1.0, "{total}");
+        }
+        // Weight 9 on 25 cells against 1 on 175: 56 % of the weight, and sampling without
+        // replacement flattens it a little.
+        assert_eq!(empty, 0);
+        let share = f64::from(heavy) / f64::from(heavy + light);
+        assert!((0.35..0.6).contains(&share), "{share}");
+        let bad = BASE.to_owned() + "[truth.placement]\nkind = \"occupancy\"\n";
+        let e = WorldFile::parse(&bad, "t.toml").unwrap_err().to_string();
+        assert!(e.contains("needs map = \"grid\""), "{e}");
     }
 
     #[test]

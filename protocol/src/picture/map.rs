@@ -36,6 +36,14 @@ impl Map {
         if !dims.contains(base) {
             return Err(MapError::BaseOutside(base));
         }
+        if let Some(grid) = &scenario.grid {
+            // A real area: its cells decide (water, and land the water cuts off).
+            return Ok(Map {
+                dims,
+                obstacles: grid.blocked.clone(),
+                base,
+            });
+        }
         let wanted = scenario.obstacle_count();
         let mut rng = seed::rng(seed, Stream::Map);
         if scenario.map == MapKind::Urban {

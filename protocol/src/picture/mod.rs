@@ -8,6 +8,7 @@ mod connectivity;
 pub mod grid;
 pub mod map;
 pub mod shared;
+pub mod terrain;
 pub mod urban;
 
 pub use confirm::{ConfirmRule, DEFAULT_CONFIRM_POSTERIOR};
