@@ -913,7 +913,7 @@ fn line_of_field(src: &str, field: &str) -> Option<usize> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     const A: &str = r#"
@@ -948,7 +948,7 @@ responder = 4
         }
     }
 
-    const GRID: &str = r#"
+    pub(crate) const GRID: &str = r#"
 name = "g"
 map = "grid"
 width = 4
@@ -978,9 +978,8 @@ occupancy = [[0.0, 1.0, 2.0, 0.0], [0.0, 3.0, 4.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
         assert_eq!(g.occupancy[6], 4.0);
         assert_eq!(s.obstacle_count(), 4);
         assert_eq!(s.free_cells(), 8);
-        let map = crate::picture::map::Map::generate(&s, 1).unwrap();
         let water: Vec<bool> = g.cells.iter().map(|t| *t == Terrain::Water).collect();
-        assert_eq!(map.obstacles, water);
+        assert_eq!(g.blocked, water);
     }
 
     #[test]

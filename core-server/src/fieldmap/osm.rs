@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::io::BufRead;
 
-use super::ImportError;
+use super::error::ImportError;
 
 /// A point in WGS84 degrees.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,12 +58,21 @@ pub struct Relation {
     pub tags: Tags,
 }
 
+/// A polygon given by its coordinates (a GeoJSON building footprint): rings, outer and inner.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Area {
+    pub rings: Vec<Vec<Deg>>,
+    pub tags: Tags,
+}
+
 /// What was read.
 #[derive(Debug, Default)]
 pub struct Osm {
     pub nodes: HashMap<i64, Deg>,
     pub ways: HashMap<i64, Way>,
     pub relations: Vec<Relation>,
+    /// Footprints from GeoJSON layers (`--geojson`).
+    pub areas: Vec<Area>,
     /// Nodes read in all, kept or not (a file with none is no map).
     pub nodes_seen: u64,
 }
@@ -255,6 +264,79 @@ pub fn read_xml(
         return Err(bad("no <osm> element: not an OSM XML file".into()));
     }
     Ok(osm)
+}
+
+/// Reads a GeoJSON layer of building footprints (a FeatureCollection of Polygon and
+/// MultiPolygon features, such as a Copernicus EMS grading layer's `builtUpA`): each feature's
+/// properties become its tags (`damage_gra` and the rest, numbers and booleans written out),
+/// with `building=yes` where none says what it is. Other geometries are skipped.
+pub fn read_geojson(path: &std::path::Path, text: &str) -> Result<Vec<Area>, ImportError> {
+    use geojson::{GeoJson, GeometryValue, Position};
+    let bad = |reason: String| ImportError::Osm {
+        path: path.display().to_string(),
+        reason,
+    };
+    let parsed: GeoJson = text
+        .parse()
+        .map_err(|e| bad(format!("not a GeoJSON file: {e}")))?;
+    let features = match parsed {
+        GeoJson::FeatureCollection(fc) => fc.features,
+        GeoJson::Feature(f) => vec![f],
+        GeoJson::Geometry(_) => {
+            return Err(bad(
+                "a bare geometry: expected features with properties".into()
+            ));
+        }
+    };
+    let ring = |r: &Vec<Position>| -> Option<Vec<Deg>> {
+        r.iter()
+            .map(|p| match p.as_slice() {
+                [lon, lat, ..] if lon.is_finite() && lat.is_finite() => Some(Deg {
+                    lat: *lat,
+                    lon: *lon,
+                }),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut areas = Vec::new();
+    for f in features {
+        let mut tags: Tags = f
+            .properties
+            .iter()
+            .flatten()
+            .filter_map(|(k, v)| {
+                let v = match v {
+                    serde_json::Value::String(s) => s.clone(),
+                    serde_json::Value::Number(n) => n.to_string(),
+                    serde_json::Value::Bool(b) => b.to_string(),
+                    _ => return None,
+                };
+                Some((k.clone(), v))
+            })
+            .collect();
+        if !tags.iter().any(|(k, _)| k == "building") {
+            tags.push(("building".into(), "yes".into()));
+        }
+        let polygons = match f.geometry.map(|g| g.value) {
+            Some(GeometryValue::Polygon { coordinates }) => vec![coordinates],
+            Some(GeometryValue::MultiPolygon { coordinates }) => coordinates,
+            _ => continue,
+        };
+        for polygon in polygons {
+            let rings: Option<Vec<Vec<Deg>>> = polygon.iter().map(ring).collect();
+            let Some(rings) = rings.filter(|r| r.first().is_some_and(|o| o.len() >= 4)) else {
+                return Err(bad(
+                    "a polygon with a bad position or fewer than 4 points".into()
+                ));
+            };
+            areas.push(Area {
+                rings,
+                tags: tags.clone(),
+            });
+        }
+    }
+    Ok(areas)
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

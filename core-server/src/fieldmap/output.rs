@@ -6,9 +6,16 @@ use serde::Serialize;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::picture::terrain::Terrain;
 
-use super::Agents;
 use super::osm::Bbox;
 use super::raster::Raster;
+
+/// Agents per kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Agents {
+    pub responder: u32,
+    pub drone: u32,
+    pub robot: u32,
+}
 
 /// Where the data came from, for the file's header.
 #[derive(Clone, Debug)]

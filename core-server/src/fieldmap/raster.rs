@@ -18,7 +18,7 @@ use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::picture::terrain::Terrain;
 use xface_protocol::scenario::{Geo, MAX_SIDE};
 
-use super::ImportError;
+use super::error::ImportError;
 use super::osm::{Bbox, Deg, Osm, Way, tag};
 use super::tags::{Damage, damage_of, is_building, trapped};
 use crate::outputs::geo::{GeoFrame, LatLonDeg};
@@ -163,6 +163,23 @@ impl<'a> Builder<'a> {
                     areas.push((vec![ring], &way.tags));
                 }
             }
+        }
+        for area in &osm.areas {
+            let rings: Rings = area
+                .rings
+                .iter()
+                .map(|r| {
+                    r.iter()
+                        .map(|p| {
+                            self.frame.to_grid(LatLonDeg {
+                                lat: p.lat,
+                                lon: p.lon,
+                            })
+                        })
+                        .collect()
+                })
+                .collect();
+            areas.push((rings, &area.tags));
         }
         for rel in &osm.relations {
             if !matches!(

@@ -10,7 +10,8 @@ use xface_protocol::picture::map::Map;
 use xface_protocol::picture::terrain::Terrain;
 use xface_protocol::scenario::ScenarioFile;
 
-use super::*;
+use super::cli::{ImportCli, parse_agents, parse_bbox};
+use super::output::Agents;
 
 /// About 330 m x 220 m near Sendai: a damaged apartment block, an intact house, a collapsed
 /// school, a pond, a road along the south and the sea to the east (a coastline running north,
@@ -82,7 +83,14 @@ fn sample_xml() -> String {
 fn cli(osm: &Path, out: &Path, bbox: Option<&str>, cell_m: f64) -> ImportCli {
     let mut args = vec![
         "xface-core map import".to_owned(),
-        "--osm".into(),
+        format!(
+            "--{}",
+            if osm.extension().is_some_and(|e| e == "geojson") {
+                "geojson"
+            } else {
+                "osm"
+            }
+        ),
         osm.display().to_string(),
         format!("--cell-m={cell_m}"),
         "--out".into(),
@@ -265,4 +273,48 @@ fn bad_input_is_one_line_with_no_file_left() {
             robot: 0
         }
     );
+}
+
+/// A Copernicus EMS-style grading layer alone: two footprints with `damage_gra`.
+#[test]
+fn a_grading_layer_alone_gives_damaged_and_destroyed_buildings() {
+    let (dlat, dlon) = (1.0 / 111_000.0, 1.0 / 87_300.0);
+    let square = |x0: f64, y0: f64, s: f64| {
+        let p = |x: f64, y: f64| format!("[{:.8}, {:.8}]", 140.9 + x * dlon, 38.24 - y * dlat);
+        format!(
+            "[[{}, {}, {}, {}, {}]]",
+            p(x0, y0),
+            p(x0 + s, y0),
+            p(x0 + s, y0 + s),
+            p(x0, y0 + s),
+            p(x0, y0)
+        )
+    };
+    let feature = |grade: &str, coords: String| {
+        format!(
+            "{{\"type\": \"Feature\", \"properties\": {{\"damage_gra\": \"{grade}\", \"obj_type\": \"11-Residential Buildings\"}}, \"geometry\": {{\"type\": \"Polygon\", \"coordinates\": {coords}}}}}"
+        )
+    };
+    let text = format!(
+        "{{\"type\": \"FeatureCollection\", \"features\": [{}, {}]}}",
+        feature("Destroyed", square(20.0, 20.0, 40.0)),
+        feature("Damaged", square(100.0, 20.0, 40.0))
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let layer = dir.path().join("EMSR000_AOI01_GRA_builtUpA.geojson");
+    std::fs::write(&layer, text).unwrap();
+    let out = dir.path().join("ems.toml");
+    let s = cli(&layer, &out, Some("140.9,38.2386,140.9018,38.2400"), 10.0)
+        .run()
+        .unwrap()
+        .summary;
+    assert_eq!(s.buildings, 2);
+    assert!((12..=20).contains(&s.cells.rubble), "{s:?}");
+    assert!((12..=20).contains(&s.cells.damaged), "{s:?}");
+    assert!(s.prior_share.rubble > s.prior_share.damaged);
+    ScenarioFile::load(&out).unwrap();
+    // Not GeoJSON: refused by name.
+    std::fs::write(&layer, "{\"type\": \"Nonsense\"}").unwrap();
+    let e = cli(&layer, &out, None, 10.0).run().unwrap_err().to_string();
+    assert!(e.contains("not a GeoJSON file"), "{e}");
 }

@@ -139,6 +139,16 @@ impl Map {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grid_maps_obstacles_are_its_blocked_cells() {
+        let s = ScenarioFile::parse(crate::scenario::tests::GRID, "g.toml")
+            .unwrap()
+            .resolve_seeded(1);
+        let map = Map::generate(&s, 1).unwrap();
+        assert_eq!(map.obstacles, s.grid.as_ref().unwrap().blocked);
+        assert!(map.is_free(map.base));
+    }
     use crate::scenario::ScenarioFile;
     use proptest::prelude::*;
 
