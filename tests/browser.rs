@@ -228,7 +228,9 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
 /// Runs `deploy/check_geojson.py` (PyPI `geojson` and `pyproj`) on `/v1/export/geojson`:
 /// RFC 7946 rules, and every point where the scenario's `[geo]` puts its cell.
 fn check_geojson_independently(core: &Core, scenario: &std::path::Path, dir: &std::path::Path) {
-    let has_libs = std::process::Command::new("python3")
+    // `.ci/run` installs both into a venv of its own and names its python here.
+    let python = std::env::var("XFACE_GEO_PYTHON").unwrap_or_else(|_| "python3".into());
+    let has_libs = std::process::Command::new(&python)
         .args(["-c", "import geojson, pyproj"])
         .output()
         .is_ok_and(|o| o.status.success());
@@ -239,7 +241,7 @@ fn check_geojson_independently(core: &Core, scenario: &std::path::Path, dir: &st
         );
         return;
     }
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(&python)
         .arg(workspace_root().join("deploy/check_geojson.py"))
         .arg(format!("{}/v1/export/geojson", core.url()))
         .arg("--scenario")

@@ -156,8 +156,9 @@ pub fn scenario_toml(r: &Raster, name: &str, base: Cell, agents: Agents, src: &S
         "# A real area, imported by `xface-core map import` from {} (bbox {},{},{},{}).\n\
          # Map data (c) OpenStreetMap contributors, available under the Open Database License\n\
          # (ODbL 1.0, https://www.openstreetmap.org/copyright).\n\
-         # Cell (0, 0)'s north-west corner is the bbox's north-west corner; x runs east, y south.",
-        src.file, b.west, b.south, b.east, b.north
+         # Cell (0, 0)'s north-west corner is the bbox's north-west corner; x runs east, y south.\n\
+         # buildings: {}",
+        src.file, b.west, b.south, b.east, b.north, r.buildings
     );
     let _ = writeln!(s, "name = {}", toml_string(name));
     let _ = writeln!(s, "map = \"grid\"");

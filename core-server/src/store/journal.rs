@@ -144,7 +144,8 @@ pub enum StoreError {
 /// 9: confirmation on the posterior: the picture holds `confirm_posterior`, a confirmation its
 /// posterior, and the mission snapshot each find's first positive time.
 /// 10: `BeliefConfig` lost the five fields of the opt-in cluster prior, which was removed.
-pub const FORMAT: u32 = 10;
+/// 11: a real area's occupancy in the belief (`area`, and `BeliefConfig::area_prior`).
+pub const FORMAT: u32 = 11;
 
 const FORMAT_FILE: &str = "FORMAT";
 

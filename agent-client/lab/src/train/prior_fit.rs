@@ -107,6 +107,7 @@ impl MissionLabels {
             free: &self.free,
             expected: self.expected,
             labels: &self.labels,
+            offset: &[],
         }
     }
 }

@@ -55,6 +55,13 @@ pub struct BeliefConfig {
     pub weigh_told: bool,
     /// Log odds of the told sensor against the learned one before any scan.
     pub told_log_odds: f64,
+    /// A real area's occupancy (a `map = "grid"` file's `[grid] occupancy`) shapes the
+    /// survivor prior: `pi_i` in proportion to `occupancy_i exp(w x_i)`, and the nominal prior
+    /// the learned one is weighed against is the occupancy alone. No effect on generated maps.
+    pub area_prior: bool,
+    /// Prior log odds of a real area's occupancy against the uniform prior (the same as
+    /// `learned_log_odds`' default; not tuned).
+    pub area_log_odds: f64,
 }
 
 impl Default for BeliefConfig {
@@ -83,6 +90,8 @@ impl Default for BeliefConfig {
             confirm_fa_z: 2.0,
             weigh_told: true,
             told_log_odds: 0.0,
+            area_prior: true,
+            area_log_odds: 2.0,
         }
     }
 }

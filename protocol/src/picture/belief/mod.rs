@@ -84,6 +84,6 @@ pub use config::{BeliefConfig, SensorEstimate};
 pub use survivor_prior::{
     FEATURE_NAMES, FEATURES, NEAR_CONFIRMED, NEAR_DENSE_RUBBLE, PRIOR_TENSOR, PriorData,
     PriorError, PriorModel, accumulate_prior_step, accumulate_prior_step_masked, map_features,
-    newton_update, prior_map,
+    newton_update, prior_map, prior_map_offset,
 };
 pub use team::{Belief, CellCounts, Mode};

@@ -5,7 +5,7 @@ use super::config::{FA_RANGE, PD_RANGE};
 use super::odds::{log_mixture, logistic};
 use super::survivor_prior::{
     FEATURES, MAX_PRIOR, NEAR_CONFIRMED, PriorData, accumulate_prior_step_masked, newton_update,
-    prior_map,
+    prior_map_offset,
 };
 use super::team::{Belief, Mode};
 use super::told::SoftCounts;
@@ -130,6 +130,7 @@ impl Belief {
             free: &self.free,
             expected: self.expected,
             labels,
+            offset: &self.area,
         };
         let mut grad = [0.0; FEATURES];
         let mut fisher = [0.0; FEATURES * FEATURES];
@@ -170,10 +171,11 @@ impl Belief {
             return;
         }
         let mut prior = std::mem::take(&mut self.prior);
-        prior_map(
+        prior_map_offset(
             &self.features,
             &self.free,
             &self.model.weights,
+            &self.area,
             self.expected,
             &mut prior,
         );
@@ -203,6 +205,37 @@ impl Belief {
         }
         let uniform = (self.expected.max(0.0) / free as f64).min(MAX_PRIOR);
         let ratios = self.log_ratios();
+        // The nominal prior: uniform, or on a real area its occupancy weighed against uniform
+        // by the same evidence (a map's occupancy is a hypothesis too: people may have fled
+        // into the streets), with `area_log_odds` as its prior odds.
+        let area_nominal = (!self.area.is_empty()).then(|| {
+            let mut occupancy = Vec::new();
+            let zero = [0.0; FEATURES];
+            prior_map_offset(
+                &self.features,
+                &self.free,
+                &zero,
+                &self.area,
+                self.expected,
+                &mut occupancy,
+            );
+            let mut z = self.config.area_log_odds;
+            for &i in &self.scanned {
+                let i = i as usize;
+                if self.free[i] {
+                    let llr = self.llr_by(i, |k| ratios[k].0, |k| ratios[k].1);
+                    z += log_mixture(occupancy[i], llr) - log_mixture(uniform, llr);
+                }
+            }
+            let share = logistic(z);
+            for (o, &f) in occupancy.iter_mut().zip(&self.free) {
+                if f {
+                    *o = share * *o + (1.0 - share) * uniform;
+                }
+            }
+            occupancy
+        });
+        let nominal_at = |i: usize| area_nominal.as_ref().map_or(uniform, |n| n[i]);
         let (mut delta, mut cells) = (0.0, 0u32);
         for &i in &self.scanned {
             let i = i as usize;
@@ -210,7 +243,7 @@ impl Belief {
                 continue;
             }
             let llr = self.llr_by(i, |k| ratios[k].0, |k| ratios[k].1);
-            delta += log_mixture(self.prior[i], llr) - log_mixture(uniform, llr);
+            delta += log_mixture(self.prior[i], llr) - log_mixture(nominal_at(i), llr);
             cells += 1;
         }
         let online = if self.config.adapt_prior {
@@ -223,9 +256,9 @@ impl Belief {
         let z = self.config.learned_log_odds + delta - penalty;
         let share = logistic(z);
         self.learned_share = share;
-        for (p, &f) in self.prior.iter_mut().zip(&self.free) {
+        for (i, (p, &f)) in self.prior.iter_mut().zip(&self.free).enumerate() {
             if f {
-                *p = share * *p + (1.0 - share) * uniform;
+                *p = share * *p + (1.0 - share) * nominal_at(i);
             }
         }
     }

@@ -177,28 +177,49 @@ pub fn prior_map(
     expected: f64,
     out: &mut Vec<f64>,
 ) {
+    prior_map_offset(features, free, weights, &[], expected, out);
+}
+
+/// [`prior_map`] with a log-weight `offset` per cell added to every score: `pi_i` in
+/// proportion to `e^offset_i exp(w x_i)` (a real area's occupancy). An empty `offset` is
+/// [`prior_map`] exactly.
+pub fn prior_map_offset(
+    features: &[[f32; FEATURES]],
+    free: &[bool],
+    weights: &[f64; FEATURES],
+    offset: &[f64],
+    expected: f64,
+    out: &mut Vec<f64>,
+) {
     out.clear();
     out.resize(features.len(), 0.0);
-    let score = |x: &[f32; FEATURES]| -> f64 {
+    let linear = |x: &[f32; FEATURES]| -> f64 {
         weights
             .iter()
             .zip(x)
             .map(|(w, &v)| w * f64::from(v))
             .sum::<f64>()
     };
+    let score = |i: usize, x: &[f32; FEATURES]| -> f64 {
+        match offset.get(i) {
+            Some(o) => linear(x) + o,
+            None => linear(x),
+        }
+    };
     let max = features
         .iter()
         .zip(free)
-        .filter(|(_, f)| **f)
-        .map(|(x, _)| score(x))
+        .enumerate()
+        .filter(|(_, (_, f))| **f)
+        .map(|(i, (x, _))| score(i, x))
         .fold(f64::NEG_INFINITY, f64::max);
     if !max.is_finite() {
         return;
     }
     let mut z = 0.0;
-    for ((o, x), &f) in out.iter_mut().zip(features).zip(free) {
+    for (i, ((o, x), &f)) in out.iter_mut().zip(features).zip(free).enumerate() {
         if f {
-            *o = (score(x) - max).exp();
+            *o = (score(i, x) - max).exp();
             z += *o;
         }
     }
@@ -218,6 +239,8 @@ pub struct PriorData<'a> {
     pub expected: f64,
     /// `(r_i, weight_i)` per cell.
     pub labels: &'a [(f64, f64)],
+    /// A log-weight per cell added to every score ([`prior_map_offset`]); empty for none.
+    pub offset: &'a [f64],
 }
 
 /// Accumulates gradient and Fisher information of one mission's expected log-likelihood at
@@ -248,7 +271,14 @@ pub fn accumulate_prior_step_masked(
     grad: &mut [f64; FEATURES],
     fisher: &mut [f64; FEATURES * FEATURES],
 ) -> Option<f64> {
-    prior_map(data.features, data.free, weights, data.expected, pi);
+    prior_map_offset(
+        data.features,
+        data.free,
+        weights,
+        data.offset,
+        data.expected,
+        pi,
+    );
     // Softmax-weighted feature mean: the normalisation's share of every derivative.
     let total: f64 = pi.iter().sum();
     if total <= 0.0 {

@@ -71,6 +71,9 @@ pub struct Belief {
     /// Per cell, its term in `told_z` (empty before the first refit): a cell scanned since has
     /// it replaced by its current one.
     pub(super) told_terms: Vec<f64>,
+    /// A real area's occupancy as a log-weight per cell (`ln(occupancy / mean)`), added to the
+    /// prior's scores; empty for a generated map or with `area_prior` off.
+    pub(super) area: Vec<f64>,
 }
 
 /// One cell's scan counts by agent kind: what a team shares of its map.
@@ -108,6 +111,39 @@ impl CellCounts {
     }
 }
 
+/// `ln(occupancy_i / mean)` over the free cells (a cell of weight 0 at a millionth of the
+/// largest, so nowhere is ruled out); empty when the grid does not fit or weighs nothing.
+fn area_offsets(occupancy: &[f64], free: &[bool]) -> Vec<f64> {
+    if occupancy.len() != free.len() {
+        return Vec::new();
+    }
+    let weights = || {
+        occupancy
+            .iter()
+            .zip(free)
+            .filter(|(w, f)| **f && w.is_finite())
+            .map(|(w, _)| w.max(0.0))
+    };
+    let largest = weights().fold(0.0f64, f64::max);
+    let count = weights().count();
+    if largest <= 0.0 || count == 0 {
+        return Vec::new();
+    }
+    let floor = largest * 1e-6;
+    let mean = weights().map(|w| w.max(floor)).sum::<f64>() / count as f64;
+    occupancy
+        .iter()
+        .zip(free)
+        .map(|(&w, &f)| {
+            if f && w.is_finite() {
+                (w.max(floor) / mean).ln()
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
 pub(super) fn kind_index(kind: AgentKind) -> usize {
     kind as usize
 }
@@ -142,6 +178,11 @@ impl Belief {
                 .clamp(FA_RANGE.0, FA_RANGE.1),
         };
         b.fa_confirm = b.upper_fa(b.estimate.fa, config.fa_strength);
+        if config.area_prior
+            && let Some(grid) = &scenario.grid
+        {
+            b.area = area_offsets(&grid.occupancy, &b.free);
+        }
         b.refresh_prior();
         b
     }
@@ -261,6 +302,7 @@ impl Belief {
             fa_confirm: nominal.fa,
             told_z: config.told_log_odds,
             told_terms: Vec::new(),
+            area: Vec::new(),
         }
     }
 

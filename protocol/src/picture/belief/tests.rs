@@ -621,6 +621,7 @@ fn a_masked_prior_step_is_the_full_step_on_its_weights() {
         free: &b.free,
         expected: 20.0,
         labels: &labels,
+        offset: &[],
     };
     let weights = [0.1, -0.2, 0.3, 0.05, -0.1, 0.2, 0.0, 0.4];
     let mut pi = Vec::new();
@@ -640,4 +641,90 @@ fn a_masked_prior_step_is_the_full_step_on_its_weights() {
             assert_eq!(f[a * FEATURES + c].to_bits(), want.to_bits());
         }
     }
+}
+
+/// On a real area the prior follows its occupancy (with the shipped weights at 0, exactly),
+/// the nominal prior it is weighed against is the occupancy too, and `area_prior = false` is
+/// the uniform prior again.
+#[test]
+fn a_real_areas_occupancy_shapes_the_prior() {
+    let src = "name = \"g\"\nmap = \"grid\"\nwidth = 4\nheight = 2\nhours = 2.0\nsurvivors = 1\n\
+        expected_survivors = 2.0\ndetection_prob = 0.8\nscan_requirement = 1\nscan_range = 0\n\
+        [agents]\nresponder = 1\n[grid]\nrows = [\"..bd\", \"..bw\"]\n\
+        occupancy = [[1.0, 1.0, 4.0, 8.0], [1.0, 1.0, 4.0, 0.0]]\n";
+    let s = ScenarioFile::parse(src, "g.toml")
+        .unwrap()
+        .resolve_seeded(0);
+    let map = Map::generate(&s, 0).unwrap();
+    let b = Belief::adaptive(&s, &map, &PriorModel::default(), BeliefConfig::default());
+    let p = b.prior();
+    assert_eq!(p[7], 0.0, "water");
+    // Occupancies 1, 1, 4, 8, 1, 1, 4 over the free cells, summing to the expected 2. Before
+    // any scan both weighings are at their prior odds (e^2 each): the occupancy against
+    // uniform for the nominal prior, the learned (here the occupancy, weights 0) against it.
+    let total: f64 = p.iter().sum();
+    assert!((total - 2.0).abs() < 1e-9, "{total}");
+    let odds = logistic(2.0);
+    for (i, w) in [(0, 1.0), (2, 4.0), (3, 8.0)] {
+        let area = 2.0 * w / 20.0;
+        let nominal = odds * area + (1.0 - odds) * 2.0 / 7.0;
+        let want = odds * area + (1.0 - odds) * nominal;
+        assert!((p[i] - want).abs() < 1e-9, "{i}: {} against {want}", p[i]);
+    }
+    assert!(p[3] > p[2] && p[2] > p[0]);
+    let flat = BeliefConfig {
+        area_prior: false,
+        ..BeliefConfig::default()
+    };
+    let u = Belief::adaptive(&s, &map, &PriorModel::default(), flat);
+    assert!(u.prior()[..7].iter().all(|&q| (q - 2.0 / 7.0).abs() < 1e-9));
+}
+
+/// Scans that contradict a real area's occupancy (its buildings empty, survivors in the open)
+/// move the prior back towards uniform: the occupancy is weighed, not trusted.
+#[test]
+fn scans_against_the_occupancy_move_the_prior_back_to_uniform() {
+    let rows: Vec<String> = (0..10)
+        .map(|y| format!("\"{}\"", if y < 5 { "bbbbbbbbbb" } else { ".........." }))
+        .collect();
+    let occ: Vec<String> = (0..10)
+        .map(|y| {
+            format!(
+                "[{}]",
+                vec![if y < 5 { "10.0" } else { "0.1" }; 10].join(", ")
+            )
+        })
+        .collect();
+    let src = format!(
+        "name = \"g\"\nmap = \"grid\"\nwidth = 10\nheight = 10\nhours = 2.0\nsurvivors = 5\n\
+         expected_survivors = 5.0\ndetection_prob = 0.9\nscan_requirement = 1\nscan_range = 0\n\
+         [agents]\nresponder = 1\n[grid]\nrows = [{}]\noccupancy = [{}]\n",
+        rows.join(", "),
+        occ.join(", ")
+    );
+    let s = ScenarioFile::parse(&src, "g.toml")
+        .unwrap()
+        .resolve_seeded(0);
+    let map = Map::generate(&s, 0).unwrap();
+    let mut b = Belief::adaptive(&s, &map, &PriorModel::default(), BeliefConfig::default());
+    let mut pic = b.picture(&map, s.confirm_rule());
+    let open = map.dims.index(Cell::new(3, 8));
+    let before = b.prior()[open];
+    // Every building cell scanned twice, empty; three open cells positive twice.
+    for _ in 0..2 {
+        for y in 0..5 {
+            for x in 0..10 {
+                b.apply(&mut pic, Cell::new(x, y), AgentKind::Responder, false);
+            }
+        }
+        for x in [1, 5, 8] {
+            b.apply(&mut pic, Cell::new(x, 7), AgentKind::Responder, true);
+        }
+    }
+    b.refit(&mut pic);
+    let after = b.prior()[open];
+    assert!(
+        after > 3.0 * before,
+        "an open cell's prior {before} -> {after}"
+    );
 }
