@@ -688,12 +688,7 @@ fn scans_against_the_occupancy_move_the_prior_back_to_uniform() {
         .map(|y| format!("\"{}\"", if y < 5 { "bbbbbbbbbb" } else { ".........." }))
         .collect();
     let occ: Vec<String> = (0..10)
-        .map(|y| {
-            format!(
-                "[{}]",
-                vec![if y < 5 { "10.0" } else { "0.1" }; 10].join(", ")
-            )
-        })
+        .map(|y| format!("[{}]", [if y < 5 { "10.0" } else { "0.1" }; 10].join(", ")))
         .collect();
     let src = format!(
         "name = \"g\"\nmap = \"grid\"\nwidth = 10\nheight = 10\nhours = 2.0\nsurvivors = 5\n\
