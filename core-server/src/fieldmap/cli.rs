@@ -146,12 +146,6 @@ impl ImportCli {
 
     /// Everything but the writing.
     pub fn import(&self) -> Result<Imported, ImportError> {
-        if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
-            return Err(ImportError::Input(format!(
-                "--cell-m must be a positive number of metres, got {}",
-                self.cell_m
-            )));
-        }
         let mut osm = match &self.osm {
             Some(path) => read(path, self.bbox.map(|b| b.grown(MARGIN_DEG)))?,
             None => Osm::default(),

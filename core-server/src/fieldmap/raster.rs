@@ -464,21 +464,24 @@ fn rank(t: Terrain) -> u8 {
 
 /// Even-odd point-in-polygon over all rings.
 fn inside(rings: &Rings, x: f64, y: f64) -> bool {
+    rings.iter().filter(|ring| crosses(ring, x, y)).count() % 2 == 1
+}
+
+/// Whether a ray east from `(x, y)` crosses `ring` an odd number of times.
+fn crosses(ring: &[(f64, f64)], x: f64, y: f64) -> bool {
+    let n = ring.len();
+    if n < 3 {
+        return false;
+    }
     let mut odd = false;
-    for ring in rings {
-        let n = ring.len();
-        if n < 3 {
-            continue;
+    let mut j = n - 1;
+    for i in 0..n {
+        let (xi, yi) = ring[i];
+        let (xj, yj) = ring[j];
+        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+            odd = !odd;
         }
-        let mut j = n - 1;
-        for i in 0..n {
-            let (xi, yi) = ring[i];
-            let (xj, yj) = ring[j];
-            if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-                odd = !odd;
-            }
-            j = i;
-        }
+        j = i;
     }
     odd
 }
@@ -505,7 +508,7 @@ fn area(rings: &Rings) -> f64 {
         let hole = rings
             .iter()
             .enumerate()
-            .any(|(j, other)| j != k && sizes[j] > sizes[k] && inside(&vec![other.clone()], x, y));
+            .any(|(j, other)| j != k && sizes[j] > sizes[k] && crosses(other, x, y));
         total += if hole { -sizes[k] } else { sizes[k] };
     }
     total.max(0.0)

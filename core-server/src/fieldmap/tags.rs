@@ -45,6 +45,8 @@
 //! under one grade than another. They are constants here so a review can change them in one
 //! place.
 
+use super::osm::tag;
+
 /// One damage scale for every scheme above.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Damage {
@@ -161,11 +163,10 @@ pub fn is_building(tags: &[(String, String)]) -> bool {
 
 /// The building's use: `building=*`, or the lifecycle prefix's value.
 fn use_of(tags: &[(String, String)]) -> &str {
-    let get = |key: &str| tags.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str());
-    match get("building") {
+    match tag(tags, "building") {
         Some(v) if !matches!(v, "damaged" | "collapsed" | "ruins" | "no") => v,
-        _ => get("destroyed:building")
-            .or_else(|| get("ruins:building"))
+        _ => tag(tags, "destroyed:building")
+            .or_else(|| tag(tags, "ruins:building"))
             .unwrap_or("yes"),
     }
 }
@@ -193,10 +194,8 @@ pub fn floor_per_person(use_: &str) -> Option<f64> {
 
 /// Floors: `building:levels` where tagged (at least 1, at most 200), else by use.
 pub fn levels_of(tags: &[(String, String)]) -> f64 {
-    let tagged = tags
-        .iter()
-        .find(|(k, _)| k == "building:levels")
-        .and_then(|(_, v)| v.trim().parse::<f64>().ok())
+    let tagged = tag(tags, "building:levels")
+        .and_then(|v| v.trim().parse::<f64>().ok())
         .filter(|v| v.is_finite());
     if let Some(l) = tagged {
         return l.clamp(1.0, 200.0);
