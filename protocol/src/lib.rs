@@ -15,6 +15,8 @@
 //!   tensors), [`model::quant`] and [`model::aasq`] (quantizers, Eq. 4 bit allocation),
 //!   [`model::file`] (the `.xfm` file), [`model::envelope`] (the binary upload) and
 //!   [`model::aggregate`] (reliability weights, Eq. 3 and robust alternatives).
+//! - [`geo`]: the grid on the globe (`[geo]`: cells to WGS84 and back), so the core's outputs
+//!   and an agent reading GPS map positions the same way.
 //! - [`scenario`]: scenario files (TOML), ranges for training, validation with file, field
 //!   and line in every error.
 //! - [`wire`]: the JSON bodies of the core's HTTP API (join, report, status, coverage, errors).
@@ -27,6 +29,7 @@
 
 pub mod codec;
 pub mod errors;
+pub mod geo;
 pub mod model;
 pub mod picture;
 pub mod scenario;

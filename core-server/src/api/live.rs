@@ -38,7 +38,7 @@ use xface_protocol::picture::grid::Cell;
 use xface_protocol::wire::{AgentStatus, Confirmation};
 
 use crate::operation::state::{Shared, now_ms};
-use crate::outputs::geo::GeoFrame;
+use crate::outputs::geo::{CellMgrs, GeoFrame};
 use crate::outputs::view::MissionView;
 
 /// Events a viewer may fall behind before it is dropped.

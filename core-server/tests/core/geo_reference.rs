@@ -5,7 +5,7 @@
 
 use geoconvert::Mgrs;
 use serde::Deserialize;
-use xface_core::outputs::geo::GeoFrame;
+use xface_core::outputs::geo::{CellMgrs, GeoFrame};
 use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::Geo;
 

@@ -12,7 +12,7 @@ use xface_protocol::wire::{AgentStatus, Confirmation, Find};
 
 use super::target::*;
 use crate::operation::board::TrackPoint;
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::geo::{CellMgrs, GeoFrame, LatLonDeg};
 use crate::outputs::view::SectorSummary;
 
 /// CoT's value for an unknown height or error ("9999999.0" in every TAK tool).

@@ -26,7 +26,7 @@ use crate::operation::board::{Mission, MissionConfig, TrackPoint};
 use crate::operation::exchange::{AgentReport, Joining, Scan};
 use crate::operation::federation::{FedConfig, Federation};
 use crate::operation::state::{Core, Shared, now_ms};
-use crate::outputs::geo::GeoFrame;
+use crate::outputs::geo::{CellMgrs, GeoFrame};
 use crate::outputs::view::{MissionView, SectorSummary};
 
 /// An element read back: name, attributes, children and text.

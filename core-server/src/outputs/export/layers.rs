@@ -9,7 +9,7 @@ use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{AgentStatus, FindState};
 
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::geo::{CellMgrs, GeoFrame, LatLonDeg};
 use crate::outputs::outline::{GridPolygon, outline};
 use crate::outputs::view::{MissionView, SectorSummary};
 

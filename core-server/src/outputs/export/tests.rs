@@ -25,7 +25,7 @@ use crate::operation::board::{Mission, MissionConfig, TrackPoint};
 use crate::operation::exchange::{AgentReport, Joining, Scan};
 use crate::operation::federation::{FedConfig, Federation};
 use crate::operation::state::Core;
-use crate::outputs::geo::{GeoFrame, LatLonDeg};
+use crate::outputs::geo::{CellMgrs, GeoFrame, LatLonDeg};
 use crate::outputs::outline::{ring_contains, signed_area};
 use crate::outputs::view::MissionView;
 
