@@ -13,8 +13,8 @@ use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::{Scenario, ScenarioFile};
 
 use crate::api::auth::{RateLimiter, TokenStore};
+use crate::api::context::{AppState, Limits};
 use crate::api::live::{EventHub, Publisher};
-use crate::api::router::{AppState, Limits};
 use crate::metrics::Metrics;
 use crate::operation::board::{Mission, MissionConfig};
 use crate::operation::command::Command;

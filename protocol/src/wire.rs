@@ -402,8 +402,63 @@ pub enum FindState {
     /// Posterior above 0.5, not (yet) confirmed: worth a rescan.
     Pending,
     /// The confirmation rule held: `scan_requirement` positives and the posterior at
-    /// `confirm_posterior`.
+    /// `confirm_posterior`. Still a sensor's word: a crew is sent on a verified find.
     Confirmed,
+    /// A person confirmed it: the commander's verdict (`POST /v1/finds/verdict`) or a
+    /// responder who found someone there. Final.
+    Verified,
+    /// The commander judged it a false alarm: the belief takes the cell as empty.
+    Rejected,
+}
+
+/// The commander's word on a find (`POST /v1/finds/verdict`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    /// Someone is there (seen, heard, reached): the find is confirmed for good.
+    Verified,
+    /// Nobody is there: the sensors that saw the cell raised false alarms.
+    Rejected,
+}
+
+/// Longest note a verdict or a responder's press may carry, in characters.
+pub const MAX_NOTE_CHARS: usize = 500;
+
+/// `POST /v1/finds/verdict`: the commander's verdict on a pending or sensor-confirmed find.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VerdictRequest {
+    #[serde(deserialize_with = "json_int::cell")]
+    pub cell: Cell,
+    pub verdict: Verdict,
+    /// On what evidence, in the commander's words (at most [`MAX_NOTE_CHARS`]).
+    #[serde(default)]
+    pub note: Option<String>,
+}
+
+/// The answer to a verdict.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VerdictResponse {
+    pub cell: Cell,
+    /// The find's state now: `verified` or `rejected`.
+    pub state: FindState,
+    /// The map version the change was made at.
+    pub map_version: u64,
+    /// `true` when the find already stood so: nothing changed.
+    pub unchanged: bool,
+}
+
+/// Who settled a find and how (`/status` `finds[].verdict`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FindVerdict {
+    pub verdict: Verdict,
+    /// `commander`, or `agent N` for a responder who found someone.
+    pub by: String,
+    #[serde(default)]
+    pub note: String,
+    /// Wall-clock time, milliseconds since the Unix epoch.
+    pub at_ms: u64,
+    /// Mission time when it was given.
+    pub time_s: f64,
 }
 
 /// Posterior above which an unconfirmed cell is a pending find.
@@ -424,6 +479,9 @@ pub struct Find {
     pub scans: u32,
     /// Mission time of its first positive.
     pub first_s: f64,
+    /// The person's word on it, for `verified` and `rejected`.
+    #[serde(default)]
+    pub verdict: Option<FindVerdict>,
 }
 
 /// `/status`'s `region_prior`.

@@ -1,6 +1,7 @@
 //! Bearer tokens (`--token-file`), their reload on SIGHUP, and the per-agent rate bound.
 //!
-//! The token file has one `AGENT_ID SECRET` pair a line, where SECRET is either
+//! The token file has one `AGENT_ID SECRET` pair a line (or `commander SECRET`: the one token
+//! that may judge finds, `POST /v1/finds/verdict`, and nothing an agent does), where SECRET is either
 //! `sha256:<64 hex digits>`, the SHA-256 of the agent's token (what `xface-core init` writes,
 //! so a stolen token file authenticates nobody), or the token itself in clear (the format of
 //! earlier releases; still accepted, with a warning at every load).
@@ -97,6 +98,8 @@ pub enum TokenFileError {
 #[derive(Clone, Debug, Default)]
 pub struct Tokens {
     entries: Vec<(TokenHash, u32)>,
+    /// The commander's token: it judges finds and views, and writes as no agent.
+    commander: Option<TokenHash>,
     /// Lines (1-based) whose token is stored in clear.
     plain_lines: Vec<usize>,
 }
@@ -110,6 +113,7 @@ impl Tokens {
         let mut plain_lines = Vec::new();
         let mut ids = HashSet::new();
         let mut seen: HashMap<TokenHash, (u32, usize)> = HashMap::new();
+        let mut commander: Option<(TokenHash, usize)> = None;
         for (n, line) in src.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
@@ -126,9 +130,16 @@ impl Tokens {
                     "expected `AGENT_ID sha256:HASH` (or `AGENT_ID TOKEN`)".into()
                 ));
             };
-            let id: u32 = id
-                .parse()
-                .map_err(|_| err(format!("agent id `{id}` is not a number")))?;
+            let is_commander = id == COMMANDER;
+            let id: u32 = if is_commander {
+                0
+            } else {
+                id.parse().map_err(|_| {
+                    err(format!(
+                        "agent id `{id}` is not a number (nor `{COMMANDER}`)"
+                    ))
+                })?
+            };
             let hash = match secret.strip_prefix(HASH_PREFIX) {
                 Some(hex) => parse_hex_hash(hex).map_err(err)?,
                 None => {
@@ -139,8 +150,25 @@ impl Tokens {
                     hash_token(secret)
                 }
             };
+            if is_commander {
+                if commander.is_some() {
+                    return Err(err(format!("`{COMMANDER}` listed twice")));
+                }
+                if let Some((other, at)) = seen.get(&hash) {
+                    return Err(err(format!(
+                        "token used twice (agent {other} on line {at} has the same one)"
+                    )));
+                }
+                commander = Some((hash, n + 1));
+                continue;
+            }
             if !ids.insert(id) {
                 return Err(err(format!("agent {id} listed twice")));
+            }
+            if commander.is_some_and(|(h, _)| h == hash) {
+                return Err(err(format!(
+                    "token used twice (`{COMMANDER}` has the same one)"
+                )));
             }
             if let Some((other, at)) = seen.insert(hash, (id, n + 1)) {
                 return Err(err(format!(
@@ -151,6 +179,7 @@ impl Tokens {
         }
         Ok(Self {
             entries,
+            commander: commander.map(|(h, _)| h),
             plain_lines,
         })
     }
@@ -198,6 +227,39 @@ impl Tokens {
     /// The lines (1-based) whose token is stored in clear.
     pub fn plain_lines(&self) -> &[usize] {
         &self.plain_lines
+    }
+
+    /// Whether the file names a commander.
+    pub fn has_commander(&self) -> bool {
+        self.commander.is_some()
+    }
+
+    /// Whether `token` is the commander's (compared in constant time).
+    pub fn is_commander(&self, token: &str) -> bool {
+        self.commander
+            .is_some_and(|h| bool::from(h.ct_eq(&hash_token(token))))
+    }
+
+    /// The commander's `Authorization: Bearer` token, or why not: 401 for none or an unknown
+    /// one, 403 for an agent's (it is valid, and still may not judge finds).
+    pub fn check_commander(&self, token: Option<&str>) -> Result<(), AppError> {
+        let token = token.ok_or_else(|| {
+            AppError::Unauthorized("missing the commander's `Authorization: Bearer TOKEN`".into())
+        })?;
+        if self.is_commander(token) {
+            return Ok(());
+        }
+        match self.lookup(token) {
+            Some(id) => Err(AppError::Forbidden(format!(
+                "agent {id}'s token cannot judge finds: the commander's token (DIR/commander/token from `xface-core init`) can"
+            ))),
+            None => Err(AppError::Unauthorized("unknown token".into())),
+        }
+    }
+
+    /// Whether `token` may read (an agent's or the commander's).
+    pub fn may_view(&self, token: &str) -> bool {
+        self.is_commander(token) || self.lookup(token).is_some()
     }
 
     /// The caller named by the `Authorization: Bearer` header.
@@ -255,6 +317,14 @@ impl Tokens {
         changed.sort_unstable();
         (added, removed, changed)
     }
+}
+
+/// The commander's name in the token file.
+pub const COMMANDER: &str = "commander";
+
+/// The token of an `Authorization: Bearer TOKEN` header.
+pub fn bearer_token(headers: &HeaderMap) -> Option<&str> {
+    bearer(headers).ok()
 }
 
 /// The token of an `Authorization: Bearer TOKEN` header.

@@ -7,6 +7,7 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use xface_protocol::wire::ErrorBody;
 
+use crate::operation::board::WordError;
 use crate::operation::command::WriteError;
 use crate::operation::federation::UploadError;
 
@@ -123,6 +124,8 @@ impl From<WriteError> for AppError {
                 AppError::Forbidden(e.to_string())
             }
             WriteError::Upload(e) => AppError::Invalid(e.to_string()),
+            WriteError::Word(e @ WordError::NotFree(_)) => AppError::Invalid(e.to_string()),
+            WriteError::Word(e) => AppError::Conflict(e.to_string()),
             WriteError::NotDurable => AppError::Unavailable(
                 "journal write failed; retry later (the core recovers by itself)".into(),
             ),

@@ -1,9 +1,11 @@
 //! Live views: `GET /v1/events`, server-sent events of the mission picture.
 //!
 //! A viewer gets a `snapshot` (everything `/status` and `/coverage` hold, plus tracks,
-//! pending detections, sector figures and the grid's MGRS references), then deltas: `cells`,
-//! `agents`, `confirmed`, `round` and `sectors` (the owner per cell when it changed, and the
-//! sectors' POA/POD/POS), each with an increasing `id`. Deltas carry
+//! pending detections, blocked cells, sector figures and the grid's MGRS references), then
+//! deltas: `cells`, `agents`, `confirmed` (with `replace` when a rejection took one back),
+//! `finds` (the whole list and the blocked cells, whenever a find's state changed), `round`
+//! and `sectors` (the owner per cell when it changed, and the sectors' POA/POD/POS), each with
+//! an increasing `id`. Deltas carry
 //! absolute values (a cell's heat, an agent's position), so seeing one twice is harmless.
 //!
 //! One [`Publisher`] task makes the deltas for all viewers: woken when the writer's sync
@@ -35,7 +37,7 @@ use tokio::sync::broadcast;
 use tokio_stream::wrappers::BroadcastStream;
 use tokio_stream::{Stream, StreamExt};
 use xface_protocol::picture::grid::Cell;
-use xface_protocol::wire::{AgentStatus, Confirmation};
+use xface_protocol::wire::{AgentStatus, Confirmation, FindState};
 
 use crate::operation::state::{Shared, now_ms};
 use crate::outputs::geo::{CellMgrs, GeoFrame};
@@ -157,6 +159,7 @@ impl EventHub {
             .map(|(id, t)| (id.to_string(), t.iter().map(|p| p.cell).collect()))
             .collect();
         obj.insert("positives".into(), json!(view.positives));
+        obj.insert("blocked".into(), json!(view.blocked));
         obj.insert("scan_requirement".into(), json!(view.scan_requirement));
         obj.insert("tracks".into(), json!(tracks));
         obj.insert("sector_summary".into(), json!(summaries(view)));
@@ -314,6 +317,17 @@ impl AgentKey {
     }
 }
 
+/// What makes a `finds` event: each find's cell and state, and how many cells are blocked
+/// (cells are only ever added to those).
+fn finds_key(m: &crate::operation::board::Mission) -> (Vec<(Cell, FindState)>, usize) {
+    let finds = m
+        .finds()
+        .into_iter()
+        .map(|f| (f.cell, crate::outputs::view::find_state(f.status)))
+        .collect();
+    (finds, m.blocked().len())
+}
+
 /// One cell of a `cells` event: `[index, heat, scans, positives, confirmed]`.
 type CellRow = (u32, f64, u32, u32, u8);
 
@@ -325,6 +339,8 @@ pub struct Publisher {
     cells_through: u64,
     agents: BTreeMap<u32, AgentKey>,
     confirmations: usize,
+    /// What the last `finds` event said: each find's cell and state, and the blocked cells.
+    finds_key: (Vec<(Cell, FindState)>, usize),
     round: (u64, Option<u64>),
     sectors: Vec<i64>,
     summary_at_ms: u64,
@@ -334,11 +350,12 @@ pub struct Publisher {
 impl Publisher {
     pub fn new(hub: Arc<EventHub>, shared: Arc<Shared>, scenario: Arc<str>) -> Self {
         // Start from the state as it stands: a viewer's snapshot covers everything before.
-        let (cells_through, confirmations, round, sectors) = {
+        let (cells_through, confirmations, finds_key, round, sectors) = {
             let core = shared.lock();
             (
                 shared.durable_version(),
                 core.mission.confirmations().len(),
+                finds_key(&core.mission),
                 (core.fed.rounds_closed(), core.fed.version()),
                 core.mission.sectors().to_vec(),
             )
@@ -350,6 +367,7 @@ impl Publisher {
             cells_through,
             agents: BTreeMap::new(),
             confirmations,
+            finds_key,
             round,
             sectors,
             summary_at_ms: 0,
@@ -374,6 +392,8 @@ impl Publisher {
         let mut cells: Vec<CellRow> = Vec::new();
         let mut agents: Vec<AgentStatus> = Vec::new();
         let new_confirmations: Vec<Confirmation>;
+        let replace_confirmations;
+        let mut finds_event = None;
         let (status_line, round, sectors_changed, view_for_summary);
         {
             let core = self.shared.lock();
@@ -397,14 +417,32 @@ impl Publisher {
                     agents.push(a);
                 }
             }
+            // A rejection takes a confirmation back: then the whole list replaces the page's.
+            replace_confirmations = m.confirmations().len() < self.confirmations;
+            let from = if replace_confirmations {
+                0
+            } else {
+                self.confirmations
+            };
             new_confirmations = m
                 .confirmations()
-                .get(self.confirmations..)
+                .get(from..)
                 .unwrap_or_default()
                 .iter()
                 .map(crate::outputs::view::confirmation)
                 .collect();
             self.confirmations = m.confirmations().len();
+            let key = finds_key(m);
+            if key != self.finds_key {
+                self.finds_key = key;
+                let finds: Vec<_> = m
+                    .finds()
+                    .into_iter()
+                    .map(crate::outputs::view::find)
+                    .collect();
+                let blocked: Vec<u32> = m.blocked().iter().copied().collect();
+                finds_event = Some(json!({ "finds": finds, "blocked": blocked }));
+            }
             status_line = (
                 m.active_count(),
                 m.sim_time_s(),
@@ -446,11 +484,18 @@ impl Publisher {
                 }),
             );
         }
-        if !new_confirmations.is_empty() {
+        if !new_confirmations.is_empty() || replace_confirmations {
             emit(
                 "confirmed",
-                json!({ "confirmations": new_confirmations, "confirmed_survivors": confirmed }),
+                json!({
+                    "confirmations": new_confirmations,
+                    "confirmed_survivors": confirmed,
+                    "replace": replace_confirmations,
+                }),
             );
+        }
+        if let Some(data) = finds_event {
+            emit("finds", data);
         }
         if round != self.round {
             self.round = round;

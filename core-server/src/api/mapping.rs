@@ -3,14 +3,17 @@
 //! Requests are mapped after the router has checked them (cells on the grid, battery, scan
 //! count), answers after the writer has made them durable, outside the state lock.
 
+use xface_protocol::picture::grid::Cell;
 use xface_protocol::wire::{
     Assignment, BeliefStatus, CellChange, JoinRequest, JoinResponse, KindValues, ProtocolVersion,
-    ReportRequest, ReportResponse,
+    ReportRequest, ReportResponse, Verdict as WireVerdict, VerdictRequest, VerdictResponse,
 };
 
 use crate::operation::exchange::{
-    AgentReport, CellState, Held, JoinAnswer, Joining, ReportAnswer, Scan, SensorReading, Tasking,
+    Actor, AgentReport, CellState, Held, JoinAnswer, Joining, ReportAnswer, Scan, SensorReading,
+    Tasking, Verdict, VerdictAnswer, VerdictOrder,
 };
+use crate::outputs::view::find_state;
 
 pub fn joining(req: &JoinRequest) -> Joining {
     Joining {
@@ -101,6 +104,29 @@ pub fn join_response(a: JoinAnswer) -> JoinResponse {
         map_version: a.map_version,
         model_version: a.model_version,
         protocol: Some(ProtocolVersion::CURRENT),
+    }
+}
+
+/// A commander's (or a responder's) verdict as the board takes it.
+pub fn verdict_order(req: &VerdictRequest, by: Actor, note: String) -> VerdictOrder {
+    VerdictOrder {
+        cell: req.cell,
+        verdict: match req.verdict {
+            WireVerdict::Verified => Verdict::Verified,
+            WireVerdict::Rejected => Verdict::Rejected,
+        },
+        by,
+        note,
+    }
+}
+
+/// The wire answer to a verdict.
+pub fn verdict_response(cell: Cell, a: VerdictAnswer) -> VerdictResponse {
+    VerdictResponse {
+        cell,
+        state: find_state(a.status),
+        map_version: a.map_version,
+        unchanged: a.unchanged,
     }
 }
 

@@ -21,7 +21,9 @@
 use serde_json::{Map, Value, json};
 use xface_protocol::picture::belief::{FEATURE_NAMES, FEATURES};
 use xface_protocol::picture::grid::Dims;
-use xface_protocol::wire::{MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR};
+use xface_protocol::wire::{
+    MAX_JSON_INT, MAX_NOTE_CHARS, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR,
+};
 
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
 
@@ -41,6 +43,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/export/geojson"),
     ("get", "/v1/export/gpx"),
     ("get", "/v1/export/kml"),
+    ("get", "/v1/export/ics214"),
+    ("get", "/v1/export/ics204"),
+    ("post", "/v1/finds/verdict"),
 ];
 
 /// What the document depends on: the serving core's grid, limits and auth mode.
@@ -406,11 +411,42 @@ fn small_schemas(d: Dims) -> Map<String, Value> {
         answer(
             "a cell that may hold a survivor",
             json!({"cell": cell(d),
-                   "state": {"type": "string", "enum": ["pending", "confirmed"], "description": "confirmed: scan_requirement positives and the posterior at confirm_posterior; pending: unconfirmed with a posterior above 0.5, worth a rescan"},
+                   "state": {"type": "string", "enum": ["pending", "confirmed", "verified", "rejected"], "description": "pending: unconfirmed with a posterior above 0.5, worth a rescan; confirmed: the sensors' rule held (scan_requirement positives and the posterior at confirm_posterior), still unverified; verified: a person confirmed it (the commander's verdict, or a responder who found someone), final; rejected: the commander judged it a false alarm, the belief takes the cell as empty"},
                    "posterior": prob("P(survivor | the cell's scans) under the current sensor model; for a confirmed cell, when it was confirmed"),
                    "positives": uint(u64::from(u32::MAX), "uint32"),
                    "scans": uint(u64::from(u32::MAX), "uint32"),
-                   "first_s": seconds("mission time of its first positive")}),
+                   "first_s": seconds("mission time of its first positive (of the verdict, for a cell nobody detected)"),
+                   "verdict": {"oneOf": [schema_ref("FindVerdict"), {"type": "null"}], "description": "the person's word, for verified and rejected finds"}}),
+        ),
+    );
+    s.insert(
+        "FindVerdict".into(),
+        answer(
+            "who settled a find, how and when",
+            json!({"verdict": {"type": "string", "enum": ["verified", "rejected"]},
+                   "by": {"type": "string", "description": "`commander`, or `agent N` for a responder who found someone"},
+                   "note": {"type": "string", "maxLength": MAX_NOTE_CHARS, "description": "on what evidence"},
+                   "at_ms": count("wall-clock time, ms since the Unix epoch"),
+                   "time_s": seconds("mission time")}),
+        ),
+    );
+    s.insert(
+        "VerdictRequest".into(),
+        json!({"type": "object", "required": ["cell", "verdict"],
+               "description": "the commander's verdict on a pending or sensor-confirmed find",
+               "properties": {"cell": cell(d),
+                   "verdict": {"type": "string", "enum": ["verified", "rejected"], "description": "verified: someone is there (final); rejected: nobody is, a false alarm of the sensors that saw it"},
+                   "note": {"type": ["string", "null"], "maxLength": MAX_NOTE_CHARS, "pattern": "^[^\\u0000-\\u0009\\u000b-\\u001f\\u007f-\\u009f]*$",
+                            "description": format!("on what evidence; at most {MAX_NOTE_CHARS} characters, no control characters but line breaks")}}}),
+    );
+    s.insert(
+        "VerdictResponse".into(),
+        answer(
+            "the find after the verdict",
+            json!({"cell": cell(d),
+                   "state": {"type": "string", "enum": ["verified", "rejected"]},
+                   "map_version": count("the map version the change was made at"),
+                   "unchanged": {"type": "boolean", "description": "the find already stood so (a retried request): nothing changed"}}),
         ),
     );
     let kinds = |what: &str| described(schema_ref("KindValues"), what);
@@ -651,6 +687,15 @@ fn view_paths(cfg: &DocConfig) -> Map<String, Value> {
             true,
         ),
     );
+    let csv_export = |id: &str, summary: &str| {
+        json!({"get": {"operationId": id, "summary": summary, "security": view_auth,
+            "responses": responses(json!({"200": {"description": "CSV (RFC 4180) with a header row",
+                "content": {"text/csv": {"schema": {"type": "string"}}}}}), rc, cfg, &[])}})
+    };
+    paths.insert("/v1/export/ics214".into(), csv_export("exportIcs214",
+        "The ICS 214 activity log as CSV: every detection, sensor confirmation, verdict, assignment and blocked cell with who (name, ICS position) and when (UTC, mission time), and where (cell, MGRS with [geo])"));
+    paths.insert("/v1/export/ics204".into(), csv_export("exportIcs204",
+        "An ICS 204-style assignment list as CSV: per agent its kind, status, reporting location, sector, target and the cells to keep clear of"));
     paths.insert(
         "/v1/export/kml".into(),
         export(
@@ -663,11 +708,33 @@ fn view_paths(cfg: &DocConfig) -> Map<String, Value> {
     paths
 }
 
+/// The commander's calls: their own token (`DIR/commander/token`).
+fn commander_paths(cfg: &DocConfig) -> Map<String, Value> {
+    let security = if cfg.auth {
+        json!([{"bearer": []}, {"viewer_cookie": []}])
+    } else {
+        json!([])
+    };
+    let own: &[u16] = if cfg.auth { &[401, 403] } else { &[] };
+    let mut paths = Map::new();
+    paths.insert("/v1/finds/verdict".into(), json!({"post": {
+        "operationId": "verdict", "summary": "The commander's verdict on a find: verified (final) or rejected (the belief takes the cell as empty)", "security": security,
+        "requestBody": {"required": true, "description": format!("at most {} bytes (413 beyond)", cfg.json_bytes),
+            "content": {"application/json": {"schema": schema_ref("VerdictRequest"),
+                "example": {"cell": [0, 0], "verdict": "rejected", "note": "searched by the dog team, nobody"}}}},
+        "responses": responses(json_ok("VerdictResponse"), &codes(&[&[400, 409, 413, 422, 503], own]), cfg,
+            &[(401, "only with --token-file: no, malformed or unknown token"),
+              (403, "only with --token-file: an agent's token; only the commander's may judge finds"),
+              (409, "the cell is no find (nobody detected anyone there), or it was verified (final)")])}}));
+    paths
+}
+
 /// The document for the core `cfg` describes.
 pub fn document(cfg: &DocConfig) -> Value {
     let mut paths = read_paths(cfg);
     paths.extend(agent_paths(cfg));
     paths.extend(view_paths(cfg));
+    paths.extend(commander_paths(cfg));
     let auth = if cfg.auth {
         format!(
             "This core has a token file: writes and GET /v1/model need `Authorization: Bearer TOKEN` (401 without, 403 for another agent's id, 429 over the rate){}.",

@@ -3,82 +3,36 @@
 //! command to the writer and await its durable answer.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use axum::body::Bytes;
-use axum::extract::{DefaultBodyLimit, FromRequest, MatchedPath, Path, Request, State};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
 use serde::Deserialize;
-use serde::de::DeserializeOwned;
-use tokio::sync::{mpsc, oneshot};
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
-use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::wire::{
     CoverageResponse, HealthResponse, JoinRequest, JoinResponse, MODEL_VERSION_HEADER,
     PROTOCOL_MAJOR, ProtocolVersion, ReportRequest, ReportResponse, StatusResponse, UploadResponse,
 };
 
-use crate::api::auth::{RateLimiter, TokenStore};
+use crate::api::auth::bearer_token;
+use crate::api::context::{
+    AppJson, AppState, Caller, Limits, check_cell, cookie, export_response, file_stem, send,
+};
 use crate::api::error::AppError;
+use crate::api::field;
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
-use crate::api::live::EventHub;
 use crate::api::mapping;
-use crate::operation::command::{Command, WriteError};
+use crate::operation::command::Command;
 use crate::operation::federation;
-use crate::operation::state::{Shared, now_ms};
+use crate::operation::state::now_ms;
 use crate::outputs::geo::GeoFrame;
 use crate::outputs::view::MissionView;
-
-/// What every handler reaches.
-#[derive(Clone)]
-pub struct AppState {
-    pub shared: Arc<Shared>,
-    pub tx: mpsc::Sender<Command>,
-    /// Swapped on SIGHUP ([`TokenStore::reload`]).
-    pub tokens: Arc<TokenStore>,
-    /// No token file: writes are not authenticated. (A token file that lists nobody, say
-    /// after every agent was revoked, refuses every write instead.)
-    pub open: bool,
-    pub protect_reads: bool,
-    /// Serving HTTPS: the viewer cookie is `Secure` (never sent over plain HTTP).
-    pub tls: bool,
-    pub limiter: Arc<RateLimiter>,
-    pub dims: Dims,
-    pub scenario_name: Arc<str>,
-    /// The live views' events.
-    pub events: Arc<EventHub>,
-    /// Where the grid lies on Earth (`[geo]`), for the exports.
-    pub geo: Option<Arc<GeoFrame>>,
-}
-
-/// The authenticated agent of a `/v1/` call (`None` when auth is off).
-#[derive(Clone, Copy, Debug)]
-pub struct Caller(pub Option<u32>);
-
-/// JSON body extractor whose rejections are [`AppError`]s (400 syntax, 422 shape, 413 size).
-pub struct AppJson<T>(pub T);
-
-impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for AppJson<T> {
-    type Rejection = AppError;
-
-    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let Json(v) = Json::<T>::from_request(req, state).await?;
-        Ok(Self(v))
-    }
-}
-
-/// Body limits.
-#[derive(Clone, Copy, Debug)]
-pub struct Limits {
-    pub json_bytes: usize,
-    pub upload_bytes: usize,
-    pub timeout: Duration,
-}
 
 /// The whole router.
 pub fn app(state: AppState, limits: Limits) -> Router {
@@ -107,6 +61,10 @@ pub fn app(state: AppState, limits: Limits) -> Router {
                 })),
         )
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    // The commander's verdicts: their own auth (the commander token only, `api::field`).
+    let judge = Router::new()
+        .route("/v1/finds/verdict", post(field::verdict))
+        .layer(DefaultBodyLimit::max(limits.json_bytes));
     let reads = Router::new()
         .route("/status", get(status))
         .route("/coverage", get(coverage))
@@ -118,6 +76,8 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .route("/v1/export/geojson", get(export_geojson))
         .route("/v1/export/gpx", get(export_gpx))
         .route("/v1/export/kml", get(export_kml))
+        .route("/v1/export/ics214", get(field::export_ics214))
+        .route("/v1/export/ics204", get(field::export_ics204))
         .route_layer(middleware::from_fn_with_state(state.clone(), guard_views));
     Router::new()
         .route("/health", get(health))
@@ -131,6 +91,7 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .merge(reads)
         .merge(views)
         .merge(writes)
+        .merge(judge)
         .fallback(not_found)
         .layer(middleware::from_fn_with_state(
             state.clone(),
@@ -191,8 +152,15 @@ async fn require_token(State(st): State<AppState>, mut req: Request, next: Next)
 /// With `--protect-reads`, the read endpoints need any valid token.
 async fn guard_reads(State(st): State<AppState>, req: Request, next: Next) -> Response {
     if st.protect_reads && !st.open {
-        if let Err(e) = st.tokens.check(req.headers()) {
-            return e.into_response();
+        let tokens = st.tokens.current();
+        match bearer_token(req.headers()) {
+            Some(t) if tokens.may_view(t) => {}
+            // The agents' check, for its 401 wording.
+            _ => {
+                if let Err(e) = tokens.check(req.headers()) {
+                    return e.into_response();
+                }
+            }
         }
     }
     next.run(req).await
@@ -206,11 +174,12 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
     if !st.protect_reads || st.open {
         return next.run(req).await;
     }
-    if st.tokens.check(req.headers()).is_ok() {
+    let tokens = st.tokens.current();
+    if bearer_token(req.headers()).is_some_and(|t| tokens.may_view(t)) {
         return next.run(req).await;
     }
     if let Some(token) = cookie(req.headers(), VIEW_COOKIE) {
-        if st.tokens.check_token(token).is_ok() {
+        if tokens.may_view(token) {
             return next.run(req).await;
         }
     }
@@ -220,7 +189,7 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
             .map(str::to_owned)
     });
     match from_query {
-        Some(token) if st.tokens.check_token(&token).is_ok() => {
+        Some(token) if tokens.may_view(&token) => {
             if req.uri().path() == "/" {
                 let secure = if st.tls { "; Secure" } else { "" };
                 let set =
@@ -240,19 +209,6 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
         )
         .into_response(),
     }
-}
-
-/// A cookie's value from the `Cookie` headers.
-fn cookie<'a>(headers: &'a axum::http::HeaderMap, name: &str) -> Option<&'a str> {
-    headers
-        .get_all(header::COOKIE)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(';'))
-        .find_map(|kv| {
-            let (k, v) = kv.trim().split_once('=')?;
-            (k == name).then_some(v)
-        })
 }
 
 /// The live map page, embedded in the binary.
@@ -298,30 +254,6 @@ fn export_view(st: &AppState) -> Result<(MissionView, Arc<GeoFrame>), AppError> 
     // Copy under the lock, build outside it: an export never holds up a report.
     let view = MissionView::capture(&st.shared.lock(), &st.scenario_name, now_ms());
     Ok((view, frame))
-}
-
-fn export_response(media: &'static str, name: &str, ext: &str, body: String) -> Response {
-    let disposition = format!("inline; filename=\"{name}.{ext}\"");
-    let mut resp = ([(header::CONTENT_TYPE, media)], body).into_response();
-    if let Ok(v) = HeaderValue::from_str(&disposition) {
-        resp.headers_mut().insert(header::CONTENT_DISPOSITION, v);
-    }
-    resp
-}
-
-/// A file name from the scenario name: letters, digits, `-` and `_` only.
-fn file_stem(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if s.is_empty() { "xface".into() } else { s }
 }
 
 async fn export_geojson(State(st): State<AppState>) -> Result<Response, AppError> {
@@ -407,42 +339,12 @@ fn parse_id(raw: &str) -> Result<u32, AppError> {
         })
 }
 
-fn check_cell(dims: Dims, cell: Cell, what: &str) -> Result<(), AppError> {
-    if dims.contains(cell) {
-        Ok(())
-    } else {
-        Err(AppError::Invalid(format!(
-            "{what} {cell} is outside the {}x{} grid",
-            dims.width, dims.height
-        )))
-    }
-}
-
 fn check_battery(b: f64) -> Result<(), AppError> {
     if b.is_finite() && (0.0..=1.0).contains(&b) {
         Ok(())
     } else {
         Err(AppError::Invalid(format!("battery {b} is not in [0, 1]")))
     }
-}
-
-async fn send<T>(
-    st: &AppState,
-    make: impl FnOnce(oneshot::Sender<Result<T, WriteError>>) -> Command,
-) -> Result<T, AppError> {
-    if st.shared.is_poisoned() {
-        return Err(AppError::Unavailable(
-            "the journal cannot be written; retry later (the core recovers by itself)".into(),
-        ));
-    }
-    let (tx, rx) = oneshot::channel();
-    st.tx
-        .send(make(tx))
-        .await
-        .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?;
-    rx.await
-        .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?
-        .map_err(AppError::from)
 }
 
 /// Just the version of a join, read before the rest: a join of another major may have

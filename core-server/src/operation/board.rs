@@ -59,8 +59,9 @@ use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::wire::{PENDING_FIND_POSTERIOR, sector_fingerprint};
 
 use crate::operation::exchange::{
-    AgentReport, CellState, ConfirmedCell, Finding, Held, JoinAnswer, Joining, ReportAnswer,
-    SensorReading, Tasking,
+    Activity, Actor, AgentReport, CellState, ConfirmedCell, FindStatus, Finding, Held, JoinAnswer,
+    Joining, LogEntry, ReportAnswer, SensorReading, Tasking, Verdict, VerdictAnswer, VerdictOrder,
+    VerdictRecord,
 };
 use crate::operation::federation::RegionMerge;
 
@@ -161,6 +162,20 @@ pub enum MissionError {
     UnknownAgent(u32),
 }
 
+/// Why the mission refused a person's word (a verdict, a blocked cell).
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum WordError {
+    /// A verdict on a cell that is no find: nobody detected it and nobody judged it.
+    #[error("cell ({}, {}) is not a find: no agent detected anyone there", .0.x, .0.y)]
+    NotAFind(Cell),
+    /// A verdict against a verified find: someone was found there, for good.
+    #[error("cell ({}, {}) was verified: a verification is final", .0.x, .0.y)]
+    VerifiedIsFinal(Cell),
+    /// A cell that cannot hold anyone: off the grid or an obstacle.
+    #[error("cell ({}, {}) is not a free cell of this map", .0.x, .0.y)]
+    NotFree(Cell),
+}
+
 /// What applying a report did.
 #[derive(Debug)]
 pub struct ReportOutcome {
@@ -197,7 +212,20 @@ pub struct MissionSnapshot {
     /// The last region merge of the teams' priors set as the belief's anchor (`--nats`):
     /// beside the belief it changed, so a snapshot holds both or neither.
     pub region_prior: Option<RegionMerge>,
+    /// People's verdicts by cell (row-major index): the commander's, and responders' finds.
+    pub verdicts: BTreeMap<u32, VerdictRecord>,
+    /// Cells a responder could not reach: left out of planning, shown on the map.
+    pub blocked: BTreeSet<u32>,
+    /// The activity log (ICS 214), oldest first; assignments thinned past
+    /// [`MAX_LOG_ENTRIES`] (counted in `log_thinned`), nothing else ever dropped.
+    pub log: Vec<LogEntry>,
+    pub log_thinned: u64,
 }
+
+/// Past this many log entries, the oldest assignments are dropped (finds, verdicts and blocked
+/// cells never are): a field mission assigns a few targets an hour per responder, a simulated
+/// one thousands a minute.
+pub const MAX_LOG_ENTRIES: usize = 50_000;
 
 /// Most points kept per agent track; past it the older half is thinned to every other point,
 /// so a track of any length stays within this bound and keeps its shape.
@@ -260,6 +288,9 @@ pub struct Mission {
     remote_seats: Vec<Seat>,
     /// Their targets, by the same index.
     remote_targets: Vec<Option<Cell>>,
+    /// Targets given since the writer last took them ([`Mission::take_assigned`]): it
+    /// journals each and logs it through [`Mission::log_assignment`], as replay does.
+    assigned: Vec<(u32, Option<Cell>)>,
     /// Whether the set of remote seats changed since the last allocation.
     remote_seats_changed: bool,
     /// The assigner's owners with remote seats shown as `-1` (what `/coverage` and the views
@@ -293,6 +324,10 @@ impl Mission {
             max_step: 0,
             tracks: BTreeMap::new(),
             region_prior: None,
+            verdicts: BTreeMap::new(),
+            blocked: BTreeSet::new(),
+            log: Vec::new(),
+            log_thinned: 0,
         };
         let assigner = Self::new_assigner(&scenario, &map, &config);
         Self {
@@ -309,6 +344,7 @@ impl Mission {
             sectors_at_version: 0,
             remote_seats: Vec::new(),
             remote_targets: Vec::new(),
+            assigned: Vec::new(),
             remote_seats_changed: false,
             public_owner: vec![-1; n],
         }
@@ -345,6 +381,10 @@ impl Mission {
         if fits {
             self.state = snap;
             self.assigner = Self::new_assigner(&self.scenario, &self.map, &self.config);
+            for &i in &self.state.blocked {
+                self.assigner
+                    .block(&self.map, self.map.dims.cell(i as usize));
+            }
             self.sectors.clear();
             self.public_owner = vec![-1; n];
             self.needs_target.clear();
@@ -397,7 +437,8 @@ impl Mission {
     }
 
     /// The team's finds: every cell its agents detected that is confirmed, or unconfirmed
-    /// with a posterior above [`PENDING_FIND_POSTERIOR`], in order of the first positive.
+    /// with a posterior above [`PENDING_FIND_POSTERIOR`], and every cell a person gave a
+    /// verdict on, in order of the first positive (or of the verdict).
     pub fn finds(&self) -> Vec<Finding> {
         let st = &self.state;
         let pic = &st.picture;
@@ -407,36 +448,201 @@ impl Mission {
             .filter(|c| pic.dims.contains(c.cell))
             .map(|c| (pic.dims.index(c.cell), c.posterior))
             .collect();
+        let judged_only = st
+            .verdicts
+            .iter()
+            .filter(|(k, _)| !st.first_positive_s.contains_key(k))
+            .map(|(&k, v)| (k, v.time_s));
         let mut finds: Vec<Finding> = st
             .first_positive_s
             .iter()
-            .filter_map(|(&key, &first_s)| {
+            .map(|(&k, &t)| (k, t))
+            .chain(judged_only)
+            .filter_map(|(key, first_s)| {
                 let i = key as usize;
                 let cell = pic.dims.cell(i);
-                let confirmed = pic.confirmed[i];
-                let posterior = if confirmed {
-                    posterior_at_confirmation.get(&i).copied().unwrap_or(1.0)
-                } else {
-                    // What confirmation compares: the cautious posterior, not the heat.
-                    let p = st.belief.confirm_posterior(i);
-                    if p <= PENDING_FIND_POSTERIOR {
-                        return None;
+                let verdict = st.verdicts.get(&key).cloned();
+                let (status, posterior) = match verdict.as_ref().map(|v| v.verdict) {
+                    Some(Verdict::Verified) => (FindStatus::Verified, 1.0),
+                    Some(Verdict::Rejected) => (FindStatus::Rejected, 0.0),
+                    None if pic.confirmed[i] => (
+                        FindStatus::Confirmed,
+                        posterior_at_confirmation.get(&i).copied().unwrap_or(1.0),
+                    ),
+                    None => {
+                        // What confirmation compares: the cautious posterior, not the heat.
+                        let p = st.belief.confirm_posterior(i);
+                        if p <= PENDING_FIND_POSTERIOR {
+                            return None;
+                        }
+                        (FindStatus::Pending, p)
                     }
-                    p
                 };
                 let counts = st.belief.local_counts(i);
                 Some(Finding {
                     cell,
-                    confirmed,
+                    status,
                     posterior,
                     positives: counts.pos.iter().sum(),
                     scans: pic.scans[i],
                     first_s,
+                    verdict,
                 })
             })
             .collect();
         finds.sort_by(|a, b| a.first_s.total_cmp(&b.first_s));
         finds
+    }
+
+    /// The activity log, oldest first, and how many old assignments were thinned out of it.
+    pub fn log(&self) -> (&[LogEntry], u64) {
+        (&self.state.log, self.state.log_thinned)
+    }
+
+    /// Whether a responder marked the cell unreachable.
+    pub fn is_blocked(&self, cell: Cell) -> bool {
+        self.map.dims.contains(cell)
+            && self
+                .state
+                .blocked
+                .contains(&(self.map.dims.index(cell) as u32))
+    }
+
+    /// A person's verdict on a find: the belief takes the cell as its truth
+    /// ([`Belief::witness`]), the cell (and every cell a refit moved) is logged at a new map
+    /// version, confirmations follow, and the log records who and when. The same verdict
+    /// again changes nothing (a retried request); a verified find is final.
+    pub fn apply_verdict(
+        &mut self,
+        order: &VerdictOrder,
+        at_ms: u64,
+    ) -> Result<VerdictAnswer, WordError> {
+        let dims = self.map.dims;
+        let cell = order.cell;
+        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+            return Err(WordError::NotFree(cell));
+        }
+        let i = dims.index(cell);
+        let key = i as u32;
+        let status = match order.verdict {
+            Verdict::Verified => FindStatus::Verified,
+            Verdict::Rejected => FindStatus::Rejected,
+        };
+        let st = &mut self.state;
+        match st.verdicts.get(&key).map(|v| v.verdict) {
+            Some(v) if v == order.verdict => {
+                return Ok(VerdictAnswer {
+                    status,
+                    map_version: st.version,
+                    unchanged: true,
+                });
+            }
+            Some(Verdict::Verified) => return Err(WordError::VerifiedIsFinal(cell)),
+            _ => {}
+        }
+        // The commander judges finds; a responder on the spot may report anyone anywhere.
+        let is_find = st.first_positive_s.contains_key(&key) || st.verdicts.contains_key(&key);
+        if order.by == Actor::Commander && !is_find {
+            return Err(WordError::NotAFind(cell));
+        }
+        let time_s = st.max_step as f64 * self.scenario.tick_s();
+        let was_confirmed = st.picture.confirmed[i];
+        let present = order.verdict == Verdict::Verified;
+        st.belief.witness(&mut st.picture, cell, present);
+        st.version += 1;
+        if present && !was_confirmed {
+            let agents = st.pending_agents.remove(&key).unwrap_or_default();
+            st.confirmations.push(ConfirmedCell {
+                cell,
+                time_s,
+                agents,
+                posterior: 1.0,
+            });
+        } else if !present {
+            st.pending_agents.remove(&key);
+            st.confirmations.retain(|c| c.cell != cell);
+        }
+        st.verdicts.insert(
+            key,
+            VerdictRecord {
+                verdict: order.verdict,
+                by: order.by,
+                note: order.note.clone(),
+                at_ms,
+                time_s,
+            },
+        );
+        st.changed_at[i] = st.version;
+        st.sent_heat[i] = st.picture.heat[i];
+        self.change_log.push((st.version, key));
+        // The witness refitted the belief: other cells' heat may have moved.
+        Self::log_moved(st, &mut self.change_log);
+        let activity = Activity::Judged {
+            cell,
+            verdict: order.verdict,
+            note: order.note.clone(),
+        };
+        push_log(st, at_ms, time_s, order.by, activity);
+        Ok(VerdictAnswer {
+            status,
+            map_version: st.version,
+            unchanged: false,
+        })
+    }
+
+    /// A responder could not reach `cell` (a hazard, rubble, water): it leaves planning (no
+    /// target, no sector) and is shown blocked; the cell is logged at a new map version and
+    /// the log says who and when. Returns whether it was new (the same cell again changes
+    /// nothing).
+    pub fn apply_blocked(
+        &mut self,
+        cell: Cell,
+        agent: u32,
+        note: String,
+        at_ms: u64,
+    ) -> Result<bool, WordError> {
+        let dims = self.map.dims;
+        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+            return Err(WordError::NotFree(cell));
+        }
+        let key = dims.index(cell) as u32;
+        if !self.state.blocked.insert(key) {
+            return Ok(false);
+        }
+        self.assigner.block(&self.map, cell);
+        // Whoever was headed there is sent elsewhere on its next answer.
+        for a in self.state.agents.keys() {
+            if self.assigner.target_of(*a) == Some(cell) {
+                self.needs_target.insert(*a);
+            }
+        }
+        let st = &mut self.state;
+        st.version += 1;
+        st.changed_at[key as usize] = st.version;
+        self.change_log.push((st.version, key));
+        let time_s = st.max_step as f64 * self.scenario.tick_s();
+        let activity = Activity::Blocked { cell, note };
+        push_log(st, at_ms, time_s, Actor::Agent(agent), activity);
+        self.sectors_at_version = 0;
+        Ok(true)
+    }
+
+    /// Cells responders could not reach, row-major indices ascending.
+    pub fn blocked(&self) -> &BTreeSet<u32> {
+        &self.state.blocked
+    }
+
+    /// The targets given since the last call, for the writer to journal and log.
+    pub fn take_assigned(&mut self) -> Vec<(u32, Option<Cell>)> {
+        std::mem::take(&mut self.assigned)
+    }
+
+    /// Logs that agent `agent` was given `target` (live after [`Mission::take_assigned`], and
+    /// on replay of its record).
+    pub fn log_assignment(&mut self, agent: u32, target: Option<Cell>, at_ms: u64) {
+        let time_s = self.sim_time_s();
+        let activity = Activity::Assigned { agent, target };
+        push_log(&mut self.state, at_ms, time_s, Actor::Core, activity);
     }
 
     pub fn sim_time_s(&self) -> f64 {
@@ -534,21 +740,30 @@ impl Mission {
                 self.change_log.push((st.version, i as u32));
             }
             let key = i as u32;
-            if scan.detected {
-                st.first_positive_s.entry(key).or_insert(time_s);
+            let by = Actor::Agent(id);
+            if scan.detected && !st.first_positive_s.contains_key(&key) {
+                st.first_positive_s.insert(key, time_s);
+                let activity = Activity::Detected { cell: scan.cell };
+                push_log(st, at_ms, time_s, by, activity);
             }
             match effect {
                 ScanEffect::Pending(_) => st.pending_agents.entry(key).or_default().push(id),
                 ScanEffect::Confirmed => {
                     let mut agents = st.pending_agents.remove(&key).unwrap_or_default();
                     agents.push(id);
+                    let posterior = st.belief.confirm_posterior(i);
                     st.confirmations.push(ConfirmedCell {
                         cell: scan.cell,
                         time_s,
                         agents,
-                        posterior: st.belief.confirm_posterior(i),
+                        posterior,
                     });
                     confirmed.push(scan.cell);
+                    let activity = Activity::Confirmed {
+                        cell: scan.cell,
+                        posterior,
+                    };
+                    push_log(st, at_ms, time_s, by, activity);
                 }
                 ScanEffect::Negative | ScanEffect::Ignored => {}
             }
@@ -786,6 +1001,9 @@ impl Mission {
         } else {
             current
         };
+        if next_target != current {
+            self.assigned.push((id, next_target));
+        }
         let (cells, fingerprint) = match self.sectors.get(&id) {
             Some(s) => (&s.cells[..], s.fingerprint),
             None => (&[][..], sector_fingerprint(&[])),
@@ -931,6 +1149,30 @@ impl Mission {
     /// The number of cells in agent `id`'s sector (0 without one).
     pub fn sector_size(&self, id: u32) -> usize {
         self.sectors.get(&id).map_or(0, |s| s.cells.len())
+    }
+}
+
+/// Appends to the activity log, thinning the oldest assignments past [`MAX_LOG_ENTRIES`].
+fn push_log(st: &mut MissionSnapshot, at_ms: u64, time_s: f64, by: Actor, activity: Activity) {
+    st.log.push(LogEntry {
+        at_ms,
+        time_s,
+        by,
+        activity,
+    });
+    if st.log.len() > MAX_LOG_ENTRIES {
+        // Drop the oldest assignments until a quarter of the room is free again.
+        let mut excess = st.log.len() - MAX_LOG_ENTRIES * 3 / 4;
+        let before = st.log.len();
+        st.log.retain(|e| {
+            if excess > 0 && matches!(e.activity, Activity::Assigned { .. }) {
+                excess -= 1;
+                false
+            } else {
+                true
+            }
+        });
+        st.log_thinned += (before - st.log.len()) as u64;
     }
 }
 

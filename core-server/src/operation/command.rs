@@ -4,7 +4,10 @@
 use tokio::sync::oneshot;
 use xface_protocol::wire::UploadResponse;
 
-use crate::operation::exchange::{AgentReport, Held, JoinAnswer, Joining, ReportAnswer};
+use crate::operation::board::WordError;
+use crate::operation::exchange::{
+    AgentReport, Held, JoinAnswer, Joining, ReportAnswer, VerdictAnswer, VerdictOrder,
+};
 
 use crate::operation::federation::{Decoded, UploadError};
 use crate::teams::region_merge::{Kind, Merged};
@@ -18,6 +21,9 @@ pub enum WriteError {
     /// An upload the open round does not admit.
     #[error(transparent)]
     Upload(#[from] UploadError),
+    /// A verdict the mission refuses (no such find, already verified, not a free cell).
+    #[error(transparent)]
+    Word(WordError),
     /// The batch could not be made durable: nothing of it counts, the agent resends.
     #[error("journal write failed")]
     NotDurable,
@@ -53,6 +59,11 @@ pub enum Command {
         kind: Kind,
         merge: Box<Merged>,
         reply: oneshot::Sender<Option<u64>>,
+    },
+    /// A person's verdict on a find.
+    Verdict {
+        order: VerdictOrder,
+        reply: Reply<VerdictAnswer>,
     },
     /// Periodic upkeep: lost agents, sector refresh, round deadlines.
     Tick,

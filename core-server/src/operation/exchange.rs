@@ -158,18 +158,120 @@ pub struct ConfirmedCell {
     pub posterior: f64,
 }
 
+/// Where a find stands, in the board's terms (the wire's `FindState`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FindStatus {
+    Pending,
+    /// The sensors' confirmation rule held.
+    Confirmed,
+    /// A person's word: someone is there.
+    Verified,
+    /// The commander's word: nobody is there.
+    Rejected,
+}
+
 /// A cell the team's agents detected that is confirmed, or pending with a posterior above
-/// `xface_protocol::wire::PENDING_FIND_POSTERIOR`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// `xface_protocol::wire::PENDING_FIND_POSTERIOR`, or that a person gave a verdict on.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Finding {
     pub cell: Cell,
-    pub confirmed: bool,
+    pub status: FindStatus,
     /// What confirmation judges: the cautious posterior (for a confirmed cell, as it stood
-    /// when it was confirmed).
+    /// when it was confirmed; 1 verified, 0 rejected).
     pub posterior: f64,
     /// Positives and scans of the cell, all agents.
     pub positives: u32,
     pub scans: u32,
-    /// Mission time of its first positive.
+    /// Mission time of its first positive (of the verdict, for a cell nobody detected).
     pub first_s: f64,
+    pub verdict: Option<VerdictRecord>,
+}
+
+/// Who did what the mission log records. Part of the snapshot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Actor {
+    /// The holder of the commander token.
+    Commander,
+    /// An agent, a responder's phone included, by id.
+    Agent(u32),
+    /// The core itself (assignments).
+    Core,
+}
+
+impl std::fmt::Display for Actor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Commander => f.write_str("commander"),
+            Self::Agent(id) => write!(f, "agent {id}"),
+            Self::Core => f.write_str("core"),
+        }
+    }
+}
+
+/// A person's word on a find.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Verdict {
+    Verified,
+    Rejected,
+}
+
+/// A verdict as the board keeps it (snapshot layout: the journal's golden bytes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VerdictRecord {
+    pub verdict: Verdict,
+    pub by: Actor,
+    pub note: String,
+    /// Wall clock (ms since the Unix epoch) and mission time when it was given.
+    pub at_ms: u64,
+    pub time_s: f64,
+}
+
+/// A verdict to apply.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VerdictOrder {
+    pub cell: Cell,
+    pub verdict: Verdict,
+    pub by: Actor,
+    pub note: String,
+}
+
+/// What applying a verdict did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct VerdictAnswer {
+    pub status: FindStatus,
+    pub map_version: u64,
+    /// The find already stood so: nothing changed (a retried request).
+    pub unchanged: bool,
+}
+
+/// One line of the mission's activity log (`GET /v1/export/ics214`). Part of the snapshot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogEntry {
+    /// Wall clock, ms since the Unix epoch, of the record that made it.
+    pub at_ms: u64,
+    /// Mission time.
+    pub time_s: f64,
+    pub by: Actor,
+    pub activity: Activity,
+}
+
+/// What happened.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Activity {
+    /// A cell's first positive: a find opened.
+    Detected { cell: Cell },
+    /// The sensors' confirmation rule held at a posterior.
+    Confirmed { cell: Cell, posterior: f64 },
+    /// A person's verdict.
+    Judged {
+        cell: Cell,
+        verdict: Verdict,
+        note: String,
+    },
+    /// An agent was given a target (none: nothing left to search for it).
+    Assigned { agent: u32, target: Option<Cell> },
+    /// A responder searched a cell and found nobody.
+    Searched { cell: Cell },
+    /// A responder could not reach a cell: it is blocked for planning.
+    Blocked { cell: Cell, note: String },
 }

@@ -15,7 +15,7 @@ use xface_protocol::picture::belief::PriorModel;
 
 use crate::metrics::Metrics;
 use crate::operation::board::{Mission, MissionSnapshot};
-use crate::operation::exchange::{AgentReport, Joining};
+use crate::operation::exchange::{AgentReport, Joining, VerdictOrder};
 use crate::operation::federation::{self, FedSnapshot, Federation, RegionMerge};
 use crate::store::journal::Record;
 
@@ -124,6 +124,37 @@ impl Core {
                     skipped,
                 };
                 self.mission.install_region_prior(prior.weights, merge);
+            }
+            Record::Verdict {
+                cell,
+                verdict,
+                by,
+                note,
+                at_ms,
+            } => {
+                let order = VerdictOrder {
+                    cell: cell.into(),
+                    verdict: verdict.into(),
+                    by: by.into(),
+                    note,
+                };
+                // Journaled only once applied: it applies again the same way.
+                let _ = self.mission.apply_verdict(&order, at_ms);
+            }
+            Record::Assigned {
+                agent,
+                target,
+                at_ms,
+            } => self
+                .mission
+                .log_assignment(agent, target.map(Into::into), at_ms),
+            Record::Blocked {
+                cell,
+                agent,
+                note,
+                at_ms,
+            } => {
+                let _ = self.mission.apply_blocked(cell.into(), agent, note, at_ms);
             }
         }
         Ok(())

@@ -28,9 +28,9 @@ use tokio::sync::mpsc;
 use xface_protocol::picture::belief::PriorModel;
 use xface_protocol::wire::UploadResponse;
 
-use crate::operation::board::MissionError;
+use crate::operation::board::{Mission, MissionError};
 use crate::operation::command::{Command, Reply, WriteError};
-use crate::operation::exchange::{JoinAnswer, ReportAnswer};
+use crate::operation::exchange::{JoinAnswer, ReportAnswer, VerdictAnswer};
 use crate::operation::federation::{Admission, RegionMerge};
 use crate::operation::state::{Core, Shared, now_ms};
 use crate::store::journal::{Journal, Record};
@@ -52,6 +52,7 @@ enum Pending {
     /// Boxed: an answer is several times the size of the others, and batches hold hundreds.
     Report(Reply<ReportAnswer>, Box<Result<ReportAnswer, WriteError>>),
     Upload(Reply<UploadResponse>, Result<UploadResponse, WriteError>),
+    Verdict(Reply<VerdictAnswer>, Result<VerdictAnswer, WriteError>),
 }
 
 impl Pending {
@@ -74,7 +75,22 @@ impl Pending {
             Pending::Upload(tx, r) => {
                 let _ = tx.send(or_failed(r, durable));
             }
+            Pending::Verdict(tx, r) => {
+                let _ = tx.send(or_failed(r, durable));
+            }
         }
+    }
+}
+
+/// Journals and logs the targets the last answer gave (`Mission::take_assigned`).
+fn log_assigned(mission: &mut Mission, records: &mut Vec<Record>, at_ms: u64) {
+    for (agent, target) in mission.take_assigned() {
+        mission.log_assignment(agent, target, at_ms);
+        records.push(Record::Assigned {
+            agent,
+            target: target.map(Into::into),
+            at_ms,
+        });
     }
 }
 
@@ -342,8 +358,6 @@ impl Writer {
                 let model_version = core.fed.version();
                 let answer = core.mission.join_answer(id, model_version);
                 m.agents_active.set(core.mission.active_count() as i64);
-                drop(core);
-                m.joins.inc();
                 records.push(Record::Join {
                     id,
                     kind: joining.kind.into(),
@@ -351,6 +365,9 @@ impl Writer {
                     battery: joining.battery,
                     at_ms,
                 });
+                log_assigned(&mut core.mission, records, at_ms);
+                drop(core);
+                m.joins.inc();
                 replies.push(Pending::Join(reply, Ok(answer)));
             }
             Command::Report {
@@ -364,6 +381,15 @@ impl Writer {
                     Ok(outcome) => {
                         let mv = core.fed.version();
                         let answer = core.mission.answer(id, &outcome, held, mv);
+                        if !outcome.duplicate {
+                            records.push(Record::Report {
+                                id,
+                                at_ms,
+                                report: report.into(),
+                            });
+                        }
+                        // After the report: replay applies them in this order.
+                        log_assigned(&mut core.mission, records, at_ms);
                         drop(core);
                         if outcome.duplicate {
                             m.report_replays.inc();
@@ -371,11 +397,6 @@ impl Writer {
                             m.reports.inc();
                             m.scans.inc_by(outcome.scans_applied);
                             m.confirmations.inc_by(outcome.confirmed.len() as u64);
-                            records.push(Record::Report {
-                                id,
-                                at_ms,
-                                report: report.into(),
-                            });
                         }
                         Ok(answer)
                     }
@@ -427,6 +448,23 @@ impl Writer {
                     }
                 };
                 replies.push(Pending::Upload(reply, result));
+            }
+            Command::Verdict { order, reply } => {
+                let mut core = shared.lock();
+                let result = core.mission.apply_verdict(&order, at_ms);
+                drop(core);
+                if let Ok(answer) = &result
+                    && !answer.unchanged
+                {
+                    records.push(Record::Verdict {
+                        cell: order.cell.into(),
+                        verdict: order.verdict.into(),
+                        by: order.by.into(),
+                        note: order.note,
+                        at_ms,
+                    });
+                }
+                replies.push(Pending::Verdict(reply, result.map_err(WriteError::Word)));
             }
             Command::Tick => {
                 let mut core = shared.lock();

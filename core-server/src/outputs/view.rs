@@ -17,12 +17,12 @@ use serde::Serialize;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{
-    AgentStatus, BeliefStatus, Confirmation, CoverageResponse, Find, FindState, RegionModelStatus,
-    RegionPriorStatus, RegionTeamStatus, StatusResponse,
+    AgentStatus, BeliefStatus, Confirmation, CoverageResponse, Find, FindState, FindVerdict,
+    RegionModelStatus, RegionPriorStatus, RegionTeamStatus, StatusResponse, Verdict as WireVerdict,
 };
 
 use crate::operation::board::{Mission, TrackPoint};
-use crate::operation::exchange::{ConfirmedCell, Finding};
+use crate::operation::exchange::{ConfirmedCell, FindStatus, Finding, Verdict};
 use crate::operation::state::Core;
 
 /// The mission picture at one moment.
@@ -32,6 +32,8 @@ pub struct MissionView {
     pub coverage: CoverageResponse,
     /// Unconfirmed positive detections per cell (row-major): the pending finds.
     pub positives: Vec<u32>,
+    /// Cells a responder could not reach, row-major indices ascending.
+    pub blocked: Vec<u32>,
     /// The belief's survivor prior per cell (row-major), before any scan.
     pub prior: Vec<f64>,
     /// Scans a cell needs to count as covered (and positives to confirm).
@@ -67,6 +69,7 @@ impl MissionView {
             status: status(core, scenario_name, now_ms),
             coverage: coverage(m),
             positives: m.picture().positives.clone(),
+            blocked: m.blocked().iter().copied().collect(),
             prior: m.belief().prior().to_vec(),
             scan_requirement: m.picture().scan_requirement,
             confirm_posterior: m.picture().confirm_posterior,
@@ -255,14 +258,33 @@ pub fn confirmation(c: &ConfirmedCell) -> Confirmation {
 pub fn find(f: Finding) -> Find {
     Find {
         cell: f.cell,
-        state: if f.confirmed {
-            FindState::Confirmed
-        } else {
-            FindState::Pending
-        },
+        state: find_state(f.status),
         posterior: f.posterior,
         positives: f.positives,
         scans: f.scans,
         first_s: f.first_s,
+        verdict: f.verdict.map(|v| FindVerdict {
+            verdict: wire_verdict(v.verdict),
+            by: v.by.to_string(),
+            note: v.note,
+            at_ms: v.at_ms,
+            time_s: v.time_s,
+        }),
+    }
+}
+
+pub fn find_state(s: FindStatus) -> FindState {
+    match s {
+        FindStatus::Pending => FindState::Pending,
+        FindStatus::Confirmed => FindState::Confirmed,
+        FindStatus::Verified => FindState::Verified,
+        FindStatus::Rejected => FindState::Rejected,
+    }
+}
+
+pub fn wire_verdict(v: Verdict) -> WireVerdict {
+    match v {
+        Verdict::Verified => WireVerdict::Verified,
+        Verdict::Rejected => WireVerdict::Rejected,
     }
 }

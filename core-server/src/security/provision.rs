@@ -9,6 +9,9 @@
 //! DIR/core/tokens       the token file: `AGENT_ID sha256:HEX` lines, hashes only (0600)
 //! DIR/agent-N/token     agent N's token, one line (0600)
 //! DIR/agent-N/ca.pem    a copy of the CA certificate: with the token, agent N's startup kit
+//! DIR/commander/token   the commander's token (0600): it alone judges finds
+//!                       (`POST /v1/finds/verdict`); it reads and views, and writes as no agent
+//! DIR/commander/ca.pem  the CA certificate, to install on the commander's device
 //! ```
 //!
 //! Keys are ECDSA P-256 (rcgen on ring, the project's one crypto provider). The CA may sign
@@ -39,7 +42,7 @@ use rcgen::{
 use time::OffsetDateTime;
 use xface_protocol::scenario::MAX_AGENTS;
 
-use crate::api::auth::{Tokens, format_hash, hash_token};
+use crate::api::auth::{COMMANDER, Tokens, format_hash, hash_token};
 
 /// What every token starts with: says what it is, and its format version.
 pub const TOKEN_PREFIX: &str = "xf1_";
@@ -138,6 +141,12 @@ impl Layout {
     pub fn tokens(&self) -> PathBuf {
         self.core_dir().join("tokens")
     }
+    pub fn commander_dir(&self) -> PathBuf {
+        self.dir.join("commander")
+    }
+    pub fn commander_token(&self) -> PathBuf {
+        self.commander_dir().join("token")
+    }
     pub fn agent_dir(&self, id: u32) -> PathBuf {
         self.dir.join(format!("agent-{id}"))
     }
@@ -220,6 +229,7 @@ pub fn init(m: &NewMission) -> Result<InitReport, ProvisionError> {
     let tokens = (1..=m.agents)
         .map(|_| generate_token())
         .collect::<Result<Vec<_>, _>>()?;
+    let commander = generate_token()?;
 
     make_dir(&layout.dir, None)?;
     make_dir(&layout.core_dir(), Some(0o700))?;
@@ -228,13 +238,29 @@ pub fn init(m: &NewMission) -> Result<InitReport, ProvisionError> {
     for (id, token) in (1..).zip(&tokens) {
         write_kit(&layout, id, token, &issued.ca_cert)?;
     }
+    make_dir(&layout.commander_dir(), Some(0o700))?;
+    write_file(
+        &layout.commander_token(),
+        format!("{commander}\n").as_bytes(),
+        0o600,
+    )?;
+    write_file(
+        &layout.commander_dir().join("ca.pem"),
+        issued.ca_cert.as_bytes(),
+        0o644,
+    )?;
     let mut file = format!(
         "# xface-core token file, written by `xface-core init` on {}.\n\
          # One `AGENT_ID sha256:HEX` line per agent: the SHA-256 of its token, never the token\n\
          # (that is in the agent's kit, agent-N/token). Change the team with\n\
-         # `xface-core init --out DIR --add-agent N` or `--revoke N`, then send the core SIGHUP.\n",
+         # `xface-core init --out DIR --add-agent N` or `--revoke N`, then send the core SIGHUP.\n\
+         # The `commander` line is the commander's token (commander/token): it judges finds.\n",
         utc_minutes(now)
     );
+    file.push_str(&format!(
+        "{COMMANDER} {}\n",
+        format_hash(&hash_token(&commander))
+    ));
     for (id, token) in (1..).zip(&tokens) {
         file.push_str(&token_line(id, token));
         file.push('\n');
@@ -671,6 +697,11 @@ impl fmt::Display for InitReport {
             "  {:<28} the token file: {} SHA-256 hashes, no token",
             p(l.tokens()),
             self.agents
+        )?;
+        writeln!(
+            f,
+            "  {:<28} the commander's token (0600): verdicts on finds, ICS exports",
+            p(l.commander_token())
         )?;
         let kits = if self.agents == 1 {
             p(l.agent_dir(1))

@@ -97,6 +97,28 @@ pub enum Record {
         skipped: Vec<String>,
         model: Vec<u8>,
     },
+    /// A person's verdict on a find (`POST /v1/finds/verdict`, a responder's find).
+    Verdict {
+        cell: StoredCell,
+        verdict: super::layout::StoredVerdict,
+        by: super::layout::StoredActor,
+        note: String,
+        at_ms: u64,
+    },
+    /// A target the core gave an agent (the activity log's assignments; targets themselves
+    /// stay derived state).
+    Assigned {
+        agent: u32,
+        target: Option<StoredCell>,
+        at_ms: u64,
+    },
+    /// A cell a responder could not reach.
+    Blocked {
+        cell: StoredCell,
+        agent: u32,
+        note: String,
+        at_ms: u64,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -145,7 +167,9 @@ pub enum StoreError {
 /// posterior, and the mission snapshot each find's first positive time.
 /// 10: `BeliefConfig` lost the five fields of the opt-in cluster prior, which was removed.
 /// 11: a real area's occupancy in the belief (`area`, and `BeliefConfig::area_prior`).
-pub const FORMAT: u32 = 11;
+/// 12: people in the loop: `Verdict`, `Assigned` and `Blocked` records; the mission snapshot
+/// holds verdicts, blocked cells and the activity log, the belief what people witnessed.
+pub const FORMAT: u32 = 12;
 
 const FORMAT_FILE: &str = "FORMAT";
 

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 
-use crate::operation::exchange::{AgentReport, Scan};
+use crate::operation::exchange::{Actor, AgentReport, Scan, Verdict};
 use crate::operation::federation::RegionInput;
 
 /// A grid cell as stored: two coordinates.
@@ -149,6 +149,59 @@ impl From<StoredRegionInput> for RegionInput {
             version: r.version,
             samples: r.samples,
             reliability: r.reliability,
+        }
+    }
+}
+
+/// A verdict as stored (the variant index).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StoredVerdict {
+    Verified,
+    Rejected,
+}
+
+impl From<Verdict> for StoredVerdict {
+    fn from(v: Verdict) -> Self {
+        match v {
+            Verdict::Verified => Self::Verified,
+            Verdict::Rejected => Self::Rejected,
+        }
+    }
+}
+
+impl From<StoredVerdict> for Verdict {
+    fn from(v: StoredVerdict) -> Self {
+        match v {
+            StoredVerdict::Verified => Self::Verified,
+            StoredVerdict::Rejected => Self::Rejected,
+        }
+    }
+}
+
+/// Who acted, as stored; new kinds of actor are appended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StoredActor {
+    Commander,
+    Agent(u32),
+    Core,
+}
+
+impl From<Actor> for StoredActor {
+    fn from(a: Actor) -> Self {
+        match a {
+            Actor::Commander => Self::Commander,
+            Actor::Agent(id) => Self::Agent(id),
+            Actor::Core => Self::Core,
+        }
+    }
+}
+
+impl From<StoredActor> for Actor {
+    fn from(a: StoredActor) -> Self {
+        match a {
+            StoredActor::Commander => Self::Commander,
+            StoredActor::Agent(id) => Self::Agent(id),
+            StoredActor::Core => Self::Core,
         }
     }
 }

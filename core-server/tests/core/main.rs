@@ -8,6 +8,7 @@ mod api;
 #[path = "../disk_fault.rs"]
 mod disk_fault;
 mod federation;
+mod field;
 mod geo_reference;
 mod harness;
 #[path = "../kit.rs"]

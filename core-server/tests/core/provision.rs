@@ -148,9 +148,28 @@ fn init_writes_a_ca_a_core_certificate_for_the_sans_and_hashed_tokens() {
         assert_eq!(read(l.agent_ca(id)), ca_pem);
         assert_eq!(read(l.agent_token(id)).lines().count(), 1);
     }
+    // The commander's token: in its own kit, hashed in the file, and no agent's.
+    let commander = read(l.commander_token()).trim_end().to_owned();
+    assert!(commander.starts_with(TOKEN_PREFIX) && commander.len() == 4 + 64);
+    assert!(
+        !file.contains(&commander[TOKEN_PREFIX.len()..]),
+        "commander token in clear"
+    );
+    assert!(
+        file.lines()
+            .any(|line| line.starts_with("commander sha256:"))
+    );
+    assert!(parsed.is_commander(&commander) && parsed.check_token(&commander).is_err());
+    assert_eq!(read(l.commander_dir().join("ca.pem")), ca_pem);
     #[cfg(unix)]
     {
-        for secret in [l.ca_key(), l.core_key(), l.tokens(), l.agent_token(1)] {
+        for secret in [
+            l.ca_key(),
+            l.core_key(),
+            l.tokens(),
+            l.agent_token(1),
+            l.commander_token(),
+        ] {
             assert_eq!(mode(&secret), 0o600, "{}", secret.display());
         }
         assert_eq!(mode(l.ca_pem()), 0o644);

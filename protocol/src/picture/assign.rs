@@ -100,6 +100,10 @@ pub struct Assigner {
     queue: VecDeque<Cell>,
     /// [`Assigner::next_target`]'s BFS queue, by cell index.
     frontier: VecDeque<u32>,
+    /// Cells nobody can be sent to (a responder could not reach them): never a target, in no
+    /// sector. Empty until the first. Their heat still counts in the footprints of targets
+    /// around them: a drone or a scan from the edge may still see in.
+    blocked: Vec<bool>,
 }
 
 impl Assigner {
@@ -126,7 +130,25 @@ impl Assigner {
             dist: Vec::new(),
             queue: VecDeque::new(),
             frontier: VecDeque::new(),
+            blocked: Vec::new(),
         }
+    }
+
+    /// Takes `cell` out of planning: no agent is sent to it, no sector holds it. Returns
+    /// whether it was new; off-grid cells are ignored.
+    pub fn block(&mut self, map: &Map, cell: Cell) -> bool {
+        if !map.dims.contains(cell) {
+            return false;
+        }
+        let i = map.dims.index(cell);
+        if self.blocked.is_empty() {
+            self.blocked = vec![false; map.dims.cells()];
+        }
+        !std::mem::replace(&mut self.blocked[i], true)
+    }
+
+    fn is_blocked(&self, i: usize) -> bool {
+        self.blocked.get(i).copied().unwrap_or(false)
     }
 
     /// Owner id per cell, `-1` for none.
@@ -141,6 +163,7 @@ impl Assigner {
 
     fn open(&self, picture: &Picture, i: usize) -> bool {
         !picture.obstacles[i]
+            && !self.is_blocked(i)
             && !picture.confirmed[i]
             && picture.heat[i] >= self.config.exhausted_ratio * self.prior
     }
@@ -277,7 +300,11 @@ impl Assigner {
             })
         };
         let mut best: Option<(f64, usize)> = None;
+        let blocked = &self.blocked;
         let consider = |best: &mut Option<(f64, usize)>, i: usize, d: u32| {
+            if blocked.get(i).copied().unwrap_or(false) {
+                return;
+            }
             if let Some(rate) = rate_of(i, d) {
                 if best.is_none_or(|(r, j)| rate > r || (rate == r && i < j)) {
                     *best = Some((rate, i));

@@ -243,7 +243,11 @@ fn finds_are_pending_then_confirmed_or_dismissed() {
     report(&mut m, 1, 1, a, &[(a, true), (b, true)]);
     let finds = m.finds();
     assert_eq!(finds.len(), 2, "{finds:?}");
-    assert!(finds.iter().all(|f| !f.confirmed && f.posterior > 0.5));
+    assert!(
+        finds
+            .iter()
+            .all(|f| f.status == FindStatus::Pending && f.posterior > 0.5)
+    );
     assert_eq!((finds[0].positives, finds[0].scans), (1, 1));
     report(
         &mut m,
@@ -254,7 +258,7 @@ fn finds_are_pending_then_confirmed_or_dismissed() {
     );
     let finds = m.finds();
     assert_eq!(finds.len(), 1, "b dismissed: {finds:?}");
-    assert_eq!((finds[0].cell, finds[0].confirmed), (a, true));
+    assert_eq!((finds[0].cell, finds[0].status), (a, FindStatus::Confirmed));
     assert!(finds[0].posterior >= 0.9);
     assert_eq!(m.confirmations()[0].posterior, finds[0].posterior);
     assert!(finds[0].first_s > 0.0);
@@ -459,4 +463,154 @@ fn the_change_log_survives_a_snapshot_and_compaction() {
     assert!(back.restore(m.snapshot()));
     assert_eq!(back.changes_since(0), (before, v));
     assert_eq!(back.changes_since(1299).0.len(), 1);
+}
+
+fn order(cell: Cell, verdict: Verdict, by: Actor) -> VerdictOrder {
+    VerdictOrder {
+        cell,
+        verdict,
+        by,
+        note: "seen".into(),
+    }
+}
+
+/// The commander's word: a rejection empties the cell and undoes its confirmation, a
+/// verification is final, the same verdict twice is no change, and only finds are judged.
+#[test]
+fn verdicts_settle_finds_and_the_log_says_who_and_when() {
+    let mut m = mission(MissionConfig::default());
+    join(&mut m, 1, 0);
+    let (a, b) = (Cell::new(3, 3), Cell::new(6, 6));
+    report(&mut m, 1, 1, a, &[(a, true), (a, true), (b, true)]);
+    assert!(m.picture().confirmed[m.map.dims.index(a)]);
+    let confirmed = m.picture().confirmed_count();
+    let v = m.version();
+    // Nobody detected (1, 8): the commander judges finds only.
+    let nothing = order(Cell::new(1, 8), Verdict::Verified, Actor::Commander);
+    assert_eq!(
+        m.apply_verdict(&nothing, 10),
+        Err(WordError::NotAFind(Cell::new(1, 8)))
+    );
+    let reject = order(a, Verdict::Rejected, Actor::Commander);
+    let answer = m.apply_verdict(&reject, 20).unwrap();
+    assert_eq!(
+        (answer.status, answer.unchanged),
+        (FindStatus::Rejected, false)
+    );
+    assert!(answer.map_version > v);
+    let i = m.map.dims.index(a);
+    assert!(!m.picture().confirmed[i] && m.picture().heat[i] == 0.0);
+    assert_eq!(m.picture().confirmed_count(), confirmed - 1);
+    assert!(m.confirmations().iter().all(|c| c.cell != a));
+    // The cell goes to agents like any change.
+    let (changes, _) = m.changes_since(v);
+    assert!(
+        changes
+            .iter()
+            .any(|c| c.cell == a && !c.confirmed && c.heat == 0.0)
+    );
+    // Retried: unchanged, same version.
+    let again = m.apply_verdict(&reject, 21).unwrap();
+    assert!(again.unchanged && again.map_version == answer.map_version);
+    // Rejected, then a person finds someone after all: verified, and final.
+    let verify = order(a, Verdict::Verified, Actor::Commander);
+    assert_eq!(
+        m.apply_verdict(&verify, 30).unwrap().status,
+        FindStatus::Verified
+    );
+    assert_eq!(
+        m.apply_verdict(&reject, 40),
+        Err(WordError::VerifiedIsFinal(a))
+    );
+    assert!(m.picture().confirmed[i]);
+    let find = m.finds().into_iter().find(|f| f.cell == a).unwrap();
+    assert_eq!(find.status, FindStatus::Verified);
+    assert_eq!(
+        find.verdict.as_ref().map(|v| (v.by, v.at_ms)),
+        Some((Actor::Commander, 30))
+    );
+    // A rejected pending find stays listed, as rejected.
+    m.apply_verdict(&order(b, Verdict::Rejected, Actor::Commander), 50)
+        .unwrap();
+    let find_b = m.finds().into_iter().find(|f| f.cell == b).unwrap();
+    assert_eq!(
+        (find_b.status, find_b.posterior),
+        (FindStatus::Rejected, 0.0)
+    );
+    // A responder on the spot may report someone where nobody detected anyone.
+    let found = order(Cell::new(1, 8), Verdict::Verified, Actor::Agent(1));
+    assert_eq!(
+        m.apply_verdict(&found, 60).unwrap().status,
+        FindStatus::Verified
+    );
+    // Off the grid: refused.
+    let off = order(Cell::new(40, 40), Verdict::Verified, Actor::Commander);
+    assert!(matches!(
+        m.apply_verdict(&off, 70),
+        Err(WordError::NotFree(_))
+    ));
+    // The log: detections and the confirmation by agent 1, then each verdict by its author.
+    let (log, thinned) = m.log();
+    assert_eq!(thinned, 0);
+    let judged: Vec<(Actor, u64)> = log
+        .iter()
+        .filter(|e| matches!(e.activity, Activity::Judged { .. }))
+        .map(|e| (e.by, e.at_ms))
+        .collect();
+    assert_eq!(
+        judged,
+        [
+            (Actor::Commander, 20),
+            (Actor::Commander, 30),
+            (Actor::Commander, 50),
+            (Actor::Agent(1), 60)
+        ]
+    );
+    assert!(log.iter().any(|e| e.by == Actor::Agent(1)
+        && matches!(e.activity, Activity::Confirmed { cell, .. } if cell == a)));
+}
+
+/// A blocked cell leaves planning: nobody is sent there again, and the restored mission
+/// keeps it out.
+#[test]
+fn a_blocked_cell_is_no_target_and_stays_blocked_after_a_restore() {
+    let mut m = mission(MissionConfig::default());
+    join(&mut m, 1, 0);
+    let r = report(&mut m, 1, 1, Cell::new(0, 0), &[(Cell::new(0, 0), false)]);
+    let target = r.tasking.next_target.unwrap();
+    assert!(m.apply_blocked(target, 1, "gas leak".into(), 5).unwrap());
+    assert!(!m.apply_blocked(target, 1, String::new(), 6).unwrap());
+    assert!(m.is_blocked(target));
+    // The next answer sends it elsewhere, even without a completed scan.
+    let r = report(&mut m, 1, 2, Cell::new(0, 0), &[]);
+    assert_ne!(r.tasking.next_target, Some(target));
+    let mut restored = mission(MissionConfig::default());
+    assert!(restored.restore(m.snapshot()));
+    join(&mut restored, 1, 10);
+    let scans = footprint(&restored, Cell::new(0, 0));
+    for seq in 3..40 {
+        let r = report(&mut restored, 1, seq, Cell::new(0, 0), &scans);
+        assert_ne!(r.tasking.next_target, Some(target));
+    }
+    assert!(m.log().0.iter().any(|e| matches!(&e.activity,
+        Activity::Blocked { cell, note } if *cell == target && note == "gas leak")));
+}
+
+/// Assignments reach the log through the writer's hand-off, once per new target.
+#[test]
+fn new_targets_are_handed_to_the_writer_once() {
+    let mut m = mission(MissionConfig::default());
+    join(&mut m, 1, 0);
+    let first = m.join_answer(1, None).tasking.next_target;
+    let given = m.take_assigned();
+    assert_eq!(given, vec![(1, first)]);
+    assert!(m.take_assigned().is_empty());
+    // A report without a scan keeps the target: nothing new to log.
+    report(&mut m, 1, 1, Cell::new(0, 0), &[]);
+    assert!(m.take_assigned().is_empty());
+    m.log_assignment(1, first, 7);
+    assert!(matches!(
+        m.log().0.last().unwrap().activity,
+        Activity::Assigned { agent: 1, .. }
+    ));
 }

@@ -8,7 +8,7 @@ use quick_xml::Writer;
 use quick_xml::events::BytesText;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
-use xface_protocol::wire::{AgentStatus, Confirmation, Find};
+use xface_protocol::wire::{AgentStatus, Confirmation, Find, FindState};
 
 use super::target::*;
 use crate::operation::board::TrackPoint;
@@ -377,7 +377,8 @@ pub fn survivor_event(
         format!("agents {}", ids.join(", "))
     };
     let remarks = format!(
-        "Survivor {number} confirmed {} (mission time {}) by {finders} at {} (cell {},{})",
+        "Survivor {number} confirmed by the sensors {} (mission time {}) by {finders} at {} \
+         (cell {},{}); not yet verified by a person",
         iso8601_ms(confirmed_ms),
         hms(confirmation.time_s),
         frame.mgrs(c).unwrap_or_else(|| "(no MGRS)".into()),
@@ -425,6 +426,60 @@ pub(super) fn spot_marker(
             text(w, "remarks", remarks)
         },
     )
+}
+
+/// A find a person verified: green, a day stale.
+pub(super) const VERIFIED_ARGB: u32 = 0xFF00_B050;
+/// A find the commander rejected: grey, an hour stale (then it leaves the maps).
+pub(super) const REJECTED_ARGB: u32 = 0xFF90_9090;
+pub const REJECTED_STALE_MS: u64 = 3_600_000;
+
+/// A find a person settled, under the uid its pending and confirmed markers had (so the
+/// marker turns green, or grey): `how="h-e"` (a person's word), callsign and remarks saying
+/// who, when and on what evidence. `None` for a find not settled by a person.
+pub fn verdict_event(ctx: &EventContext<'_>, find: &Find) -> Option<Result<String, CotError>> {
+    let v = find.verdict.as_ref()?;
+    let frame = ctx.frame;
+    let c = find.cell;
+    let (callsign, what, marker) = match find.state {
+        FindState::Verified => (
+            "Survivor (verified)".to_owned(),
+            "VERIFIED: someone is there",
+            SpotMarker {
+                how: "h-e",
+                stale_ms: SURVIVOR_STALE_MS,
+                argb: VERIFIED_ARGB,
+            },
+        ),
+        FindState::Rejected => (
+            "No survivor (rejected)".to_owned(),
+            "REJECTED: nobody there, a false alarm",
+            SpotMarker {
+                how: "h-e",
+                stale_ms: REJECTED_STALE_MS,
+                argb: REJECTED_ARGB,
+            },
+        ),
+        FindState::Pending | FindState::Confirmed => return None,
+    };
+    let note = if v.note.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", v.note)
+    };
+    let remarks = format!(
+        "{what}; by {} at {} (mission time {}){note}; {} positive(s) in {} scan(s) at {} (cell {},{})",
+        v.by,
+        iso8601_ms(v.at_ms),
+        hms(v.time_s),
+        find.positives,
+        find.scans,
+        frame.mgrs(c).unwrap_or_else(|| "(no MGRS)".into()),
+        c.x,
+        c.y
+    );
+    let uid = survivor_uid(ctx.scenario, c);
+    Some(spot_marker(ctx, &uid, c, &marker, &callsign, &remarks))
 }
 
 /// A pending find's posterior moves by this much (per mille) before it is sent again.

@@ -64,6 +64,8 @@ pub struct Planner {
     pub(super) survivors_all_ms: Option<u64>,
     /// Pending finds on TAK maps, with the posterior (per mille) last sent.
     pub(super) pending: BTreeMap<Cell, i64>,
+    /// Finds a person settled, with the state last sent.
+    pub(super) judged: BTreeMap<Cell, FindState>,
     pub(super) sectors: BTreeMap<u32, SectorSent>,
 }
 
@@ -78,6 +80,7 @@ impl Planner {
             survivors: BTreeSet::new(),
             survivors_all_ms: None,
             pending: BTreeMap::new(),
+            judged: BTreeMap::new(),
             sectors: BTreeMap::new(),
         }
     }
@@ -122,7 +125,27 @@ impl Planner {
         if all_survivors {
             self.survivors_all_ms = Some(now);
         }
+        // A person's verdict replaces the sensors' marker (same uid): verified turns green,
+        // rejected grey; sent when new, on the survivors' refresh and on resync.
+        let mut judged_now = BTreeSet::new();
+        for f in &view.status.finds {
+            if !matches!(f.state, FindState::Verified | FindState::Rejected) {
+                continue;
+            }
+            judged_now.insert(f.cell);
+            if all_survivors || self.judged.get(&f.cell) != Some(&f.state) {
+                if let Some(e) = verdict_event(&ctx, f) {
+                    push(e);
+                }
+                self.judged.insert(f.cell, f.state);
+                self.pending.remove(&f.cell);
+                self.survivors.insert(f.cell);
+            }
+        }
         for (i, c) in view.coverage.confirmations.iter().enumerate() {
+            if judged_now.contains(&c.cell) {
+                continue;
+            }
             if all_survivors || !self.survivors.contains(&c.cell) {
                 push(survivor_event(&ctx, i + 1, c, view.wall_ms(c.time_s)));
                 self.survivors.insert(c.cell);

@@ -535,6 +535,66 @@ fn the_planner_sends_changes_refreshes_and_resyncs() {
     }
 }
 
+/// A person's verdict turns the find's marker (same uid) green or grey, with who and when.
+#[test]
+fn verdicts_recolour_the_finds_marker_on_tak() {
+    use crate::operation::exchange::{Actor, Verdict, VerdictOrder};
+    let (mut core, frame) = core();
+    let t0 = NOW;
+    join(&mut core, 1, AgentKind::Responder, t0);
+    let (a, b) = (Cell::new(1, 1), Cell::new(2, 2));
+    report(
+        &mut core,
+        1,
+        1,
+        Cell::new(1, 0),
+        &[(a, true), (b, true)],
+        t0 + 100,
+    );
+    let mut planner = Planner::new(frame, "cot".into(), Duration::from_secs(2));
+    planner.plan(&MissionView::capture(&core, "cot", t0 + 200), false);
+    for (cell, verdict) in [(a, Verdict::Verified), (b, Verdict::Rejected)] {
+        let order = VerdictOrder {
+            cell,
+            verdict,
+            by: Actor::Commander,
+            note: "dog team".into(),
+        };
+        core.mission.apply_verdict(&order, t0 + 300).unwrap();
+    }
+    let sent = planner.plan(&MissionView::capture(&core, "cot", t0 + 400), false);
+    let markers: Vec<Node> = sent
+        .iter()
+        .map(|x| parse(x))
+        .filter(|e| e.attr("type") == "b-m-p-s-m")
+        .collect();
+    assert_eq!(markers.len(), 2, "{sent:?}");
+    let by_uid = |uid: &str| markers.iter().find(|m| m.attr("uid") == uid).unwrap();
+    let verified = by_uid("xface-cot-survivor-1-1");
+    assert_eq!(verified.attr("how"), "h-e");
+    let remarks = verified.child("detail").child("remarks").text.clone();
+    assert!(
+        remarks.contains("VERIFIED")
+            && remarks.contains("by commander")
+            && remarks.contains("dog team"),
+        "{remarks}"
+    );
+    let rejected = by_uid("xface-cot-survivor-2-2");
+    assert!(
+        rejected
+            .child("detail")
+            .child("remarks")
+            .text
+            .contains("REJECTED")
+    );
+    // Sent once: nothing more until the refresh.
+    let later = planner.plan(&MissionView::capture(&core, "cot", t0 + 500), false);
+    assert!(
+        !types(&later).contains(&"b-m-p-s-m".to_owned()),
+        "{later:?}"
+    );
+}
+
 #[test]
 fn a_sector_that_disappears_is_deleted() {
     let (mut core, frame) = core();

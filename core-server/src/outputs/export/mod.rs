@@ -1,6 +1,7 @@
 //! The mission picture in the files incident commanders' tools read: GeoJSON (RFC 7946: CalTopo
 //! and SARTopo, QGIS, geojson.io), GPX 1.1 (handhelds, gpsbabel) and KML 2.2 (Google Earth,
-//! ATAK's importer).
+//! ATAK's importer); and the ICS 214 activity log and ICS 204 assignment list as CSV
+//! ([`ics`], from the mission's log rather than the layers below).
 //!
 //! Each export is a pure function of one [`MissionView`](crate::outputs::view::MissionView) and the mission's [`GeoFrame`](crate::outputs::geo::GeoFrame), so the
 //! HTTP layer captures under the lock and renders outside it. All three draw from one set of
@@ -25,6 +26,7 @@
 
 mod geojson;
 mod gpx;
+pub mod ics;
 mod kml;
 mod layers;
 #[cfg(test)]

@@ -696,6 +696,7 @@ fn hand_view() -> (MissionView, GeoFrame) {
                     positives: 2,
                     scans: 3,
                     first_s: 20.0,
+                    verdict: None,
                 },
                 Find {
                     cell: Cell::new(0, 4),
@@ -704,6 +705,7 @@ fn hand_view() -> (MissionView, GeoFrame) {
                     positives: 1,
                     scans: 1,
                     first_s: 30.0,
+                    verdict: None,
                 },
             ],
         },
@@ -729,6 +731,7 @@ fn hand_view() -> (MissionView, GeoFrame) {
             p[dims.index(Cell::new(2, 3))] = 2;
             p
         },
+        blocked: Vec::new(),
         prior: vec![0.02; n],
         scan_requirement: 2,
         confirm_posterior: 0.995,

@@ -107,6 +107,39 @@ fn the_stored_layout_is_pinned_by_golden_bytes() {
         entry(6, &prior),
         "06050208010274310528000000000000f03f000158"
     );
+    let verdict = Record::Verdict {
+        cell: StoredCell { x: 1, y: 2 },
+        verdict: StoredVerdict::Rejected,
+        by: StoredActor::Commander,
+        note: "ok".into(),
+        at_ms: 9,
+    };
+    // lsn 7, variant 6, [1, 2], Rejected, Commander, "ok", at_ms 9.
+    assert_eq!(entry(7, &verdict), "07060102010002 6f6b09".replace(' ', ""));
+    let assigned = Record::Assigned {
+        agent: 3,
+        target: Some(StoredCell { x: 4, y: 5 }),
+        at_ms: 10,
+    };
+    // lsn 8, variant 7, agent 3, Some([4, 5]), at_ms 10.
+    assert_eq!(entry(8, &assigned), "080703010405 0a".replace(' ', ""));
+    let blocked = Record::Blocked {
+        cell: StoredCell { x: 6, y: 7 },
+        agent: 2,
+        note: String::new(),
+        at_ms: 11,
+    };
+    // lsn 9, variant 8, [6, 7], agent 2, "", at_ms 11.
+    assert_eq!(entry(9, &blocked), "0908060702000b");
+    // An agent as actor: variant 1 and its id.
+    let by_agent = Record::Verdict {
+        cell: StoredCell { x: 0, y: 0 },
+        verdict: StoredVerdict::Verified,
+        by: StoredActor::Agent(5),
+        note: String::new(),
+        at_ms: 0,
+    };
+    assert_eq!(entry(10, &by_agent), "0a060000000105 0000".replace(' ', ""));
 }
 
 /// Snapshots hold a few types of the board and the protocol (`MissionSnapshot`: agents' kinds
@@ -130,6 +163,33 @@ fn the_types_inside_snapshots_are_pinned_too() {
         .map(|k| hex(&xface_protocol::codec::encode_body(k).unwrap()))
         .collect();
     assert_eq!(kinds, ["00", "01", "02"]);
+    use crate::operation::exchange::{Activity, Actor, LogEntry, Verdict, VerdictRecord};
+    let v = VerdictRecord {
+        verdict: Verdict::Verified,
+        by: Actor::Agent(2),
+        note: "a".into(),
+        at_ms: 3,
+        time_s: 0.5,
+    };
+    // Verified, Agent(2), "a", 3, 0.5 as f64 LE.
+    assert_eq!(
+        hex(&xface_protocol::codec::encode_body(&v).unwrap()),
+        "00010201610 3000000000000e03f".replace(' ', "")
+    );
+    let e = LogEntry {
+        at_ms: 4,
+        time_s: 0.5,
+        by: Actor::Core,
+        activity: Activity::Assigned {
+            agent: 1,
+            target: Some(Cell::new(2, 3)),
+        },
+    };
+    // 4, 0.5, Core (2), Assigned (3), agent 1, Some([2, 3]).
+    assert_eq!(
+        hex(&xface_protocol::codec::encode_body(&e).unwrap()),
+        "04000000000000e03f 02 03 01 01 02 03".replace(' ', "")
+    );
 }
 
 #[test]

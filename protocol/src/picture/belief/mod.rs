@@ -61,13 +61,23 @@
 //! A [`Belief::fixed`] belief keeps the values it is given (the evaluation ceiling
 //! `greedy-truth` is a fixed belief built from the truth, by the world's crate).
 //!
+//! # A person's word ([`Belief::witness`])
+//!
+//! A commander's verdict or a responder on the spot settles a cell: someone is there, or
+//! nobody is. The belief takes that as the cell's truth, not as one more scan: its posterior
+//! is 1 or 0 from then on whatever later scans say, and the EM's responsibility for it is that
+//! label, so a rejected cell's positives count in full as false alarms of the kinds that made
+//! them, and a verified cell's as detections. A refit follows at once, so the sensor estimate,
+//! the prior and every cell's heat move with the verdict.
+//!
 //! # Layout
 //!
 //! [`config`] (tunables, the sensor estimate), [`survivor_prior`] (features, the `.xfm` prior
 //! model, its Newton step), [`team`] (the [`Belief`] itself, its report path and what other
 //! teams share), `posterior` (a cell's posterior, and the cautious one confirmation uses),
 //! `refit` (EM on the sensor, the prior's online steps, the weighing against the nominal
-//! prior), `told` (the file's sensor weighed against the learned one) and `odds`.
+//! prior), `told` (the file's sensor weighed against the learned one), `witness` (a person's word on
+//! a cell) and `odds`.
 
 pub mod config;
 mod odds;
@@ -76,6 +86,7 @@ mod refit;
 pub mod survivor_prior;
 pub mod team;
 mod told;
+mod witness;
 
 #[cfg(test)]
 mod tests;

@@ -63,6 +63,9 @@ impl Belief {
     /// [`Belief::posterior`] with the prior's log odds given: the same arithmetic, bit for
     /// bit.
     pub(super) fn posterior_at_logit(&self, i: usize, logit: f64, ratios: &[(f64, f64); 3]) -> f64 {
+        if let Some(present) = self.witnessed_at(i) {
+            return if present { 1.0 } else { 0.0 };
+        }
         if logit == f64::NEG_INFINITY {
             return 0.0;
         }
@@ -76,6 +79,9 @@ impl Belief {
         hit: impl Fn(usize) -> f64,
         miss: impl Fn(usize) -> f64,
     ) -> f64 {
+        if let Some(present) = self.witnessed_at(i) {
+            return if present { 1.0 } else { 0.0 };
+        }
         let p = self.prior[i];
         if p <= 0.0 {
             return 0.0;

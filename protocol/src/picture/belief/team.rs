@@ -74,6 +74,9 @@ pub struct Belief {
     /// A real area's occupancy as a log-weight per cell (`ln(occupancy / mean)`), added to the
     /// prior's scores; empty for a generated map or with `area_prior` off.
     pub(super) area: Vec<f64>,
+    /// Per cell, what a person established on the ground ([`Belief::witness`]): `Some(true)`
+    /// someone is there, `Some(false)` nobody is. Empty until the first word.
+    pub(super) witnessed: Vec<Option<bool>>,
 }
 
 /// One cell's scan counts by agent kind: what a team shares of its map.
@@ -303,6 +306,7 @@ impl Belief {
             told_z: config.told_log_odds,
             told_terms: Vec::new(),
             area: Vec::new(),
+            witnessed: Vec::new(),
         }
     }
 

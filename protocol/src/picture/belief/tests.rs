@@ -723,3 +723,79 @@ fn scans_against_the_occupancy_move_the_prior_back_to_uniform() {
         "an open cell's prior {before} -> {after}"
     );
 }
+
+#[test]
+fn a_rejected_find_is_empty_and_its_positives_become_false_alarms() {
+    let (_, map, mut b, mut pic) = setup(0.02);
+    let mut cells = map.free_cells();
+    let (c, other) = (cells.nth(30).unwrap(), cells.nth(50).unwrap());
+    let (i, j) = (map.dims.index(c), map.dims.index(other));
+    // Two positives at each of two cells, and enough empty looks elsewhere for EM to have
+    // something to weigh them against.
+    for cell in [c, other] {
+        for _ in 0..2 {
+            b.apply(&mut pic, cell, AgentKind::Drone, true);
+        }
+    }
+    for empty in map.free_cells().skip(100).take(60) {
+        b.apply(&mut pic, empty, AgentKind::Drone, false);
+    }
+    b.refit(&mut pic);
+    let (fa_before, heat_other) = (b.estimate().fa, pic.heat[j]);
+    assert!(pic.heat[i] > 0.1, "{}", pic.heat[i]);
+    assert!(b.witness(&mut pic, c, false));
+    assert_eq!(b.witnessed(c), Some(false));
+    assert_eq!(pic.heat[i], 0.0);
+    assert_eq!(b.confirm_posterior(i), 0.0);
+    // Its two positives were false alarms: the estimate rises, and the other cell's
+    // positives are believed less.
+    assert!(
+        b.estimate().fa > fa_before,
+        "{} <= {fa_before}",
+        b.estimate().fa
+    );
+    assert!(pic.heat[j] < heat_other, "{} >= {heat_other}", pic.heat[j]);
+    // Later positives there change nothing: a person looked.
+    for _ in 0..5 {
+        let effect = b.apply(&mut pic, c, AgentKind::Drone, true);
+        assert!(!matches!(effect, ScanEffect::Confirmed));
+    }
+    assert_eq!(pic.heat[i], 0.0);
+    assert!(!pic.confirmed[i]);
+    // The same word twice is no change; an obstacle or an off-grid cell takes none.
+    assert!(!b.witness(&mut pic, c, false));
+    assert!(!b.witness(&mut pic, Cell::new(500, 500), true));
+}
+
+#[test]
+fn a_verified_find_is_confirmed_and_a_rejected_confirmation_is_undone() {
+    let (_, map, mut b, mut pic) = setup(0.02);
+    let c = map.free_cells().nth(12).unwrap();
+    let i = map.dims.index(c);
+    b.apply(&mut pic, c, AgentKind::Responder, true);
+    assert!(!pic.confirmed[i]);
+    let before = pic.confirmed_count();
+    assert!(b.witness(&mut pic, c, true));
+    assert!(pic.confirmed[i] && pic.confirmed_count() == before + 1);
+    assert_eq!(b.confirm_posterior(i), 1.0);
+    // A sensor-confirmed cell rejected: no longer confirmed, the count follows, and its
+    // "near confirmed" pull on the neighbours is gone.
+    let d = map.free_cells().nth(200).unwrap();
+    let k = map.dims.index(d);
+    for _ in 0..20 {
+        b.apply(&mut pic, d, AgentKind::Drone, true);
+    }
+    assert!(pic.confirmed[k]);
+    let near = |b: &Belief| {
+        map.dims
+            .neighbours(d)
+            .map(|n| b.features()[map.dims.index(n)][NEAR_CONFIRMED])
+            .fold(0.0f32, f32::max)
+    };
+    assert!(near(&b) > 0.0);
+    let count = pic.confirmed_count();
+    assert!(b.witness(&mut pic, d, false));
+    assert!(!pic.confirmed[k] && pic.confirmed_count() == count - 1);
+    assert_eq!(pic.heat[k], 0.0);
+    assert!(near(&b) < 1e-3, "{}", near(&b));
+}
