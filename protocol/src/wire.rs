@@ -411,6 +411,80 @@ pub enum FindState {
     Rejected,
 }
 
+/// What a responder pressed on the phone page (`GET /responder`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PressAction {
+    /// Where the phone is, nothing else.
+    Position,
+    /// Searched here, nobody: a negative scan by a responder.
+    Nobody,
+    /// Found someone here (alive or deceased): a verified find.
+    Found,
+    /// Can't reach here (a hazard): the cell leaves planning.
+    Blocked,
+}
+
+/// The state of a person a responder found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FoundState {
+    Alive,
+    Deceased,
+}
+
+/// `POST /v1/responder/press`: one press (or position fix) from a responder's phone. The
+/// core places it on the grid through `[geo]`; it counts as that responder's report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PressRequest {
+    /// Numbered by the page from the assignment's `last_seq + 1`; at or below the last
+    /// applied one it is a replay: answered, not applied again. At most [`MAX_JSON_INT`].
+    #[serde(deserialize_with = "json_int::u64")]
+    pub seq: u64,
+    /// WGS84 degrees, from the phone's Geolocation API.
+    pub lat: f64,
+    pub lon: f64,
+    /// The fix's accuracy (metres), as the phone reports it.
+    #[serde(default)]
+    pub accuracy_m: Option<f64>,
+    pub action: PressAction,
+    /// With `found`: alive (default) or deceased.
+    #[serde(default)]
+    pub found: Option<FoundState>,
+    /// At most [`MAX_NOTE_CHARS`].
+    #[serde(default)]
+    pub note: Option<String>,
+    /// The responder's id, on a core without a token file only (with one, the token names
+    /// it).
+    #[serde(default, deserialize_with = "json_int::opt_u64")]
+    pub id: Option<u64>,
+}
+
+/// Where a responder is sent: the target cell, its MGRS reference and its centre.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TargetPlace {
+    pub cell: Cell,
+    pub mgrs: Option<String>,
+    pub lat: f64,
+    pub lon: f64,
+}
+
+/// A responder's assignment (`GET /v1/responder/assignment`, and every press's answer).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResponderAssignment {
+    pub id: u32,
+    /// The last press number applied (0: none): the page numbers on from it.
+    pub last_seq: u64,
+    /// The cell the core has the responder in (none before its first press).
+    pub cell: Option<Cell>,
+    /// Where to search next (none: nothing left, or not joined yet).
+    pub target: Option<TargetPlace>,
+    /// With a press: it had been applied before (a replay).
+    #[serde(default)]
+    pub duplicate: bool,
+    pub map_version: u64,
+}
+
 /// The commander's word on a find (`POST /v1/finds/verdict`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

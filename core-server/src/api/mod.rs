@@ -8,4 +8,5 @@ pub mod limits;
 pub mod live;
 pub mod mapping;
 pub mod openapi;
+pub mod responder;
 pub mod router;

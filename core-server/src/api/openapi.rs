@@ -46,6 +46,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/export/ics214"),
     ("get", "/v1/export/ics204"),
     ("post", "/v1/finds/verdict"),
+    ("get", "/responder"),
+    ("get", "/v1/responder/assignment"),
+    ("post", "/v1/responder/press"),
 ];
 
 /// What the document depends on: the serving core's grid, limits and auth mode.
@@ -439,6 +442,36 @@ fn small_schemas(d: Dims) -> Map<String, Value> {
                    "note": {"type": ["string", "null"], "maxLength": MAX_NOTE_CHARS, "pattern": "^[^\\u0000-\\u0009\\u000b-\\u001f\\u007f-\\u009f]*$",
                             "description": format!("on what evidence; at most {MAX_NOTE_CHARS} characters, no control characters but line breaks")}}}),
     );
+    let place = json!({"type": "object", "required": ["cell", "mgrs", "lat", "lon"], "properties": {
+        "cell": cell(d), "mgrs": {"type": ["string", "null"], "description": "MGRS of the cell's centre, 1 m"},
+        "lat": {"type": "number", "minimum": -90, "maximum": 90, "format": "double"},
+        "lon": {"type": "number", "minimum": -180, "maximum": 180, "format": "double"}}});
+    s.insert(
+        "ResponderAssignment".into(),
+        answer(
+            "where a responder is sent",
+            json!({"id": uint(u64::from(u32::MAX), "uint32"),
+                   "last_seq": count("the last press applied (0: none): number on from it"),
+                   "cell": {"oneOf": [cell(d), {"type": "null"}], "description": "the cell the core has the responder in"},
+                   "target": {"oneOf": [place, {"type": "null"}], "description": "where to search next"},
+                   "duplicate": {"type": "boolean", "description": "with a press: it had been applied before"},
+                   "map_version": count("the map version")}),
+        ),
+    );
+    s.insert(
+        "PressRequest".into(),
+        json!({"type": "object", "required": ["seq", "lat", "lon", "action"],
+               "description": "one press of the responder's page, at the phone's position",
+               "properties": {
+                   "seq": json_int(1, "numbered from the assignment's last_seq + 1"),
+                   "lat": {"type": "number", "minimum": -90, "maximum": 90, "format": "double"},
+                   "lon": {"type": "number", "minimum": -180, "maximum": 180, "format": "double"},
+                   "accuracy_m": {"type": ["number", "null"], "minimum": 0, "maximum": 1e7, "format": "double"},
+                   "action": {"type": "string", "enum": ["position", "nobody", "found", "blocked"]},
+                   "found": {"type": ["string", "null"], "enum": ["alive", "deceased", null]},
+                   "note": {"type": ["string", "null"], "maxLength": MAX_NOTE_CHARS, "pattern": "^[^\\u0000-\\u0009\\u000b-\\u001f\\u007f-\\u009f]*$"},
+                   "id": {"type": ["integer", "null"], "minimum": 0, "maximum": u32::MAX, "format": "uint32", "description": "the responder, on a core without a token file"}}}),
+    );
     s.insert(
         "VerdictResponse".into(),
         answer(
@@ -672,8 +705,15 @@ fn view_paths(cfg: &DocConfig) -> Map<String, Value> {
         page_ok["303"] = json!({"description": "a valid ?token= was stored in the xface_token cookie: go to /",
             "headers": {"location": {"required": true, "schema": {"type": "string", "const": "/"}}}});
     }
+    let mut responder_ok = page_ok.clone();
+    if cfg.reads_protected() {
+        responder_ok["303"] = json!({"description": "a valid ?token= was stored in the xface_token cookie: go to /responder",
+            "headers": {"location": {"required": true, "schema": {"type": "string", "const": "/responder"}}}});
+    }
     paths.insert("/".into(), json!({"get": {"operationId": "page", "summary": "The live map page (HTML; everything embedded, nothing fetched from other hosts). With --protect-reads, /?token=T stores the token in a cookie and redirects to /", "security": view_auth,
         "responses": responses(page_ok, rc, cfg, &[])}}));
+    paths.insert("/responder".into(), json!({"get": {"operationId": "responderPage", "summary": "The responder's phone page (HTML, everything embedded): the assignment's MGRS, bearing and distance from the phone's position, and the buttons searched-nobody, found-someone and can't-reach. Open it as /responder?token=TOKEN with the responder's kit token", "security": view_auth,
+        "responses": responses(responder_ok, rc, cfg, &[])}}));
     paths.insert("/v1/events".into(), json!({"get": {"operationId": "events", "summary": "Server-sent events of the live picture: `snapshot` (the fields of /status and /coverage together, plus positives, scan_requirement, tracks, sector_summary, hours, expected_survivors, geo), then deltas `cells` ({map_version, cells: [[index, heat, scans, positives, confirmed 0|1]]}), `agents` ({agents, agents_active, sim_time_s, coverage_ratio, reports}), `confirmed` ({confirmations, confirmed_survivors}), `round` ({rounds, model_version}) and `sectors` ({sectors (only when the owners changed), sector_summary}); each with an increasing id. Send Last-Event-ID to resume. The stream never ends by itself", "security": view_auth,
         "parameters": [{"name": "Last-Event-ID", "in": "header", "required": false, "schema": {"type": "string"}, "description": "the last event id seen: the events since are replayed when still held, else a new snapshot is sent"}],
         "responses": responses(json!({"200": {"description": "an endless event stream", "content": {"text/event-stream": {"schema": sse_event()}}}}), rc, cfg, &[])}}));
@@ -717,6 +757,39 @@ fn commander_paths(cfg: &DocConfig) -> Map<String, Value> {
     };
     let own: &[u16] = if cfg.auth { &[401, 403] } else { &[] };
     let mut paths = Map::new();
+    let responder_security = if cfg.auth {
+        json!([{"bearer": []}, {"viewer_cookie": []}])
+    } else {
+        json!([])
+    };
+    let id_note = if cfg.auth {
+        "the responder is the agent its token names"
+    } else {
+        "this core has no token file: the responder is named by `id`"
+    };
+    let (press_codes, get_codes): (Vec<u16>, Vec<u16>) = if cfg.auth {
+        (
+            codes(&[&[400, 409, 413, 422, 503], &[401, 403, 429]]),
+            vec![400, 401, 403, 409, 422, 429],
+        )
+    } else {
+        (vec![400, 409, 413, 422, 503], vec![400, 409, 422])
+    };
+    paths.insert("/v1/responder/assignment".into(), json!({"get": {
+        "operationId": "responderAssignment", "summary": format!("A responder's assignment: target cell, MGRS and centre, the last press applied; {id_note}"), "security": responder_security,
+        "parameters": [{"name": "id", "in": "query", "required": false, "schema": uint(u64::from(u32::MAX), "uint32"),
+            "description": "the responder's id, on a core without a token file (required there)"}],
+        "responses": responses(json_ok("ResponderAssignment"), &get_codes, cfg,
+            &[(409, "this mission has no [geo] table: a phone's position cannot be placed on its grid"),
+              (403, "only with --token-file: the commander's token names no responder")])}}));
+    paths.insert("/v1/responder/press".into(), json!({"post": {
+        "operationId": "responderPress", "summary": format!("A responder's press (position, nobody, found, blocked) at the phone's position: that responder's report, numbered by `seq` (a replay is answered, not applied); {id_note}"), "security": responder_security,
+        "requestBody": {"required": true, "description": format!("at most {} bytes (413 beyond)", cfg.json_bytes),
+            "content": {"application/json": {"schema": schema_ref("PressRequest"),
+                "example": {"seq": 1, "lat": 0.0, "lon": 0.0, "accuracy_m": 5.0, "action": "position"}}}},
+        "responses": responses(json_ok("ResponderAssignment"), &press_codes, cfg,
+            &[(409, "no [geo] table, or the agent under this id is not a responder"),
+              (422, "well-formed but invalid: seq 0, a position off the grid or not WGS84, a bad note or accuracy")])}}));
     paths.insert("/v1/finds/verdict".into(), json!({"post": {
         "operationId": "verdict", "summary": "The commander's verdict on a find: verified (final) or rejected (the belief takes the cell as empty)", "security": security,
         "requestBody": {"required": true, "description": format!("at most {} bytes (413 beyond)", cfg.json_bytes),

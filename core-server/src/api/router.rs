@@ -25,9 +25,9 @@ use crate::api::context::{
     AppJson, AppState, Caller, Limits, check_cell, cookie, export_response, file_stem, send,
 };
 use crate::api::error::AppError;
-use crate::api::field;
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
 use crate::api::mapping;
+use crate::api::{field, responder};
 use crate::operation::command::Command;
 use crate::operation::federation;
 use crate::operation::state::now_ms;
@@ -64,6 +64,8 @@ pub fn app(state: AppState, limits: Limits) -> Router {
     // The commander's verdicts: their own auth (the commander token only, `api::field`).
     let judge = Router::new()
         .route("/v1/finds/verdict", post(field::verdict))
+        .route("/v1/responder/press", post(responder::press))
+        .route("/v1/responder/assignment", get(responder::get_assignment))
         .layer(DefaultBodyLimit::max(limits.json_bytes));
     let reads = Router::new()
         .route("/status", get(status))
@@ -72,6 +74,7 @@ pub fn app(state: AppState, limits: Limits) -> Router {
         .route_layer(middleware::from_fn_with_state(state.clone(), guard_reads));
     let views = Router::new()
         .route("/", get(page))
+        .route("/responder", get(responder::page))
         .route("/v1/events", get(events))
         .route("/v1/export/geojson", get(export_geojson))
         .route("/v1/export/gpx", get(export_gpx))
@@ -190,11 +193,15 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
     });
     match from_query {
         Some(token) if tokens.may_view(&token) => {
-            if req.uri().path() == "/" {
+            let page = req.uri().path();
+            if page == "/" || page == "/responder" {
                 let secure = if st.tls { "; Secure" } else { "" };
                 let set =
                     format!("{VIEW_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict{secure}");
-                let mut resp = (StatusCode::SEE_OTHER, [(header::LOCATION, "/")]).into_response();
+                let location =
+                    HeaderValue::from_static(if page == "/" { "/" } else { "/responder" });
+                let mut resp =
+                    (StatusCode::SEE_OTHER, [(header::LOCATION, location)]).into_response();
                 if let Ok(v) = HeaderValue::from_str(&set) {
                     resp.headers_mut().insert(header::SET_COOKIE, v);
                 }

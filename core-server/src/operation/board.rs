@@ -627,6 +627,25 @@ impl Mission {
         Ok(true)
     }
 
+    /// Logs that responder `agent` searched `cell` and found nobody (its negative scan comes
+    /// in its report). `false` for a cell that is not free.
+    pub fn log_searched(&mut self, cell: Cell, agent: u32, at_ms: u64) -> bool {
+        let dims = self.map.dims;
+        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+            return false;
+        }
+        let time_s = self.sim_time_s();
+        let activity = Activity::Searched { cell };
+        push_log(
+            &mut self.state,
+            at_ms,
+            time_s,
+            Actor::Agent(agent),
+            activity,
+        );
+        true
+    }
+
     /// Cells responders could not reach, row-major indices ascending.
     pub fn blocked(&self) -> &BTreeSet<u32> {
         &self.state.blocked

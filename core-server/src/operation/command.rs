@@ -6,7 +6,7 @@ use xface_protocol::wire::UploadResponse;
 
 use crate::operation::board::WordError;
 use crate::operation::exchange::{
-    AgentReport, Held, JoinAnswer, Joining, ReportAnswer, VerdictAnswer, VerdictOrder,
+    AgentReport, FieldWord, Held, JoinAnswer, Joining, ReportAnswer, VerdictAnswer, VerdictOrder,
 };
 
 use crate::operation::federation::{Decoded, UploadError};
@@ -64,6 +64,14 @@ pub enum Command {
     Verdict {
         order: VerdictOrder,
         reply: Reply<VerdictAnswer>,
+    },
+    /// A responder's word on a cell (searched, can't reach); answers whether it changed
+    /// anything.
+    Word {
+        agent: u32,
+        cell: xface_protocol::picture::grid::Cell,
+        word: FieldWord,
+        reply: Reply<bool>,
     },
     /// Periodic upkeep: lost agents, sector refresh, round deadlines.
     Tick,

@@ -244,6 +244,15 @@ pub struct VerdictAnswer {
     pub unchanged: bool,
 }
 
+/// A responder's word on a cell, besides its scans.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum FieldWord {
+    /// Searched, nobody here.
+    Searched,
+    /// Can't reach (a hazard): the cell leaves planning.
+    Blocked { note: String },
+}
+
 /// One line of the mission's activity log (`GET /v1/export/ics214`). Part of the snapshot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LogEntry {

@@ -156,6 +156,9 @@ impl Core {
             } => {
                 let _ = self.mission.apply_blocked(cell.into(), agent, note, at_ms);
             }
+            Record::Searched { cell, agent, at_ms } => {
+                self.mission.log_searched(cell.into(), agent, at_ms);
+            }
         }
         Ok(())
     }

@@ -30,7 +30,7 @@ use xface_protocol::wire::UploadResponse;
 
 use crate::operation::board::{Mission, MissionError};
 use crate::operation::command::{Command, Reply, WriteError};
-use crate::operation::exchange::{JoinAnswer, ReportAnswer, VerdictAnswer};
+use crate::operation::exchange::{FieldWord, JoinAnswer, ReportAnswer, VerdictAnswer};
 use crate::operation::federation::{Admission, RegionMerge};
 use crate::operation::state::{Core, Shared, now_ms};
 use crate::store::journal::{Journal, Record};
@@ -53,6 +53,7 @@ enum Pending {
     Report(Reply<ReportAnswer>, Box<Result<ReportAnswer, WriteError>>),
     Upload(Reply<UploadResponse>, Result<UploadResponse, WriteError>),
     Verdict(Reply<VerdictAnswer>, Result<VerdictAnswer, WriteError>),
+    Word(Reply<bool>, Result<bool, WriteError>),
 }
 
 impl Pending {
@@ -76,6 +77,9 @@ impl Pending {
                 let _ = tx.send(or_failed(r, durable));
             }
             Pending::Verdict(tx, r) => {
+                let _ = tx.send(or_failed(r, durable));
+            }
+            Pending::Word(tx, r) => {
                 let _ = tx.send(or_failed(r, durable));
             }
         }
@@ -465,6 +469,41 @@ impl Writer {
                     });
                 }
                 replies.push(Pending::Verdict(reply, result.map_err(WriteError::Word)));
+            }
+            Command::Word {
+                agent,
+                cell,
+                word,
+                reply,
+            } => {
+                let mut core = shared.lock();
+                let result = match word {
+                    FieldWord::Searched => {
+                        let logged = core.mission.log_searched(cell, agent, at_ms);
+                        if logged {
+                            records.push(Record::Searched {
+                                cell: cell.into(),
+                                agent,
+                                at_ms,
+                            });
+                        }
+                        Ok(logged)
+                    }
+                    FieldWord::Blocked { note } => {
+                        let r = core.mission.apply_blocked(cell, agent, note.clone(), at_ms);
+                        if let Ok(true) = r {
+                            records.push(Record::Blocked {
+                                cell: cell.into(),
+                                agent,
+                                note,
+                                at_ms,
+                            });
+                        }
+                        r.map_err(WriteError::Word)
+                    }
+                };
+                drop(core);
+                replies.push(Pending::Word(reply, result));
             }
             Command::Tick => {
                 let mut core = shared.lock();

@@ -119,6 +119,12 @@ pub enum Record {
         note: String,
         at_ms: u64,
     },
+    /// A responder searched a cell and found nobody (the scan itself is in its report).
+    Searched {
+        cell: StoredCell,
+        agent: u32,
+        at_ms: u64,
+    },
 }
 
 #[derive(Serialize, Deserialize)]

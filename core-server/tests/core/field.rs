@@ -170,3 +170,151 @@ async fn the_commander_judges_finds_the_belief_follows_and_the_log_keeps_it() {
     assert_eq!(app.get_text("/v1/export/ics214").await, ics214);
     app.stop().await;
 }
+
+const GEO_SCENARIO: &str = r#"
+name = "phones"
+width = 10
+height = 10
+hours = 6.0
+survivors = 5
+detection_prob = 0.8
+scan_requirement = 2
+scan_range = 1
+obstacle_ratio = 0.0
+base = [0, 0]
+cell_m = 20.0
+[geo]
+origin = [-19.05, -169.92]
+[agents]
+responder = 4
+"#;
+
+/// The cell centre's WGS84 position, through the same frame the core uses.
+fn centre(x: u16, y: u16) -> (f64, f64) {
+    use xface_protocol::geo::GeoFrame;
+    use xface_protocol::picture::grid::{Cell, Dims};
+    use xface_protocol::scenario::Geo;
+    let f = GeoFrame::new(
+        &Geo {
+            origin: [-19.05, -169.92],
+            rotation_deg: 0.0,
+        },
+        20.0,
+        Dims::new(10, 10),
+    );
+    let p = f.cell_centre(Cell::new(x, y));
+    (p.lat, p.lon)
+}
+
+async fn press(app: &TestApp, bearer: &str, body: &Value) -> (u16, Value) {
+    let r = app
+        .http
+        .post(app.url("/v1/responder/press"))
+        .bearer_auth(bearer)
+        .json(body)
+        .send()
+        .await
+        .unwrap();
+    let status = r.status().as_u16();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+#[tokio::test]
+async fn a_responders_presses_place_scan_verify_and_block_once_each() {
+    let fx = fixture();
+    std::fs::write(fx.path("scenario.toml"), GEO_SCENARIO).unwrap();
+    let app = TestApp::spawn(fx.settings()).await;
+    let me = token(2);
+    let (lat, lon) = centre(3, 4);
+    let at = |seq: u64, action: &str| json!({"seq": seq, "lat": lat, "lon": lon, "accuracy_m": 4.0, "action": action});
+    // The first press joins the responder where the phone is.
+    let (s, a) = press(&app, &me, &at(1, "position")).await;
+    assert_eq!(s, 200, "{a}");
+    assert_eq!(
+        (a["id"].as_u64(), a["cell"].clone()),
+        (Some(2), json!([3, 4]))
+    );
+    let target = a["target"].clone();
+    assert!(target["mgrs"].as_str().unwrap().len() == 15, "{a}");
+    let st = app.get_json("/status").await;
+    let agent = st["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["id"] == 2)
+        .unwrap()
+        .clone();
+    assert_eq!(
+        (agent["kind"].clone(), agent["position"].clone()),
+        (json!("responder"), json!([3, 4]))
+    );
+    // Nobody here: a responder's negative scan, and the log says so.
+    let (_, a) = press(&app, &me, &at(2, "nobody")).await;
+    assert_eq!(a["last_seq"], 2);
+    let cov = app.get_json("/coverage").await;
+    assert_eq!(cov["scans"][4 * 10 + 3], 1);
+    // Found someone: a verified find by agent 2, alive.
+    let mut found = at(3, "found");
+    found["found"] = json!("deceased");
+    found["note"] = json!("under the stairs");
+    let (s, _) = press(&app, &me, &found).await;
+    assert_eq!(s, 200);
+    let st = app.get_json("/status").await;
+    let f = find_at(&st, [3, 4]).unwrap();
+    assert_eq!(f["state"], "verified");
+    assert_eq!(f["verdict"]["by"], "agent 2");
+    assert_eq!(f["verdict"]["note"], "found deceased: under the stairs");
+    // Replayed (a lost answer): answered as a duplicate, nothing applied twice.
+    let (s, a) = press(&app, &me, &found).await;
+    assert_eq!((s, a["duplicate"].clone()), (200, json!(true)));
+    let rows = csv_rows(&app.get_text("/v1/export/ics214").await);
+    assert_eq!(rows.iter().filter(|r| r[5] == "verified").count(), 1);
+    assert_eq!(
+        rows.iter()
+            .filter(|r| r[5] == "searched" && r[3] == "agent 2")
+            .count(),
+        1
+    );
+    // Can't reach a cell further on: blocked, on the map's feed and out of planning.
+    let (blat, blon) = centre(6, 6);
+    let blocked = json!({"seq": 4, "lat": blat, "lon": blon, "action": "blocked", "note": "gas"});
+    assert_eq!(press(&app, &me, &blocked).await.0, 200);
+    assert!(
+        rows_after(&app)
+            .await
+            .iter()
+            .any(|r| r[5] == "blocked" && r[6] == "(6, 6)")
+    );
+    let ics204 = csv_rows(&app.get_text("/v1/export/ics204").await);
+    assert!(ics204[0][11].contains("(6, 6)"), "{:?}", ics204[0]);
+    // Refused: the commander's token (no responder), off the grid, seq 0, a bad latitude.
+    assert_eq!(press(&app, COMMANDER, &at(5, "position")).await.0, 403);
+    let off = json!({"seq": 5, "lat": 10.0, "lon": 10.0, "action": "position"});
+    assert_eq!(press(&app, &me, &off).await.0, 422);
+    assert_eq!(press(&app, &me, &at(0, "position")).await.0, 422);
+    let bad = json!({"seq": 5, "lat": 91.0, "lon": 0.0, "action": "position"});
+    assert_eq!(press(&app, &me, &bad).await.0, 422);
+    // The assignment read alone.
+    let r = app
+        .http
+        .get(app.url("/v1/responder/assignment"))
+        .bearer_auth(&me)
+        .send()
+        .await
+        .unwrap();
+    let a: Value = r.json().await.unwrap();
+    assert_eq!(
+        (a["id"].as_u64(), a["last_seq"].as_u64()),
+        (Some(2), Some(4))
+    );
+    app.stop().await;
+    // Without [geo] nothing can be placed.
+    let fx = fixture();
+    let app = TestApp::spawn(fx.settings()).await;
+    assert_eq!(press(&app, &token(1), &at(1, "position")).await.0, 409);
+    app.stop().await;
+}
+
+async fn rows_after(app: &TestApp) -> Vec<Vec<String>> {
+    csv_rows(&app.get_text("/v1/export/ics214").await)
+}

@@ -131,6 +131,12 @@ fn the_stored_layout_is_pinned_by_golden_bytes() {
     };
     // lsn 9, variant 8, [6, 7], agent 2, "", at_ms 11.
     assert_eq!(entry(9, &blocked), "0908060702000b");
+    let searched = Record::Searched {
+        cell: StoredCell { x: 1, y: 1 },
+        agent: 2,
+        at_ms: 3,
+    };
+    assert_eq!(entry(11, &searched), "0b0901010203");
     // An agent as actor: variant 1 and its id.
     let by_agent = Record::Verdict {
         cell: StoredCell { x: 0, y: 0 },
