@@ -152,18 +152,14 @@ pub async fn press(
     if req.seq == 0 || req.seq > MAX_JSON_INT {
         return Err(AppError::Invalid("seq starts at 1".into()));
     }
-    if !(req.lat.is_finite() && (-90.0..=90.0).contains(&req.lat))
-        || !(req.lon.is_finite() && (-180.0..=180.0).contains(&req.lon))
-    {
+    let on_earth = (-90.0..=90.0).contains(&req.lat) && (-180.0..=180.0).contains(&req.lon);
+    if !on_earth {
         return Err(AppError::Invalid(format!(
             "position ({}, {}) is not a WGS84 latitude and longitude",
             req.lat, req.lon
         )));
     }
-    if req
-        .accuracy_m
-        .is_some_and(|a| !a.is_finite() || a < 0.0 || a > 1e7)
-    {
+    if req.accuracy_m.is_some_and(|a| !(0.0..=1e7).contains(&a)) {
         return Err(AppError::Invalid(
             "accuracy_m must be a distance in metres".into(),
         ));
