@@ -28,7 +28,7 @@ pub fn chromium() -> Option<PathBuf> {
     None
 }
 
-fn eval_string(tab: &headless_chrome::Tab, js: &str) -> String {
+pub fn eval_string(tab: &headless_chrome::Tab, js: &str) -> String {
     tab.evaluate(js, false)
         .ok()
         .and_then(|r| r.value)
@@ -37,6 +37,33 @@ fn eval_string(tab: &headless_chrome::Tab, js: &str) -> String {
             other => other.to_string(),
         })
         .unwrap_or_default()
+}
+
+/// Debian's Chromium, headless, with what a test needs off (GPU, QUIC, background traffic).
+pub fn launch(chrome: PathBuf, window: (u32, u32)) -> Browser {
+    Browser::new(
+        LaunchOptions::default_builder()
+            .path(Some(chrome))
+            .headless(true)
+            .sandbox(false)
+            .window_size(Some(window))
+            .idle_browser_timeout(Duration::from_secs(120))
+            .args(
+                [
+                    "--disable-gpu",
+                    "--disable-quic",
+                    "--no-first-run",
+                    "--disable-background-networking",
+                    "--disable-component-update",
+                    "--disable-sync",
+                ]
+                .map(OsStr::new)
+                .to_vec(),
+            )
+            .build()
+            .unwrap(),
+    )
+    .expect("launch Chromium")
 }
 
 /// Waits until the page shows what `/status` says for `field`, within `limit`.
@@ -88,29 +115,7 @@ fn the_live_map_matches_status_in_a_real_browser_and_asks_nothing_of_other_hosts
         })
         .collect();
 
-    let browser = Browser::new(
-        LaunchOptions::default_builder()
-            .path(Some(chrome))
-            .headless(true)
-            .sandbox(false)
-            .window_size(Some((1400, 900)))
-            .idle_browser_timeout(Duration::from_secs(120))
-            .args(
-                [
-                    "--disable-gpu",
-                    "--disable-quic",
-                    "--no-first-run",
-                    "--disable-background-networking",
-                    "--disable-component-update",
-                    "--disable-sync",
-                ]
-                .map(OsStr::new)
-                .to_vec(),
-            )
-            .build()
-            .unwrap(),
-    )
-    .expect("launch Chromium");
+    let browser = launch(chrome, (1400, 900));
     let tab = browser.new_tab().unwrap();
     let requested = Arc::new(Mutex::new(Vec::<String>::new()));
     let sink = Arc::clone(&requested);

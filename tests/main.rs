@@ -5,6 +5,7 @@ mod chaos;
 mod compat;
 mod eval_cli;
 mod mission;
+mod responder;
 mod tak;
 mod teams;
 mod tls;
