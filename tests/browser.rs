@@ -61,7 +61,7 @@ pub fn launch(chrome: PathBuf, window: (u32, u32)) -> Browser {
                 .to_vec(),
             )
             .build()
-            .unwrap(),
+            .expect("launch options"),
     )
     .expect("launch Chromium")
 }

@@ -25,16 +25,16 @@ const COMMANDER: &str = "commander-token-0009";
 fn set_position(tab: &Tab, p: LatLonDeg) {
     let cmd: Emulation::SetGeolocationOverride =
         serde_json::from_value(json!({"latitude": p.lat, "longitude": p.lon, "accuracy": 3.0}))
-            .unwrap();
-    tab.call_method(cmd).unwrap();
+            .expect("a geolocation override");
+    tab.call_method(cmd).expect("set the emulated position");
 }
 
 fn offline(tab: &Tab, off: bool) {
     let cmd: Network::EmulateNetworkConditions = serde_json::from_value(json!({
         "offline": off, "latency": 0, "downloadThroughput": -1, "uploadThroughput": -1
     }))
-    .unwrap();
-    tab.call_method(cmd).unwrap();
+    .expect("network conditions");
+    tab.call_method(cmd).expect("set the network conditions");
 }
 
 fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) -> Duration {
@@ -87,7 +87,7 @@ fn a_responders_phone_guides_reports_and_queues_and_the_commander_judges_on_the_
     let scenario = ScenarioFile::parse(&src, "mission-field.toml")
         .unwrap()
         .resolve_seeded(7);
-    let geo = scenario.geo.clone().expect("the field scenario has [geo]");
+    let geo = scenario.geo.expect("the field scenario has [geo]");
     let frame = GeoFrame::new(
         &geo,
         scenario.cell_m,
