@@ -144,6 +144,10 @@ impl GeoFrame {
     /// The grid cell holding a WGS84 point, if it is on the grid.
     pub fn cell_at(&self, p: LatLonDeg) -> Option<Cell> {
         let (x, y) = self.to_grid(p);
+        // `NaN as i32` is 0: a point that is no point must not land on cell (0, 0).
+        if !(x.is_finite() && y.is_finite()) {
+            return None;
+        }
         self.dims.checked(x.round() as i32, y.round() as i32)
     }
 }
@@ -205,6 +209,11 @@ mod tests {
             frame(0.0, 20.0, 35).cell_at(LatLonDeg { lat: 0.0, lon: 0.0 }),
             None
         );
+        let nan = LatLonDeg {
+            lat: f64::NAN,
+            lon: 140.8694,
+        };
+        assert_eq!(frame(0.0, 20.0, 35).cell_at(nan), None);
     }
 
     #[test]

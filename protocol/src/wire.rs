@@ -33,8 +33,9 @@ pub const MODEL_VERSION_HEADER: &str = "x-xface-model-version";
 /// join). Bumped only by a change an older peer would misread.
 pub const PROTOCOL_MAJOR: u16 = 1;
 /// The protocol's minor version: additive changes (new optional fields) within the major.
-/// 1.1 added the version itself and the tolerance of unknown fields.
-pub const PROTOCOL_MINOR: u16 = 1;
+/// 1.1 added the version itself and the tolerance of unknown fields; 1.2 the report's
+/// [`PositionFix`] and the `position_*` fields of [`AgentStatus`].
+pub const PROTOCOL_MINOR: u16 = 2;
 
 /// Largest integer a request may carry, 2^53 - 1: the largest that survives a JSON parser
 /// reading numbers as doubles, and the largest a zero-fraction number (`3.0`) holds exactly.
@@ -152,6 +153,55 @@ pub struct ReportRequest {
     /// still its sector, the answer leaves the cells out (`sector_omitted`).
     #[serde(default, deserialize_with = "json_int::opt_u64")]
     pub known_sector: Option<u64>,
+    /// Where `position` came from, when a positioning device (GPS) gave it; absent: the
+    /// position is the agent's own (simulated), as before 1.2. Left out when `None`, so a
+    /// simulated agent's report is what a 1.0 core accepts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fix: Option<PositionFix>,
+}
+
+/// The state of an agent's positioning device at a report (`xface-agent --gpsd`).
+///
+/// With `valid` false the device has no fix now and `position` is the last cell it had one
+/// in: the core shows it stale. An agent never reports a position it did not measure.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PositionFix {
+    /// The device has a fix now (gpsd: a TPV with mode 2 or 3 on the grid, fresh).
+    pub valid: bool,
+    /// Estimated horizontal error of the last fix, metres (gpsd's `eph`); `None` when the
+    /// device gives none. In `[0, MAX_ACCURACY_M]`.
+    #[serde(default)]
+    pub accuracy_m: Option<f64>,
+    /// Seconds since the last valid fix when the report was made (0 while fixed); in
+    /// `[0, MAX_AGE_S]`.
+    pub age_s: f64,
+}
+
+impl PositionFix {
+    /// Largest `accuracy_m` a report may carry: 1000 km, past any meaningful GPS error.
+    pub const MAX_ACCURACY_M: f64 = 1.0e6;
+    /// Largest `age_s` a report may carry: about 115 days, longer than any mission.
+    pub const MAX_AGE_S: f64 = 1.0e7;
+
+    /// Why the values are out of bounds, if they are.
+    pub fn invalid_reason(&self) -> Option<String> {
+        if let Some(a) = self.accuracy_m
+            && !(a.is_finite() && (0.0..=Self::MAX_ACCURACY_M).contains(&a))
+        {
+            return Some(format!(
+                "fix.accuracy_m {a} is not in [0, {}]",
+                Self::MAX_ACCURACY_M
+            ));
+        }
+        if !(self.age_s.is_finite() && (0.0..=Self::MAX_AGE_S).contains(&self.age_s)) {
+            return Some(format!(
+                "fix.age_s {} is not in [0, {}]",
+                self.age_s,
+                Self::MAX_AGE_S
+            ));
+        }
+        None
+    }
 }
 
 /// An agent's assignment: its sector and where to go next.
@@ -354,6 +404,18 @@ pub struct AgentStatus {
     pub sector_size: usize,
     #[serde(default)]
     pub next_target: Option<Cell>,
+    /// The agent's last report said its positioning device has no fix: `position` is the
+    /// last cell it had one in. `false`: it had a fix. `None`: its reports carry no fix (the
+    /// position is its own, simulated), or not known since the core started (the fix state
+    /// is live, not journaled: it returns with the agent's next report).
+    #[serde(default)]
+    pub position_stale: Option<bool>,
+    /// Estimated horizontal error of the agent's last fix, metres; `None` when unknown.
+    #[serde(default)]
+    pub position_accuracy_m: Option<f64>,
+    /// Seconds since the agent's last valid fix, as of this answer; `None` when unknown.
+    #[serde(default)]
+    pub position_age_s: Option<f64>,
 }
 
 /// `GET /status`.
@@ -715,6 +777,36 @@ mod tests {
     }
 
     #[test]
+    fn a_report_without_a_fix_is_what_older_cores_read_and_one_with_a_fix_is_bounded() {
+        let mut r: ReportRequest =
+            serde_json::from_str(r#"{"seq":1,"step":0,"position":[0,0],"battery":1}"#).unwrap();
+        assert_eq!(r.fix, None);
+        assert!(serde_json::to_value(&r).unwrap().get("fix").is_none());
+        r = serde_json::from_str(
+            r#"{"seq":1,"step":0,"position":[0,0],"battery":1,"fix":{"valid":true,"age_s":0}}"#,
+        )
+        .unwrap();
+        let fix = r.fix.unwrap();
+        assert_eq!((fix.valid, fix.accuracy_m), (true, None));
+        assert_eq!(fix.invalid_reason(), None);
+        for (accuracy_m, age_s) in [
+            (Some(-1.0), 0.0),
+            (Some(f64::NAN), 0.0),
+            (Some(2.0e6), 0.0),
+            (None, -0.5),
+            (None, f64::INFINITY),
+            (None, 2.0e7),
+        ] {
+            let f = PositionFix {
+                valid: false,
+                accuracy_m,
+                age_s,
+            };
+            assert!(f.invalid_reason().is_some(), "{f:?}");
+        }
+    }
+
+    #[test]
     fn integers_may_have_a_zero_fraction_but_stay_in_bounds() {
         let parse = |seq: &str, cell: &str| {
             serde_json::from_str::<ReportRequest>(&format!(
@@ -764,6 +856,13 @@ mod tests {
             }],
             known_version: Some(11),
             known_sector: None,
+            // Present: postcard is not self-describing, so a field left out when `None`
+            // (`skip_serializing_if`) only round-trips when it is there.
+            fix: Some(PositionFix {
+                valid: false,
+                accuracy_m: Some(3.5),
+                age_s: 12.0,
+            }),
         };
         let bytes = postcard::to_stdvec(&r).unwrap();
         assert_eq!(postcard::from_bytes::<ReportRequest>(&bytes).unwrap(), r);

@@ -330,6 +330,7 @@ mod tests {
                 .collect(),
             known_version: None,
             known_sector: None,
+            fix: None,
         }
     }
 

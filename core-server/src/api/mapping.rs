@@ -124,6 +124,8 @@ mod tests {
             }],
             known_version: Some(12),
             known_sector: None,
+            // Not the board's: the router keeps it in the live fix table.
+            fix: None,
         };
         let (report, held) = agent_report(req);
         assert_eq!((report.seq, report.step, report.battery), (7, 40, 0.5));

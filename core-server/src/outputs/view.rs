@@ -223,6 +223,10 @@ pub fn agent_statuses(m: &Mission, now_ms: u64) -> Vec<AgentStatus> {
             step: a.step,
             sector_size: m.sector_size(a.id),
             next_target: m.target_of(a.id),
+            // The live fix table fills these in (`operation::positions`): not journaled.
+            position_stale: None,
+            position_accuracy_m: None,
+            position_age_s: None,
         })
         .collect()
 }

@@ -161,6 +161,9 @@ fn status(id: u32, kind: AgentKind) -> AgentStatus {
         step: 10,
         sector_size: 30,
         next_target: Some(Cell::new(5, 6)),
+        position_stale: None,
+        position_accuracy_m: None,
+        position_age_s: None,
     }
 }
 

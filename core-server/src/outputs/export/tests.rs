@@ -642,6 +642,9 @@ fn hand_view() -> (MissionView, GeoFrame) {
         step: 3,
         sector_size: 1,
         next_target: None,
+        position_stale: None,
+        position_accuracy_m: None,
+        position_age_s: None,
     };
     let mut tracks = BTreeMap::new();
     tracks.insert(
