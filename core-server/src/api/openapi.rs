@@ -21,7 +21,9 @@
 use serde_json::{Map, Value, json};
 use xface_protocol::picture::belief::{FEATURE_NAMES, FEATURES};
 use xface_protocol::picture::grid::Dims;
-use xface_protocol::wire::{MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR};
+use xface_protocol::wire::{
+    MAX_JSON_INT, MODEL_VERSION_HEADER, PROTOCOL_MAJOR, PROTOCOL_MINOR, PositionFix,
+};
 
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
 
@@ -179,7 +181,22 @@ fn report_request(cfg: &DocConfig) -> Value {
         "known_version": {"type": ["integer", "null"], "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64",
             "description": "the map version the agent holds: the answer lists the cells changed after it; absent or null: how far the core's last answer got"},
         "known_sector": {"type": ["integer", "null"], "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64",
-            "description": "sector_fingerprint of the sector the agent holds: while unchanged, answers leave its cells out"}
+            "description": "sector_fingerprint of the sector the agent holds: while unchanged, answers leave its cells out"},
+        "fix": {"anyOf": [schema_ref("PositionFix"), {"type": "null"}],
+            "description": "the positioning device's state (GPS, protocol 1.2); absent or null: the position is the agent's own"}
+    }})
+}
+
+/// The report's `fix` (protocol 1.2): live in `/status`, never journaled.
+fn position_fix() -> Value {
+    json!({"type": "object", "required": ["valid", "age_s"],
+    "description": "the agent's positioning device at this report; valid false: no fix now, position is the last fixed cell (shown stale)",
+    "properties": {
+        "valid": {"type": "boolean", "description": "the device has a fix now"},
+        "accuracy_m": {"type": ["number", "null"], "minimum": 0, "maximum": PositionFix::MAX_ACCURACY_M, "format": "double",
+            "description": "estimated horizontal error of the last fix, metres (gpsd eph); null: unknown"},
+        "age_s": {"type": "number", "minimum": 0, "maximum": PositionFix::MAX_AGE_S, "format": "double",
+            "description": "seconds since the last valid fix when the report was made"}
     }})
 }
 
@@ -328,7 +345,10 @@ fn agent_status(d: Dims) -> Value {
             "last_seq": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64"},
             "step": {"type": "integer", "minimum": 0, "maximum": MAX_JSON_INT, "format": "uint64"},
             "sector_size": {"type": "integer", "minimum": 0, "maximum": d.cells(), "format": "uint64"},
-            "next_target": {"oneOf": [cell(d), {"type": "null"}]}
+            "next_target": {"oneOf": [cell(d), {"type": "null"}]},
+            "position_stale": {"type": ["boolean", "null"], "description": "the last report said the positioning device has no fix: position is its last fixed cell; null: no device (simulated position) or unknown since the core started"},
+            "position_accuracy_m": {"type": ["number", "null"], "minimum": 0, "format": "double", "description": "estimated horizontal error of the last fix, metres; null: unknown"},
+            "position_age_s": {"type": ["number", "null"], "minimum": 0, "format": "double", "description": "seconds since the agent's last valid fix, as of this answer; null: unknown"}
         }),
     )
 }
@@ -444,6 +464,7 @@ fn schemas(cfg: &DocConfig) -> Map<String, Value> {
     s.insert("Cell".into(), cell(d));
     s.insert("JoinRequest".into(), join_request(cfg));
     s.insert("ReportRequest".into(), report_request(cfg));
+    s.insert("PositionFix".into(), position_fix());
     s.insert("Assignment".into(), assignment(d));
     s.insert("JoinResponse".into(), join_response());
     s.insert("ReportResponse".into(), report_response(d));

@@ -517,6 +517,10 @@ async fn report(
     for s in &req.scans {
         check_cell(st.dims, s.cell, "scanned cell")?;
     }
+    if let Some(why) = req.fix.as_ref().and_then(|f| f.invalid_reason()) {
+        return Err(AppError::Invalid(why));
+    }
+    let (seq, fix) = (req.seq, req.fix);
     let (report, held) = mapping::agent_report(req);
     let answer = send(&st, |reply| Command::Report {
         id,
@@ -525,7 +529,11 @@ async fn report(
         reply,
     })
     .await?;
-    Ok(Json(mapping::report_response(answer)))
+    let answer = mapping::report_response(answer);
+    if !answer.duplicate {
+        st.shared.positions.note(id, seq, fix, now_ms());
+    }
+    Ok(Json(answer))
 }
 
 async fn upload(
@@ -613,6 +621,7 @@ async fn status(State(st): State<AppState>) -> Json<StatusResponse> {
     let now = now_ms();
     let mut body = crate::outputs::view::status(&st.shared.lock(), &st.scenario_name, now);
     body.teams = st.shared.teams.statuses(now);
+    st.shared.positions.annotate(&mut body.agents, now);
     Json(body)
 }
 

@@ -4,6 +4,7 @@ pub mod board;
 pub mod command;
 pub mod exchange;
 pub mod federation;
+pub mod positions;
 pub mod region_sender;
 pub mod state;
 pub mod writer;

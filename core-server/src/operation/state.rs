@@ -186,6 +186,8 @@ pub struct Shared {
     pub durable_notify: tokio::sync::Notify,
     /// The other teams (`crate::teams`), as `/status` lists them; empty without `--nats`.
     pub teams: crate::teams::roster::Roster,
+    /// The agents' last GPS fixes, as `/status` shows them: live, not journaled.
+    pub positions: crate::operation::positions::Positions,
     /// How many times the state was rebuilt from the journal in process: what is not
     /// journaled (other teams' cells) must then be applied again.
     rebuilds: AtomicU64,
@@ -200,6 +202,7 @@ impl Shared {
             durable: AtomicU64::new(0),
             durable_notify: tokio::sync::Notify::new(),
             teams: crate::teams::roster::Roster::default(),
+            positions: crate::operation::positions::Positions::default(),
             rebuilds: AtomicU64::new(0),
         })
     }
