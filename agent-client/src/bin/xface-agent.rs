@@ -1,6 +1,9 @@
 //! `xface-agent`: one live X-FACE agent (docs/cli.md). Parses flags
 //! and runs [`xface_agent::runtime::run`]; exits 0 when its mission time is over.
 //!
+//! With `--gpsd HOST:PORT` the agent follows a real device's GPS instead of simulating its
+//! moves, and prints the core's target as guidance (`xface_agent::runtime::gps`).
+//!
 //! The simulated sensor senses the world as the scenario's `[truth]` table says it is; the
 //! agent decides on its belief (the nominal scenario, the survivor prior of `--prior FILE|none`,
 //! absent = the shipped prior, and the sensor estimates the core calibrates and sends back).
@@ -79,6 +82,14 @@ struct Cli {
     /// Print the summary as JSON on stdout at the end.
     #[arg(long)]
     json: bool,
+    /// Take the position from gpsd at HOST:PORT (e.g. 127.0.0.1:2947) in real time: the
+    /// core's next target is printed as guidance instead of being moved to. Needs a scenario
+    /// with [geo].
+    #[arg(long, value_name = "HOST:PORT")]
+    gpsd: Option<String>,
+    /// With --gpsd: seconds after which a fix without a newer one counts as no fix.
+    #[arg(long, default_value_t = 3.0)]
+    gps_stale_s: f64,
 }
 
 fn parse_kind(s: &str) -> Result<AgentKind, String> {
@@ -133,6 +144,8 @@ fn run_cli() -> anyhow::Result<()> {
     cfg.wait = seconds("wait-s", cli.wait_s)?;
     cfg.timeout = seconds("timeout-s", cli.timeout_s)?;
     cfg.settle = seconds("settle-s", cli.settle_s)?;
+    cfg.gps_stale = seconds("gps-stale-s", cli.gps_stale_s)?;
+    cfg.gpsd = cli.gpsd;
     let id = cfg.id;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

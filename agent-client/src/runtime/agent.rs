@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
+use xface_protocol::geo::GeoFrame;
 use xface_protocol::model::aasq::{self, AasqConfig, LayerActivityWindow};
 use xface_protocol::model::aggregate::ReliabilityInputs;
 use xface_protocol::model::envelope::{UploadEnvelope, idempotency_key};
@@ -18,8 +19,8 @@ use xface_protocol::picture::{Picture, ScanEffect, negative_update, positive_upd
 use xface_protocol::scenario::{AgentKind, Scenario};
 use xface_protocol::seed::{self, Stream};
 use xface_protocol::wire::{
-    BeliefStatus, CellChange, JoinRequest, ProtocolVersion, ReportRequest, ReportResponse,
-    ScanReport,
+    BeliefStatus, CellChange, JoinRequest, PositionFix, ProtocolVersion, ReportRequest,
+    ReportResponse, ScanReport,
 };
 use xface_scenarios::knowledge::{Observation, TeamKnowledge};
 use xface_scenarios::sensor::{Reading, Sensor, SimSensor};
@@ -28,6 +29,7 @@ use xface_scenarios::world::AgentState;
 
 use super::body::Body;
 use super::config::{AgentConfig, RuntimeError, Summary};
+use super::gps::{GpsCounters, GpsReading, Guidance, Now, read_gpsd};
 use super::link::{Backoff, Link, LinkConfig, LinkError};
 use super::queue::ReportQueue;
 use crate::learner::{Dqn, DqnConfig, EpsilonSchedule, TargetUpdate};
@@ -105,6 +107,10 @@ struct Agent {
     fetches: u64,
     updates: u64,
     last_upload_bytes: usize,
+    /// With `--gpsd`: the device's fix state, sent with the next report.
+    fix: Option<PositionFix>,
+    guidance: Option<Guidance>,
+    gps_counters: Option<GpsCounters>,
 }
 
 fn decode_model(bytes: &[u8], expected: Option<&Architecture>) -> Result<(ParamSet, u64), String> {
@@ -227,6 +233,21 @@ impl Agent {
         })?;
         let world = WorldFile::load(&cfg.scenario)?;
         let scenario = world.scenario.resolve_seeded(cfg.seed);
+        if let Some(addr) = &cfg.gpsd {
+            // Before any wait for the core: a GPS agent that cannot map fixes is useless.
+            if scenario.geo.is_none() {
+                return Err(RuntimeError::Config(format!(
+                    "--gpsd {addr}: {} has no [geo] table, so a GPS fix cannot be mapped to a \
+                     cell (add [geo] origin = [lat, lon], rotation_deg = ...)",
+                    cfg.scenario.display()
+                )));
+            }
+            if cfg.tick == Some(Duration::ZERO) {
+                return Err(RuntimeError::Config(
+                    "--tick-ms 0 with --gpsd: a GPS agent runs in real time".into(),
+                ));
+            }
+        }
         let prior = shipped_prior::from_flag(cfg.prior.as_deref())?;
         let map = Map::generate(&scenario, cfg.seed)
             .map_err(|e| RuntimeError::Config(format!("{}: map: {e}", cfg.scenario.display())))?;
@@ -349,6 +370,9 @@ impl Agent {
             fetches: 0,
             updates: 0,
             last_upload_bytes: 0,
+            fix: None,
+            guidance: None,
+            gps_counters: None,
             sensor,
             body,
             template,
@@ -526,6 +550,7 @@ impl Agent {
             scans: std::mem::take(&mut self.scan_buf),
             known_version: None,
             known_sector: None,
+            fix: self.fix,
         };
         self.queue.push(r)?;
         Ok(())
@@ -793,6 +818,11 @@ impl Agent {
             );
             return Ok(());
         }
+        if self.cfg.gpsd.is_some() {
+            // Moved by its operator, the agent took no decisions to learn from: nothing to
+            // upload, and no round waits on it.
+            return Ok(());
+        }
         self.upload(8).await;
         // Wait until every agent of the team is done and the global version has stayed put
         // for `settle` (longer than the core's round deadline): then no round is left open
@@ -853,6 +883,8 @@ impl Agent {
             link: self.link.stats,
             wall_s,
             bytes_per_mission_hour: if hours > 0.0 { bytes / hours } else { 0.0 },
+            guidance: self.guidance,
+            gps: self.gps_counters,
         }
     }
 }
@@ -862,6 +894,9 @@ impl Agent {
 pub async fn run(cfg: AgentConfig) -> Result<Summary, RuntimeError> {
     let started = Instant::now();
     let (mut agent, start_tick) = Agent::start(cfg).await?;
+    if let Some(addr) = agent.cfg.gpsd.clone() {
+        return run_gps(agent, start_tick, addr, started).await;
+    }
     agent.flush(true).await?;
     let mission_ticks = agent.scenario.mission_ticks();
     let tick = agent
@@ -911,11 +946,212 @@ pub async fn run(cfg: AgentConfig) -> Result<Summary, RuntimeError> {
         tokio::time::sleep_until(due).await;
     }
     agent.finish(mission_ticks).await?;
-    let summary = agent.summary(start_tick, mission_ticks, started.elapsed().as_secs_f64());
+    write_summary(&agent, start_tick, mission_ticks, started)
+}
+
+fn write_summary(
+    agent: &Agent,
+    start_tick: u32,
+    end_tick: u32,
+    started: Instant,
+) -> Result<Summary, RuntimeError> {
+    let summary = agent.summary(start_tick, end_tick, started.elapsed().as_secs_f64());
     let json = serde_json::to_vec_pretty(&summary)
         .map_err(|e| RuntimeError::Config(format!("summary: {e}")))?;
     write_atomic(&agent.cfg.data_dir.join("summary.json"), &json)?;
     Ok(summary)
+}
+
+/// Fix-triggered reports are at least this far apart: a fix wandering over a cell's edge at
+/// gpsd's rate must not turn into a report (an fsync on both sides) per TPV. Tick reports
+/// are not held back.
+const GPS_MIN_REPORT_GAP: Duration = Duration::from_millis(200);
+/// While waiting for a first fix, the operator is reminded every this many ticks.
+const GPS_WAIT_NOTICE_TICKS: u32 = 10;
+
+/// The last cell the device had a fix in.
+#[derive(Clone, Copy)]
+struct Fixed {
+    cell: Cell,
+    at: xface_protocol::geo::LatLonDeg,
+    accuracy_m: Option<f64>,
+    /// When the agent last saw a valid fix.
+    seen: Instant,
+}
+
+/// The agent moved by its operator, positioned by gpsd, in real time (`--gpsd`).
+///
+/// Each tick (the scenario's, or `--tick-ms`): the battery model drains, a scan finishes when
+/// the device has stayed `scan_ticks` ticks in one fixed cell (the simulated sensor stands in
+/// for a real detector, read at the GPS cell), and a report goes to the core. A fix that
+/// changes the cell, and the loss of the fix, are reported at once (at most one per
+/// [`GPS_MIN_REPORT_GAP`]). The core's target is printed as guidance, never acted on.
+///
+/// A position is never invented: until the first fix the agent neither joins nor reports;
+/// without a fix it reports its last fixed cell with `fix.valid = false` (the core shows it
+/// stale) and scans nothing (a reading at an unknown place would be put on the wrong cell).
+async fn run_gps(
+    mut agent: Agent,
+    start_tick: u32,
+    addr: String,
+    started: Instant,
+) -> Result<Summary, RuntimeError> {
+    let geo = agent
+        .scenario
+        .geo
+        .ok_or_else(|| RuntimeError::Config("--gpsd needs a scenario with [geo]".into()))?;
+    let frame = GeoFrame::new(&geo, agent.scenario.cell_m, agent.map.dims);
+    let (tx, mut rx) = tokio::sync::watch::channel(GpsReading::default());
+    let reader = tokio::spawn(read_gpsd(
+        addr.clone(),
+        tx,
+        seed::derive(agent.cfg.seed, 9000 + u64::from(agent.id())),
+    ));
+    let mission_ticks = agent.scenario.mission_ticks();
+    let tick = agent
+        .cfg
+        .tick
+        .unwrap_or_else(|| Duration::from_secs_f64(agent.scenario.tick_s()));
+    let stale = agent.cfg.gps_stale;
+    let scan_ticks = agent.scenario.scan_ticks().max(1);
+    let id = agent.id();
+    println!("gps: agent {id} reading gpsd at {addr}; no position until its first fix");
+    let mut t = start_tick;
+    let mut next_tick = tokio::time::Instant::now() + tick;
+    let mut held: Option<Fixed> = None;
+    let mut valid = false;
+    let mut lost_said: Option<String> = None;
+    let mut dwell = 0u32;
+    let mut report_due = false;
+    let mut last_report: Option<Instant> = None;
+    let mut ticked;
+    while t < mission_ticks {
+        let expiry = match (valid, held) {
+            (true, Some(h)) => tokio::time::Instant::from_std(h.seen + stale),
+            _ => next_tick,
+        };
+        let retry = match (report_due, last_report) {
+            (true, Some(l)) => tokio::time::Instant::from_std(l + GPS_MIN_REPORT_GAP),
+            _ => next_tick,
+        };
+        ticked = false;
+        tokio::select! {
+            () = tokio::time::sleep_until(next_tick) => ticked = true,
+            r = rx.changed() => {
+                if r.is_err() {
+                    return Err(RuntimeError::Config("the gpsd client stopped".into()));
+                }
+            }
+            () = tokio::time::sleep_until(expiry) => {}
+            () = tokio::time::sleep_until(retry) => {}
+        }
+        let now = Instant::now();
+        let (state, counters) = {
+            let r = rx.borrow_and_update();
+            (r.now(now, stale), r.counters)
+        };
+        agent.gps_counters = Some(counters);
+        let lost = match state {
+            Now::Fixed(fix) => match frame.cell_at(fix.at) {
+                Some(cell) => {
+                    if held.is_none_or(|h| h.cell != cell) {
+                        dwell = 0;
+                        report_due = true;
+                        if held.is_none() {
+                            println!("gps: first fix, cell {cell}");
+                        }
+                    }
+                    if !valid {
+                        report_due = true;
+                        if held.is_some() {
+                            println!("gps: fix again, cell {cell}");
+                        }
+                    }
+                    held = Some(Fixed {
+                        cell,
+                        at: fix.at,
+                        accuracy_m: fix.accuracy_m,
+                        seen: fix.received,
+                    });
+                    agent.body.pos = cell;
+                    valid = true;
+                    lost_said = None;
+                    None
+                }
+                None => Some(format!(
+                    "the fix ({:.6}, {:.6}) is off the mission grid",
+                    fix.at.lat, fix.at.lon
+                )),
+            },
+            Now::Lost(why) => Some(why),
+        };
+        if let Some(why) = lost {
+            if valid {
+                report_due = true;
+            }
+            valid = false;
+            dwell = 0;
+            if lost_said.as_deref() != Some(why.as_str()) {
+                match held {
+                    Some(h) => println!(
+                        "gps: NO FIX ({why}); reporting the last fixed cell {} as stale",
+                        h.cell
+                    ),
+                    None => println!("gps: no fix yet ({why}); not reporting a position"),
+                }
+                lost_said = Some(why);
+            }
+        }
+        if ticked {
+            t += 1;
+            next_tick += tick;
+            agent.body.hold();
+            if valid {
+                dwell += 1;
+                if dwell >= scan_ticks {
+                    agent.sense();
+                    dwell = 0;
+                }
+            }
+            if held.is_some() {
+                report_due = true;
+            } else if (t - start_tick) % GPS_WAIT_NOTICE_TICKS == 0 {
+                println!("gps: still no fix; waiting (tick {t})");
+            }
+        }
+        let Some(h) = held else {
+            continue;
+        };
+        let gap_ok = last_report.is_none_or(|l| now.duration_since(l) >= GPS_MIN_REPORT_GAP);
+        if report_due && (ticked || gap_ok) {
+            // While fixed, the age of the newest TPV; without a fix, of the last good one.
+            let age = now.saturating_duration_since(h.seen);
+            agent.fix = Some(PositionFix {
+                valid,
+                accuracy_m: h.accuracy_m,
+                age_s: age.as_secs_f64().min(PositionFix::MAX_AGE_S),
+            });
+            let before = agent.target;
+            agent.report_now(t).await?;
+            report_due = false;
+            last_report = Some(now);
+            if let Some(target) = agent.target {
+                let g = Guidance::new(&frame, h.at, h.cell, target, valid);
+                let said = agent.guidance.map(|o| (o.target, o.from, o.fix_valid));
+                if said != Some((g.target, g.from, g.fix_valid)) || before != agent.target {
+                    println!("{g}");
+                }
+                agent.guidance = Some(g);
+            }
+        } else if ticked && !agent.queue.is_empty() {
+            agent.flush(false).await?;
+        }
+    }
+    reader.abort();
+    if held.is_some() {
+        agent.finish(mission_ticks).await?;
+    }
+    write_summary(&agent, start_tick, mission_ticks, started)
 }
 
 #[cfg(test)]

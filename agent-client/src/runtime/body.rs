@@ -89,6 +89,22 @@ impl Body {
         }
         out
     }
+
+    /// One tick where the body is moved by someone else (a person or an autopilot, the agent
+    /// following GPS): no decision, no move, no scan; the battery drains as the world's rules
+    /// say, the model standing in for a real battery gauge. True when it ran out now.
+    pub fn hold(&mut self) -> bool {
+        if !self.active {
+            return false;
+        }
+        self.battery -= self.drain_per_tick;
+        if self.battery <= 0.0 {
+            self.battery = 0.0;
+            self.active = false;
+            return true;
+        }
+        false
+    }
 }
 
 #[cfg(test)]

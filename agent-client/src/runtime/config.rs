@@ -9,6 +9,7 @@ use thiserror::Error;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::ProtocolVersion;
 
+use super::gps::{GpsCounters, Guidance};
 use super::link::{LinkError, LinkSetupError, LinkStats};
 use super::queue::QueueError;
 use crate::shipped_prior::PriorLoadError;
@@ -53,6 +54,11 @@ pub struct AgentConfig {
     /// At the end, how long the global version must stay unchanged (with every agent done)
     /// before the agent takes it as final; longer than the core's round deadline.
     pub settle: Duration,
+    /// `HOST:PORT` of gpsd: the position comes from its fixes, in real time, and the core's
+    /// target is guidance for the operator (`runtime::gps`); `None`: simulated moves.
+    pub gpsd: Option<String>,
+    /// With `gpsd`: a fix older than this counts as none.
+    pub gps_stale: Duration,
 }
 
 impl AgentConfig {
@@ -80,6 +86,8 @@ impl AgentConfig {
             settle: Duration::from_secs(35),
             timeout: Duration::from_secs(5),
             queue_capacity: 4096,
+            gpsd: None,
+            gps_stale: Duration::from_secs(3),
         }
     }
 }
@@ -138,4 +146,10 @@ pub struct Summary {
     pub wall_s: f64,
     /// Bytes sent plus received per simulated mission hour.
     pub bytes_per_mission_hour: f64,
+    /// With `--gpsd`: the last guidance given (`None` before the core gave a target).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub guidance: Option<Guidance>,
+    /// With `--gpsd`: what the gpsd client saw.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gps: Option<GpsCounters>,
 }

@@ -20,11 +20,14 @@
 //! - [`link`]: HTTP calls, the loss injector, backoff, byte counters.
 //! - [`queue`]: the on-disk store-and-forward queue of unacknowledged reports.
 //! - [`config`]: the agent's settings, its error and its summary.
-//! - [`agent`]: the loop tying them to the sensor and the learner.
+//! - [`gps`]: positions from gpsd (`--gpsd`), its parser, and the guidance printed.
+//! - [`agent`]: the loop tying them to the sensor and the learner; with `--gpsd` the loop
+//!   that follows the device's fixes instead of simulating moves.
 
 pub mod agent;
 pub mod body;
 pub mod config;
+pub mod gps;
 pub mod link;
 pub mod queue;
 
