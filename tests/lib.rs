@@ -10,6 +10,9 @@ pub mod kit;
 
 pub use kit::Kit;
 
+/// A GPS receiver for tests: NMEA over TCP into a real gpsd.
+pub mod gps_feed;
+
 /// A journal disk that fails for a while (`prlimit` on a core ignoring SIGXFSZ).
 #[path = "../core-server/tests/disk_fault.rs"]
 pub mod disk_fault;

@@ -4,6 +4,7 @@ mod browser;
 mod chaos;
 mod compat;
 mod eval_cli;
+mod gps;
 mod mission;
 mod tak;
 mod teams;
