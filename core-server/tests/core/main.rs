@@ -14,5 +14,6 @@ mod harness;
 mod kit;
 mod live;
 mod persistence;
+mod positions;
 mod provision;
 mod tls;
