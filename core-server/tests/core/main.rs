@@ -15,5 +15,6 @@ mod harness;
 mod kit;
 mod live;
 mod persistence;
+mod positions;
 mod provision;
 mod tls;
