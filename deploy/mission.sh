@@ -15,7 +15,15 @@
 # minutes), SEED (7), SCENARIO (deploy/mission-field.toml), MODEL (default
 # agent-client/models/default.xfm), PRIOR (the core's survivor prior model, default
 # agent-client/models/prior.xfm; `none` for the uniform prior), KIT (an existing startup-kit
-# directory as `xface-core init --out DIR` writes it; default: a new one in the run dir).
+# directory as `xface-core init --out DIR` writes it; default: a new one in the run dir),
+# PHONES (0: kits for this many more responders, beyond the scenario's agents, whose phones
+# join through the responder page; their links are printed).
+#
+# The field variant, on a real area imported from OpenStreetMap (Alofi, Niue, the shipped
+# ODbL extract; no [truth]: the simulated world draws its survivors from the map's occupancy):
+#   SCENARIO=deploy/field/alofi.toml PHONES=2 ./deploy/mission.sh
+# The commander's link (the live map with the commander's token: verdicts on finds) is
+# printed either way.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -30,6 +38,7 @@ URL="https://127.0.0.1:${PORT}"
 RUN_DIR="$(mktemp -d "${TMPDIR:-/tmp}/xface-mission.XXXXXX")"
 TARGET="${CARGO_TARGET_DIR:-target}"
 KIT="${KIT:-}"
+PHONES="${PHONES:-0}"
 
 PIDS=()
 cleanup() {
@@ -55,7 +64,7 @@ AGENTS="$(python3 -c "import sys, tomllib; print(sum(tomllib.load(open(sys.argv[
 # KIT/agent-N/{token,ca.pem}.
 if [[ -z "$KIT" ]]; then
   KIT="$RUN_DIR/kit"
-  "$TARGET/release/xface-core" init --out "$KIT" --agents "$AGENTS" >"$RUN_DIR/init.log" 2>&1 || {
+  "$TARGET/release/xface-core" init --out "$KIT" --agents "$((AGENTS + PHONES))" >"$RUN_DIR/init.log" 2>&1 || {
     cat "$RUN_DIR/init.log"
     echo "cannot provision the mission (xface-core init); see above"
     exit 1
@@ -99,6 +108,16 @@ for id in $(seq "$AGENTS"); do
 done
 echo "core on $URL (HTTPS, tokens), $AGENTS agents ($SCENARIO), ${LOSS} loss, ${TICK_MS} ms per 20 s tick"
 echo "live map: $URL/?token=$VIEW_TOKEN"
+COMMANDER_TOKEN=""
+if [[ -f "$KIT/commander/token" ]]; then
+  COMMANDER_TOKEN="$(tr -d '[:space:]' <"$KIT/commander/token")"
+  echo "commander's live map (verdicts on finds): $URL/?token=$COMMANDER_TOKEN"
+fi
+for ((phone = AGENTS + 1; phone <= AGENTS + PHONES; phone++)); do
+  if [[ -f "$KIT/agent-$phone/token" ]]; then
+    echo "responder $phone's phone: $URL/responder?token=$(tr -d '[:space:]' <"$KIT/agent-$phone/token")"
+  fi
+done
 echo "  its certificate is signed by this mission's own CA, $CA, which no browser knows:"
 echo "  accept the browser's warning once, or import that file as a trusted authority."
 echo "  This script talks to the core with curl --cacert $CA."
@@ -110,9 +129,10 @@ if not d:
     print("  (core not answering)")
     sys.exit()
 h = d.get("sim_time_s", 0) / 3600
-pending = sum(1 for f in d.get("finds", []) if f.get("state") == "pending")
-print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d  pending %2d  rounds %d  model v%s  agents active %d" % (
-    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), pending, d.get("rounds", 0),
+states = [f.get("state") for f in d.get("finds", [])]
+print("  t=%4.1f h  coverage %5.1f%%  confirmed %2d  pending %2d  verified %d  rejected %d  rounds %d  model v%s  agents active %d" % (
+    h, 100 * d.get("coverage_ratio", 0), d.get("confirmed_survivors", 0), states.count("pending"),
+    states.count("verified"), states.count("rejected"), d.get("rounds", 0),
     d.get("model_version"), d.get("agents_active", 0)))
 EOF
 cat >"$RUN_DIR/summary.py" <<'EOF'
@@ -133,8 +153,10 @@ for a in d.get("agents", []):
 print()
 finds = d.get("finds", [])
 pending = [f for f in finds if f.get("state") == "pending"]
-print("coverage %.1f%%, confirmed %d, pending finds %d, federation rounds %d, global model v%s, mission time %.1f h" % (
-    100 * d["coverage_ratio"], d["confirmed_survivors"], len(pending), d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
+states = [f.get("state") for f in finds]
+print("coverage %.1f%%, confirmed %d (verified by a person %d, rejected %d), pending finds %d, federation rounds %d, global model v%s, mission time %.1f h" % (
+    100 * d["coverage_ratio"], d["confirmed_survivors"], states.count("verified"), states.count("rejected"),
+    len(pending), d["rounds"], d["model_version"], d["sim_time_s"] / 3600))
 try:
     j = json.load(open(os.path.join(run, "judged.json")))
     print("of the %d confirmed: %d hold a survivor, %d do not (judged by the simulated world, which the core never sees; %d survivors placed)" % (
@@ -171,7 +193,9 @@ get /coverage 2>/dev/null | "$TARGET/release/xface-eval" --judge - --scenario "$
 status | python3 "$RUN_DIR/summary.py" "$RUN_DIR"
 echo
 echo "live map: $URL/?token=$VIEW_TOKEN  (certificate: the mission CA in $CA)"
+[[ -n "$COMMANDER_TOKEN" ]] && echo "commander: $URL/?token=$COMMANDER_TOKEN  (verify or reject each find)"
 echo "exports:  $URL/v1/export/geojson  $URL/v1/export/gpx  $URL/v1/export/kml"
+echo "ICS:      $URL/v1/export/ics214 (activity log)  $URL/v1/export/ics204 (assignments)"
 echo "status:   $URL/status"
 echo "coverage: $URL/coverage"
 echo "metrics:  $URL/metrics"

@@ -7,7 +7,6 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use xface_protocol::wire::ErrorBody;
 
-use crate::operation::board::WordError;
 use crate::operation::command::WriteError;
 use crate::operation::federation::UploadError;
 
@@ -124,7 +123,8 @@ impl From<WriteError> for AppError {
                 AppError::Forbidden(e.to_string())
             }
             WriteError::Upload(e) => AppError::Invalid(e.to_string()),
-            WriteError::Word(e @ WordError::NotFree(_)) => AppError::Invalid(e.to_string()),
+            // Also a cell that is not free: which cells are obstacles is the map's, not
+            // something a request's shape can get wrong.
             WriteError::Word(e) => AppError::Conflict(e.to_string()),
             WriteError::NotDurable => AppError::Unavailable(
                 "journal write failed; retry later (the core recovers by itself)".into(),

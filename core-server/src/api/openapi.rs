@@ -484,12 +484,19 @@ fn small_schemas(d: Dims) -> Map<String, Value> {
                    "seq": json_int(1, "numbered from the assignment's last_seq + 1"),
                    "lat": {"type": "number", "minimum": -90, "maximum": 90, "format": "double"},
                    "lon": {"type": "number", "minimum": -180, "maximum": 180, "format": "double"},
-                   "accuracy_m": {"type": ["number", "null"], "minimum": 0, "maximum": 1e7, "format": "double"},
+                   "accuracy_m": {"type": ["number", "null"], "minimum": 0, "maximum": PositionFix::MAX_ACCURACY_M, "format": "double"},
                    "action": {"type": "string", "enum": ["position", "nobody", "found", "blocked"]},
                    "found": {"type": ["string", "null"], "enum": ["alive", "deceased", null]},
                    "note": {"type": ["string", "null"], "maxLength": MAX_NOTE_CHARS, "pattern": "^[^\\u0000-\\u0009\\u000b-\\u001f\\u007f-\\u009f]*$"},
                    "id": {"type": ["integer", "null"], "minimum": 0, "maximum": u32::MAX, "format": "uint32", "description": "the responder, on a core without a token file"}}}),
     );
+    // On a core without a token file the responder is named in the body.
+    let mut open_press = s.get("PressRequest").cloned().unwrap_or_default();
+    if let Some(req) = open_press["required"].as_array_mut() {
+        req.push(json!("id"));
+    }
+    open_press["properties"]["id"]["type"] = json!("integer");
+    s.insert("PressRequestOpen".into(), open_press);
     s.insert(
         "VerdictResponse".into(),
         answer(
@@ -796,7 +803,7 @@ fn commander_paths(cfg: &DocConfig) -> Map<String, Value> {
     };
     paths.insert("/v1/responder/assignment".into(), json!({"get": {
         "operationId": "responderAssignment", "summary": format!("A responder's assignment: target cell, MGRS and centre, the last press applied; {id_note}"), "security": responder_security,
-        "parameters": [{"name": "id", "in": "query", "required": false, "schema": uint(u64::from(u32::MAX), "uint32"),
+        "parameters": [{"name": "id", "in": "query", "required": !cfg.auth, "schema": uint(u64::from(u32::MAX), "uint32"),
             "description": "the responder's id, on a core without a token file (required there)"}],
         "responses": responses(json_ok("ResponderAssignment"), &get_codes, cfg,
             &[(409, "this mission has no [geo] table: a phone's position cannot be placed on its grid"),
@@ -804,11 +811,16 @@ fn commander_paths(cfg: &DocConfig) -> Map<String, Value> {
     paths.insert("/v1/responder/press".into(), json!({"post": {
         "operationId": "responderPress", "summary": format!("A responder's press (position, nobody, found, blocked) at the phone's position: that responder's report, numbered by `seq` (a replay is answered, not applied); {id_note}"), "security": responder_security,
         "requestBody": {"required": true, "description": format!("at most {} bytes (413 beyond)", cfg.json_bytes),
-            "content": {"application/json": {"schema": schema_ref("PressRequest"),
+            "content": {"application/json": {"schema": if cfg.auth { schema_ref("PressRequest") } else { schema_ref("PressRequestOpen") },
                 "example": {"seq": 1, "lat": 0.0, "lon": 0.0, "accuracy_m": 5.0, "action": "position"}}}},
         "responses": responses(json_ok("ResponderAssignment"), &press_codes, cfg,
             &[(409, "no [geo] table, or the agent under this id is not a responder"),
               (422, "well-formed but invalid: seq 0, a position off the grid or not WGS84, a bad note or accuracy")])}}));
+    if let Some(op) = paths.get_mut("/v1/responder/press") {
+        op["post"]["responses"]["409"]["description"] = json!(
+            "no [geo] table, the agent under this id is not a responder, or the cell is not free (an obstacle)"
+        );
+    }
     paths.insert("/v1/finds/verdict".into(), json!({"post": {
         "operationId": "verdict", "summary": "The commander's verdict on a find: verified (final) or rejected (the belief takes the cell as empty)", "security": security,
         "requestBody": {"required": true, "description": format!("at most {} bytes (413 beyond)", cfg.json_bytes),
@@ -817,7 +829,7 @@ fn commander_paths(cfg: &DocConfig) -> Map<String, Value> {
         "responses": responses(json_ok("VerdictResponse"), &codes(&[&[400, 409, 413, 422, 503], own]), cfg,
             &[(401, "only with --token-file: no, malformed or unknown token"),
               (403, "only with --token-file: an agent's token; only the commander's may judge finds"),
-              (409, "the cell is no find (nobody detected anyone there), or it was verified (final)")])}}));
+              (409, "the cell is no find (nobody detected anyone there), it was verified (final), or it is not a free cell (an obstacle)")])}}));
     paths
 }
 

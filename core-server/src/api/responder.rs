@@ -18,14 +18,15 @@
 //! scenario ticks: a phone has no step counter of its own.
 
 use axum::Json;
-use axum::extract::State;
+use axum::extract::{RawQuery, State};
 use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
 use xface_protocol::geo::LatLonDeg;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 use xface_protocol::wire::{
-    FoundState, MAX_JSON_INT, PressAction, PressRequest, ResponderAssignment, TargetPlace,
+    FoundState, MAX_JSON_INT, PositionFix, PressAction, PressRequest, ResponderAssignment,
+    TargetPlace,
 };
 
 use crate::api::auth::bearer_token;
@@ -127,18 +128,31 @@ fn assignment(st: &AppState, frame: &GeoFrame, id: u32) -> ResponderAssignment {
 pub async fn get_assignment(
     State(st): State<AppState>,
     headers: HeaderMap,
-    axum::extract::Query(q): axum::extract::Query<IdQuery>,
+    RawQuery(query): RawQuery,
 ) -> Result<Json<ResponderAssignment>, AppError> {
-    let id = responder_id(&st, &headers, q.id)?;
+    let id = responder_id(&st, &headers, query_id(query.as_deref())?)?;
     let frame = frame_of(&st)?;
     Ok(Json(assignment(&st, frame, id)))
 }
 
-/// `?id=N`, for a core without a token file.
-#[derive(serde::Deserialize)]
-pub struct IdQuery {
-    #[serde(default)]
-    id: Option<u64>,
+/// `?id=N`, for a core without a token file: digits only, once.
+fn query_id(query: Option<&str>) -> Result<Option<u64>, AppError> {
+    let mut ids = query
+        .unwrap_or_default()
+        .split('&')
+        .filter_map(|kv| kv.strip_prefix("id="));
+    let Some(raw) = ids.next() else {
+        return Ok(None);
+    };
+    if ids.next().is_some() {
+        return Err(AppError::BadRequest("`id` given more than once".into()));
+    }
+    let canonical = !raw.is_empty() && raw.bytes().all(|b| b.is_ascii_digit());
+    canonical
+        .then(|| raw.parse::<u64>().ok())
+        .flatten()
+        .map(Some)
+        .ok_or_else(|| AppError::BadRequest(format!("id `{raw}` is not a decimal integer")))
 }
 
 /// `POST /v1/responder/press`.
@@ -159,7 +173,10 @@ pub async fn press(
             req.lat, req.lon
         )));
     }
-    if req.accuracy_m.is_some_and(|a| !(0.0..=1e7).contains(&a)) {
+    if req
+        .accuracy_m
+        .is_some_and(|a| !(0.0..=PositionFix::MAX_ACCURACY_M).contains(&a))
+    {
         return Err(AppError::Invalid(
             "accuracy_m must be a distance in metres".into(),
         ));
@@ -224,6 +241,13 @@ pub async fn press(
     })
     .await?;
     if !answer.duplicate {
+        // The phone's fix, as a GPS agent's: `/status` shows its accuracy.
+        let fix = PositionFix {
+            valid: true,
+            accuracy_m: req.accuracy_m,
+            age_s: 0.0,
+        };
+        st.shared.positions.note(id, req.seq, Some(fix), now_ms());
         match req.action {
             PressAction::Position => {}
             PressAction::Nobody => {

@@ -53,11 +53,15 @@ async fn the_commander_judges_finds_the_belief_follows_and_the_log_keeps_it() {
     let mut scans = vec![json!({"cell": a, "detected": true}); 6];
     scans.push(json!({"cell": b, "detected": true}));
     scans.push(json!({"cell": c, "detected": true}));
-    scans.extend(
-        cells[50..70]
-            .iter()
-            .map(|e| json!({"cell": e, "detected": false})),
-    );
+    // Three looks at each of twenty cells: with the rest, past the belief's refit period, so
+    // the "before" below is a refitted belief and the verdict's refit compares like with like.
+    for _ in 0..3 {
+        scans.extend(
+            cells[50..70]
+                .iter()
+                .map(|e| json!({"cell": e, "detected": false})),
+        );
+    }
     let (s, _) = app.report(1, 1, Value::Array(scans)).await;
     assert_eq!(s, 200);
     let before = app.get_json("/status").await;
@@ -101,6 +105,17 @@ async fn the_commander_judges_finds_the_belief_follows_and_the_log_keeps_it() {
         "{} <= {}",
         fa(&after),
         fa(&before)
+    );
+    let posterior =
+        |st: &Value, c: [u64; 2]| find_at(st, c).map_or(0.0, |f| f["posterior"].as_f64().unwrap());
+    // The other finds' positives are believed less.
+    assert!(posterior(&after, c) < posterior(&before, c));
+    eprintln!(
+        "rejecting a confirmed find: false-alarm estimate {:.4} -> {:.4}; pending find {:.3} -> {:.3}",
+        fa(&before),
+        fa(&after),
+        posterior(&before, b),
+        posterior(&after, b)
     );
     assert_eq!(
         after["confirmed_survivors"].as_u64().unwrap() + 1,

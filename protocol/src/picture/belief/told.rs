@@ -52,7 +52,18 @@ impl Belief {
             empty += ln_power(fa, pos) + ln_power(1.0 - fa, neg);
             held += ln_power(pd, pos) + ln_power(1.0 - pd, neg);
         }
-        log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held)
+        self.given_word(i, p, empty, held)
+    }
+
+    /// A cell's log-likelihood from its two hypotheses' terms: the prior's mixture, or, where
+    /// a person settled the cell ([`Belief::witness`]), the one hypothesis that holds (six
+    /// positives at a cell found empty weigh heavily against a sensor that says they are rare).
+    fn given_word(&self, i: usize, p: f64, empty: f64, held: f64) -> f64 {
+        match self.witnessed_at(i) {
+            Some(true) => held,
+            Some(false) => empty,
+            None => log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held),
+        }
     }
 
     /// [`Belief::cell_log_lik`] with the sensor's logs taken once ([`SensorLogs`]): the same
@@ -67,7 +78,7 @@ impl Belief {
             empty += times(logs.fa, pos) + times(logs.quiet, neg);
             held += times(logs.pd[k], pos) + times(logs.miss[k], neg);
         }
-        log_add_exp(ln_power(1.0 - p, 1.0) + empty, ln_power(p, 1.0) + held)
+        self.given_word(i, p, empty, held)
     }
 
     /// `ln L_told - ln L_learned` of cell `i`'s scans as of now.
