@@ -13,12 +13,9 @@ use xface_protocol::geo::GeoFrame;
 use xface_protocol::picture::grid::{Cell, Dims};
 use xface_protocol::scenario::Geo;
 use xface_tests::gps_feed::{Gpsd, NmeaFeed, find_gpsd};
+use xface_tests::small_geo::{CELL_M, ORIGIN, ROTATION_DEG, SIDE, scenario_toml as small_scenario};
 use xface_tests::{Core, KillOnDrop, binary, free_port, missing_external, trained_model};
 
-const ORIGIN: [f64; 2] = [38.2682, 140.8694];
-const ROTATION_DEG: f64 = 15.0;
-const SIDE: u16 = 12;
-const CELL_M: f64 = 20.0;
 /// Wall time of the agent's tick: the scenario's 20 s tick, sped up so a scan (3 ticks)
 /// finishes while the test dwells.
 const TICK_MS: u64 = 500;
@@ -26,32 +23,7 @@ const TICK_MS: u64 = 500;
 const STALE_S: f64 = 2.0;
 
 fn scenario_toml() -> String {
-    format!(
-        r#"# A small mission on the globe for the GPS test.
-name = "gps"
-width = {SIDE}
-height = {SIDE}
-cell_m = {CELL_M:.1}
-speed_mps = 1.0
-hours = 2.0
-survivors = 6
-detection_prob = 0.85
-false_alarm_prob = 0.0
-scan_requirement = 2
-scan_range = 2
-scan_s = 60.0
-obstacle_ratio = 0.1
-base = [0, 0]
-
-[agents]
-responder = 1
-
-[geo]
-origin = [{}, {}]
-rotation_deg = {ROTATION_DEG:.1}
-"#,
-        ORIGIN[0], ORIGIN[1]
-    )
+    small_scenario("gps", "responder = 1")
 }
 
 fn frame() -> GeoFrame {

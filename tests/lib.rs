@@ -455,3 +455,42 @@ pub fn assert_acknowledged_match(
         "applied scans against the map's scan counts"
     );
 }
+
+/// The small mission on the globe that the TAK and GPS tests run: a 12x12 grid of 20 m cells
+/// near Sendai, turned 15 degrees, with `agents` as its `[agents]` lines.
+pub mod small_geo {
+    pub const ORIGIN: [f64; 2] = [38.2682, 140.8694];
+    pub const ROTATION_DEG: f64 = 15.0;
+    pub const SIDE: u16 = 12;
+    pub const CELL_M: f64 = 20.0;
+
+    /// The scenario file, named `name`.
+    pub fn scenario_toml(name: &str, agents: &str) -> String {
+        format!(
+            r#"# A small mission on the globe for the {name} test.
+name = "{name}"
+width = {SIDE}
+height = {SIDE}
+cell_m = {CELL_M:.1}
+speed_mps = 1.0
+hours = 2.0
+survivors = 6
+detection_prob = 0.85
+false_alarm_prob = 0.0
+scan_requirement = 2
+scan_range = 2
+scan_s = 60.0
+obstacle_ratio = 0.1
+base = [0, 0]
+
+[agents]
+{agents}
+
+[geo]
+origin = [{}, {}]
+rotation_deg = {ROTATION_DEG:.1}
+"#,
+            ORIGIN[0], ORIGIN[1]
+        )
+    }
+}

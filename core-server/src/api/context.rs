@@ -131,3 +131,21 @@ pub async fn send<T>(
         .map_err(|_| AppError::Unavailable("the core is shutting down".into()))?
         .map_err(AppError::from)
 }
+
+/// An embedded page: HTML, never cached, and allowed to talk to this core only (nothing
+/// loads from another host).
+pub fn embedded_page(html: &'static str) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-cache"),
+            (
+                header::CONTENT_SECURITY_POLICY,
+                "default-src 'self'; script-src 'self' 'unsafe-inline'; \
+                 style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'",
+            ),
+        ],
+        html,
+    )
+        .into_response()
+}

@@ -19,8 +19,8 @@
 
 use axum::Json;
 use axum::extract::{RawQuery, State};
-use axum::http::{HeaderMap, header};
-use axum::response::{IntoResponse, Response};
+use axum::http::HeaderMap;
+use axum::response::Response;
 use xface_protocol::geo::LatLonDeg;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
@@ -30,7 +30,7 @@ use xface_protocol::wire::{
 };
 
 use crate::api::auth::bearer_token;
-use crate::api::context::{AppJson, AppState, cookie, send};
+use crate::api::context::{AppJson, AppState, cookie, embedded_page, send};
 use crate::api::error::AppError;
 use crate::api::field::check_note;
 use crate::api::limits::VIEW_COOKIE;
@@ -46,19 +46,7 @@ pub const PAGE: &str = include_str!("../../assets/responder.html");
 
 /// `GET /responder`.
 pub async fn page() -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
-            (header::CACHE_CONTROL, "no-cache"),
-            (
-                header::CONTENT_SECURITY_POLICY,
-                "default-src 'self'; script-src 'self' 'unsafe-inline'; \
-                 style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'",
-            ),
-        ],
-        PAGE,
-    )
-        .into_response()
+    embedded_page(PAGE)
 }
 
 /// The responder a call comes from: its token's agent (in the header or the viewer cookie),
@@ -250,18 +238,12 @@ pub async fn press(
         st.shared.positions.note(id, req.seq, Some(fix), now_ms());
         match req.action {
             PressAction::Position => {}
-            PressAction::Nobody => {
-                let word = FieldWord::Searched;
-                send(&st, |reply| Command::Word {
-                    agent: id,
-                    cell,
-                    word,
-                    reply,
-                })
-                .await?;
-            }
-            PressAction::Blocked => {
-                let word = FieldWord::Blocked { note };
+            PressAction::Nobody | PressAction::Blocked => {
+                let word = if req.action == PressAction::Nobody {
+                    FieldWord::Searched
+                } else {
+                    FieldWord::Blocked { note }
+                };
                 send(&st, |reply| Command::Word {
                     agent: id,
                     cell,

@@ -22,7 +22,8 @@ use xface_protocol::wire::{
 
 use crate::api::auth::bearer_token;
 use crate::api::context::{
-    AppJson, AppState, Caller, Limits, check_cell, cookie, export_response, file_stem, send,
+    AppJson, AppState, Caller, Limits, check_cell, cookie, embedded_page, export_response,
+    file_stem, send,
 };
 use crate::api::error::AppError;
 use crate::api::limits::{MAX_SCANS_PER_REPORT, VIEW_COOKIE};
@@ -222,20 +223,7 @@ async fn guard_views(State(st): State<AppState>, req: Request, next: Next) -> Re
 pub const PAGE: &str = include_str!("../../assets/live.html");
 
 async fn page() -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
-            (header::CACHE_CONTROL, "no-cache"),
-            // The page may talk to this core only: nothing loads from any other host.
-            (
-                header::CONTENT_SECURITY_POLICY,
-                "default-src 'self'; script-src 'self' 'unsafe-inline'; \
-                 style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'",
-            ),
-        ],
-        PAGE,
-    )
-        .into_response()
+    embedded_page(PAGE)
 }
 
 /// `GET /v1/events`: the live picture as server-sent events.
