@@ -9,15 +9,14 @@
 //! 6 (work assignments) become one row per agent: its sector, its current target and where it
 //! reports from; block 7 (special instructions) lists the blocked cells to keep clear of.
 //!
-//! Times are UTC, RFC 3339. Places are cells with their MGRS reference when the mission has
+//! Times are UTC, RFC 3339 with milliseconds. Places are cells with their MGRS reference when the mission has
 //! `[geo]` (empty without).
 
-use time::OffsetDateTime;
-use time::format_description::well_known::Rfc3339;
 use xface_protocol::picture::grid::Cell;
 use xface_protocol::scenario::AgentKind;
 
 use crate::operation::exchange::{Activity, Actor, LogEntry, Verdict};
+use crate::outputs::cot::iso8601_ms;
 use crate::outputs::geo::{CellMgrs, GeoFrame};
 
 /// What the ICS 204 list needs of one agent.
@@ -226,12 +225,10 @@ fn cell_text(c: Cell) -> String {
     format!("({}, {})", c.x, c.y)
 }
 
-/// Milliseconds since the epoch as RFC 3339 UTC (empty for a time `time` cannot hold).
+/// Milliseconds since the epoch as RFC 3339 UTC with milliseconds (`2026-12-24T06:42:27.322Z`),
+/// the form the TAK events use: one fixed width, so a spreadsheet sorts it as text too.
 fn rfc3339(ms: u64) -> String {
-    OffsetDateTime::from_unix_timestamp_nanos(i128::from(ms) * 1_000_000)
-        .ok()
-        .and_then(|t| t.format(&Rfc3339).ok())
-        .unwrap_or_default()
+    iso8601_ms(ms)
 }
 
 #[cfg(test)]
@@ -293,7 +290,7 @@ mod tests {
         let mut r = csv::Reader::from_reader(text.as_bytes());
         let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 4);
-        assert_eq!(&rows[0][1], "2025-12-17T19:33:20Z");
+        assert_eq!(&rows[0][1], "2025-12-17T19:33:20.000Z");
         assert_eq!(
             (&rows[0][3], &rows[0][5], &rows[0][6]),
             ("agent 2", "detected", "(3, 4)")
@@ -349,7 +346,7 @@ mod tests {
         assert_eq!(rows.len(), 2);
         assert_eq!(
             (&rows[0][1], &rows[0][2]),
-            ("1970-01-01T00:00:00Z", "1970-01-01T01:00:00Z")
+            ("1970-01-01T00:00:00.000Z", "1970-01-01T01:00:00.000Z")
         );
         assert_eq!((&rows[0][3], &rows[0][5]), ("agent 1", "assigned"));
         assert_eq!(&rows[0][8], "search sector of 12 cells");
