@@ -319,13 +319,15 @@ impl AgentKey {
 
 /// What makes a `finds` event: each find's cell and state, and how many cells are blocked
 /// (cells are only ever added to those).
-fn finds_key(m: &crate::operation::board::Mission) -> (Vec<(Cell, FindState)>, usize) {
-    let finds = m
-        .finds()
-        .into_iter()
+fn finds_key(
+    finds: &[crate::operation::exchange::Finding],
+    blocked: usize,
+) -> (Vec<(Cell, FindState)>, usize) {
+    let states = finds
+        .iter()
         .map(|f| (f.cell, crate::outputs::view::find_state(f.status)))
         .collect();
-    (finds, m.blocked().len())
+    (states, blocked)
 }
 
 /// One cell of a `cells` event: `[index, heat, scans, positives, confirmed]`.
@@ -355,7 +357,7 @@ impl Publisher {
             (
                 shared.durable_version(),
                 core.mission.confirmations().len(),
-                finds_key(&core.mission),
+                finds_key(&core.mission.finds(), core.mission.blocked().len()),
                 (core.fed.rounds_closed(), core.fed.version()),
                 core.mission.sectors().to_vec(),
             )
@@ -432,14 +434,12 @@ impl Publisher {
                 .map(crate::outputs::view::confirmation)
                 .collect();
             self.confirmations = m.confirmations().len();
-            let key = finds_key(m);
+            // One pass over the finds: their key, and the event when it changed.
+            let finds = m.finds();
+            let key = finds_key(&finds, m.blocked().len());
             if key != self.finds_key {
                 self.finds_key = key;
-                let finds: Vec<_> = m
-                    .finds()
-                    .into_iter()
-                    .map(crate::outputs::view::find)
-                    .collect();
+                let finds: Vec<_> = finds.into_iter().map(crate::outputs::view::find).collect();
                 let blocked: Vec<u32> = m.blocked().iter().copied().collect();
                 finds_event = Some(json!({ "finds": finds, "blocked": blocked }));
             }

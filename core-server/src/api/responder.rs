@@ -161,13 +161,14 @@ pub async fn press(
             req.lat, req.lon
         )));
     }
-    if req
-        .accuracy_m
-        .is_some_and(|a| !(0.0..=PositionFix::MAX_ACCURACY_M).contains(&a))
-    {
-        return Err(AppError::Invalid(
-            "accuracy_m must be a distance in metres".into(),
-        ));
+    // The phone's fix, as a GPS agent's: `/status` shows its accuracy.
+    let fix = PositionFix {
+        valid: true,
+        accuracy_m: req.accuracy_m,
+        age_s: 0.0,
+    };
+    if let Some(why) = fix.invalid_reason() {
+        return Err(AppError::Invalid(why));
     }
     let note = check_note(req.note.clone())?;
     let cell = frame
@@ -229,12 +230,6 @@ pub async fn press(
     })
     .await?;
     if !answer.duplicate {
-        // The phone's fix, as a GPS agent's: `/status` shows its accuracy.
-        let fix = PositionFix {
-            valid: true,
-            accuracy_m: req.accuracy_m,
-            age_s: 0.0,
-        };
         st.shared.positions.note(id, req.seq, Some(fix), now_ms());
         match req.action {
             PressAction::Position => {}

@@ -499,15 +499,6 @@ impl Mission {
         (&self.state.log, self.state.log_thinned)
     }
 
-    /// Whether a responder marked the cell unreachable.
-    pub fn is_blocked(&self, cell: Cell) -> bool {
-        self.map.dims.contains(cell)
-            && self
-                .state
-                .blocked
-                .contains(&(self.map.dims.index(cell) as u32))
-    }
-
     /// A person's verdict on a find: the belief takes the cell as its truth
     /// ([`Belief::witness`]), the cell (and every cell a refit moved) is logged at a new map
     /// version, confirmations follow, and the log records who and when. The same verdict
@@ -517,12 +508,12 @@ impl Mission {
         order: &VerdictOrder,
         at_ms: u64,
     ) -> Result<VerdictAnswer, WordError> {
-        let dims = self.map.dims;
         let cell = order.cell;
-        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+        if !self.map.is_free(cell) {
             return Err(WordError::NotFree(cell));
         }
-        let i = dims.index(cell);
+        let i = self.map.dims.index(cell);
+        let time_s = self.sim_time_s();
         let key = i as u32;
         let status = match order.verdict {
             Verdict::Verified => FindStatus::Verified,
@@ -545,7 +536,6 @@ impl Mission {
         if order.by == Actor::Commander && !is_find {
             return Err(WordError::NotAFind(cell));
         }
-        let time_s = st.max_step as f64 * self.scenario.tick_s();
         let was_confirmed = st.picture.confirmed[i];
         let present = order.verdict == Verdict::Verified;
         st.belief.witness(&mut st.picture, cell, present);
@@ -601,11 +591,11 @@ impl Mission {
         note: String,
         at_ms: u64,
     ) -> Result<bool, WordError> {
-        let dims = self.map.dims;
-        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+        if !self.map.is_free(cell) {
             return Err(WordError::NotFree(cell));
         }
-        let key = dims.index(cell) as u32;
+        let key = self.map.dims.index(cell) as u32;
+        let time_s = self.sim_time_s();
         if !self.state.blocked.insert(key) {
             return Ok(false);
         }
@@ -620,7 +610,6 @@ impl Mission {
         st.version += 1;
         st.changed_at[key as usize] = st.version;
         self.change_log.push((st.version, key));
-        let time_s = st.max_step as f64 * self.scenario.tick_s();
         let activity = Activity::Blocked { cell, note };
         push_log(st, at_ms, time_s, Actor::Agent(agent), activity);
         self.sectors_at_version = 0;
@@ -630,8 +619,7 @@ impl Mission {
     /// Logs that responder `agent` searched `cell` and found nobody (its negative scan comes
     /// in its report). `false` for a cell that is not free.
     pub fn log_searched(&mut self, cell: Cell, agent: u32, at_ms: u64) -> bool {
-        let dims = self.map.dims;
-        if !dims.contains(cell) || self.map.obstacles[dims.index(cell)] {
+        if !self.map.is_free(cell) {
             return false;
         }
         let time_s = self.sim_time_s();

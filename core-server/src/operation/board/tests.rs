@@ -580,7 +580,7 @@ fn a_blocked_cell_is_no_target_and_stays_blocked_after_a_restore() {
     let target = r.tasking.next_target.unwrap();
     assert!(m.apply_blocked(target, 1, "gas leak".into(), 5).unwrap());
     assert!(!m.apply_blocked(target, 1, String::new(), 6).unwrap());
-    assert!(m.is_blocked(target));
+    assert!(m.blocked().contains(&(m.map.dims.index(target) as u32)));
     // The next answer sends it elsewhere, even without a completed scan.
     let r = report(&mut m, 1, 2, Cell::new(0, 0), &[]);
     assert_ne!(r.tasking.next_target, Some(target));

@@ -9,7 +9,8 @@
 //! 6 (work assignments) become one row per agent: its sector, its current target and where it
 //! reports from; block 7 (special instructions) lists the blocked cells to keep clear of.
 //!
-//! Times are UTC, RFC 3339 with milliseconds. Places are cells with their MGRS reference when the mission has
+//! Times are UTC, RFC 3339 with milliseconds (`iso8601_ms`, the TAK events' form: one fixed
+//! width, so a spreadsheet sorts them as text too). Places are cells with their MGRS reference when the mission has
 //! `[geo]` (empty without).
 
 use xface_protocol::picture::grid::Cell;
@@ -51,7 +52,7 @@ pub fn ics214(incident: &str, log: &[LogEntry], thinned: u64, frame: Option<&Geo
         let (activity, cell, text) = describe(&e.activity);
         let row = [
             incident.to_owned(),
-            rfc3339(e.at_ms),
+            iso8601_ms(e.at_ms),
             format!("{:.0}", e.time_s),
             e.by.to_string(),
             position_of(e.by).to_owned(),
@@ -117,8 +118,8 @@ pub fn ics204(
         };
         let row = [
             incident.to_owned(),
-            rfc3339(period.0),
-            rfc3339(period.1),
+            iso8601_ms(period.0),
+            iso8601_ms(period.1),
             format!("agent {}", r.id),
             kind_name(r.kind).to_owned(),
             if r.active { "assigned" } else { "lost" }.to_owned(),
@@ -223,12 +224,6 @@ fn kind_name(k: AgentKind) -> &'static str {
 
 fn cell_text(c: Cell) -> String {
     format!("({}, {})", c.x, c.y)
-}
-
-/// Milliseconds since the epoch as RFC 3339 UTC with milliseconds (`2026-12-24T06:42:27.322Z`),
-/// the form the TAK events use: one fixed width, so a spreadsheet sorts it as text too.
-fn rfc3339(ms: u64) -> String {
-    iso8601_ms(ms)
 }
 
 #[cfg(test)]
