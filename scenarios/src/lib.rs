@@ -15,7 +15,11 @@
 //! - [`metrics`]: the detection curve and `audc`, `audc_2h`, `ttfd_h`, `t90_h`, ...
 //! - [`path`]: BFS path finding with reusable buffers.
 //! - [`episode`]: one whole seeded mission of a policy in the world.
+//! - [`mod@env`]: the world as a reinforcement-learning environment (observations, masks,
+//!   rewards into the caller's buffers; single, solo and batched), what the Python package
+//!   `xface` wraps.
 
+pub mod env;
 pub mod episode;
 pub mod knowledge;
 pub mod metrics;

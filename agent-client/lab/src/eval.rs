@@ -480,10 +480,35 @@ pub fn evaluate(
     plan: SeedPlan,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Report, EvalError> {
+    let file = WorldFile::load(path)?;
+    evaluate_file(
+        &file,
+        &path.display().to_string(),
+        spec,
+        name,
+        runs,
+        seed,
+        plan,
+        progress,
+    )
+}
+
+/// [`evaluate`] on a scenario file already read (`label` is its `scenario_file`): what the
+/// Python package runs on the embedded evaluation scenarios.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_file(
+    file: &WorldFile,
+    label: &str,
+    spec: &LoadedPolicy,
+    name: &str,
+    runs: usize,
+    seed: u64,
+    plan: SeedPlan,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Report, EvalError> {
     if runs == 0 {
         return Err(EvalError::NoRuns);
     }
-    let file = WorldFile::load(path)?;
     let name = name.to_owned();
     let started = Instant::now();
     let results: Result<Vec<(u64, Metrics)>, EvalError> = (0..runs)
@@ -494,7 +519,7 @@ pub fn evaluate(
             let mut policy = spec.instantiate();
             let m = episode::run_with_truth(&scenario, truth, s, policy.as_mut()).map_err(|e| {
                 EvalError::Run {
-                    file: path.display().to_string(),
+                    file: label.to_owned(),
                     run: k,
                     seed: s,
                     reason: e.to_string(),
@@ -507,7 +532,7 @@ pub fn evaluate(
     let results = results?;
     Ok(Report::from_runs(
         file.scenario.name.clone(),
-        path.display().to_string(),
+        label.to_owned(),
         name,
         seed,
         &results,

@@ -105,11 +105,16 @@ impl DdqnPolicy {
             file: file.clone(),
             source,
         })?;
+        Self::from_bytes(&bytes, &file)
+    }
+
+    /// A model from the bytes of a `.xfm` file, named `ddqn:{file}`.
+    pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self, ModelLoadError> {
         let invalid = |reason: String| ModelLoadError::Invalid {
-            file: file.clone(),
+            file: file.to_owned(),
             reason,
         };
-        let model = QuantModel::from_bytes(&bytes, None).map_err(|e| invalid(e.to_string()))?;
+        let model = QuantModel::from_bytes(bytes, None).map_err(|e| invalid(e.to_string()))?;
         let params = model.dequantize().map_err(|e| invalid(e.to_string()))?;
         let (net, config) = net_from_params(&params).map_err(invalid)?;
         Ok(Self::new(format!("ddqn:{file}"), net, config))

@@ -20,6 +20,48 @@ pub enum MapError {
     BaseOutside(Cell),
 }
 
+/// The eight cells around a cell, clockwise from north; even positions are its orthogonal
+/// neighbours, and each is orthogonally adjacent to the next.
+const RING: [(i32, i32); 8] = [
+    (0, -1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+];
+
+/// Whether the free orthogonal neighbours of `centre` all lie in one run of free cells around
+/// it: then they are joined without it, and no search is needed. When they are not, they may
+/// still be joined further away (the search decides), so this only ever answers "joined"
+/// where the search would too: the maps stay the same, most blocks skip the search.
+fn ring_joins(dims: Dims, obstacles: &[bool], centre: Cell) -> bool {
+    let free = RING.map(|(dx, dy)| {
+        dims.checked(i32::from(centre.x) + dx, i32::from(centre.y) + dy)
+            .is_some_and(|c| !obstacles[dims.index(c)])
+    });
+    let Some(start) = free.iter().position(|&f| !f) else {
+        return true;
+    };
+    let (mut runs, mut in_run, mut has_orthogonal) = (0, false, false);
+    for step in 1..=8 {
+        let k = (start + step) % 8;
+        if free[k] {
+            if !in_run {
+                in_run = true;
+                has_orthogonal = false;
+            }
+            has_orthogonal |= k % 2 == 0;
+        } else if in_run {
+            in_run = false;
+            runs += usize::from(has_orthogonal);
+        }
+    }
+    runs <= 1
+}
+
 /// Reusable buffers for the local connectivity test.
 pub(crate) struct ConnectivityScratch {
     mark: Vec<u32>,
@@ -53,9 +95,15 @@ impl ConnectivityScratch {
                 n_targets += 1;
             }
         }
-        if n_targets <= 1 {
+        if n_targets <= 1 || ring_joins(dims, obstacles, blocked) {
             return true;
         }
+        self.bfs_joins(dims, obstacles, &targets[..n_targets])
+    }
+
+    /// Whether a search from the first of `targets` over free cells reaches all the others.
+    fn bfs_joins(&mut self, dims: Dims, obstacles: &[bool], targets: &[Option<Cell>]) -> bool {
+        let n_targets = targets.len();
         self.epoch += 1;
         let epoch = self.epoch;
         let Some(start) = targets[0] else { return true };
@@ -80,5 +128,45 @@ impl ConnectivityScratch {
             }
         }
         false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// The ring's shortcut never answers "joined" where the search would not.
+    #[test]
+    fn the_ring_shortcut_agrees_with_the_search() {
+        let dims = Dims::new(9, 7);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut scratch = ConnectivityScratch::new(dims.cells());
+        let (mut shortcuts, mut checked) = (0, 0);
+        for _ in 0..3000 {
+            let density = rng.random_range(0.1..0.6);
+            let mut obstacles: Vec<bool> = (0..dims.cells())
+                .map(|_| rng.random_bool(density))
+                .collect();
+            let c = dims.cell(rng.random_range(0..dims.cells()));
+            obstacles[dims.index(c)] = true;
+            let targets: Vec<Option<Cell>> = dims
+                .neighbours(c)
+                .filter(|n| !obstacles[dims.index(*n)])
+                .map(Some)
+                .collect();
+            if targets.len() < 2 {
+                continue;
+            }
+            checked += 1;
+            if ring_joins(dims, &obstacles, c) {
+                shortcuts += 1;
+                assert!(
+                    scratch.bfs_joins(dims, &obstacles, &targets),
+                    "{c} in {obstacles:?}"
+                );
+            }
+        }
+        assert!(shortcuts > checked / 4, "{shortcuts} of {checked}");
     }
 }
