@@ -1,12 +1,13 @@
 """PPO (RLlib) on the multi-agent ParallelEnv, every agent sharing one policy.
 
-RLlib trains across many machines (a Ray cluster); this example runs Ray in local mode on
-one. Not run in CI (Ray and torch are heavy). From a checkout, with the package installed:
+RLlib trains across many machines (a Ray cluster). This example runs a local Ray on one
+machine, with sampling in the driver. Ray 2.61 has dropped ``ray.init(local_mode=True)``.
+It is not run in CI (Ray and torch are heavy). From a checkout, with the package installed:
 
     pip install "ray[rllib]>=2.40" torch
     python scenarios/python/examples/rllib_ppo.py --iterations 20
 
-On a cluster, drop ``local_mode`` and raise ``num_env_runners``. The ParallelEnv's
+On a cluster, pass ``--address auto`` and raise ``--env-runners``. The ParallelEnv's
 observation is a dict (``observation``, ``action_mask``); RLlib's default model takes a
 flat box, so a small wrapper hands it the ``observation`` alone (a masked-out move is
 allowed: the agent stays in place and pays the bump penalty).
@@ -17,7 +18,6 @@ from __future__ import annotations
 import argparse
 
 import ray
-from gymnasium import spaces
 from pettingzoo.utils import BaseParallelWrapper
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
@@ -50,20 +50,20 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="C")
     ap.add_argument("--iterations", type=int, default=20)
+    ap.add_argument("--address", default=None, help="a Ray cluster (default: a local Ray)")
+    ap.add_argument("--env-runners", type=int, default=0, help="0: sample in the driver")
     args = ap.parse_args()
 
-    ray.init(local_mode=True)
+    ray.init(address=args.address)
     register_env("xface", make)
-    probe = xface.parallel_env(args.scenario)
-    obs_space = probe.observation_space(probe.possible_agents[0])["observation"]
     config = (
         PPOConfig()
         .environment("xface", env_config={"scenario": args.scenario})
         .multi_agent(
-            policies={"searcher": (None, obs_space, spaces.Discrete(5), {})},
-            policy_mapping_fn=lambda agent_id, *a, **k: "searcher",
+            policies={"searcher"},
+            policy_mapping_fn=lambda agent_id, episode, **kwargs: "searcher",
         )
-        .env_runners(num_env_runners=0)
+        .env_runners(num_env_runners=args.env_runners)
         .training(train_batch_size=8000, minibatch_size=1000)
     )
     algo = config.build()

@@ -45,6 +45,9 @@ const EVALUATION: [(&str, &str); 4] = [
     ("D", include_str!("../../eval/D.toml")),
 ];
 
+/// The most missions one `VecWorld` holds.
+const MAX_ENVS: usize = 1 << 16;
+
 /// The shipped model (`agent-client/models/default.xfm`), `ddqn:default`.
 const DEFAULT_MODEL: &[u8] = include_bytes!("../../../agent-client/models/default.xfm");
 
@@ -690,10 +693,10 @@ impl VecCore {
         max_cycles: Option<u32>,
         reward: Option<HashMap<String, f32>>,
     ) -> PyResult<Self> {
-        if n_envs == 0 || n_envs > 1 << 20 {
+        // A mission of C holds about 40 KB; the cap keeps a typo from asking for terabytes.
+        if n_envs == 0 || n_envs > MAX_ENVS {
             return Err(PyValueError::new_err(format!(
-                "n_envs must be 1 to {}, got {n_envs}",
-                1 << 20
+                "n_envs must be 1 to {MAX_ENVS}, got {n_envs}"
             )));
         }
         let (file, label) = load_scenario(scenario)?;

@@ -26,3 +26,13 @@ def xface_eval() -> str:
     if os.environ.get("XFACE_EXTERNAL") == "require":
         pytest.fail("xface-eval not found (cargo build -p xface-lab --bin xface-eval)")
     pytest.skip("xface-eval not built")
+
+
+def need(module: str):
+    """Imports an optional test dependency: skipped when missing, a failure when
+    XFACE_EXTERNAL=require (CI installs them)."""
+    if os.environ.get("XFACE_EXTERNAL") == "require":
+        import importlib
+
+        return importlib.import_module(module)
+    return pytest.importorskip(module)

@@ -12,7 +12,9 @@ import xface
 
 def test_check_env():
     # Through the registry, so that the checker also tries every render mode.
-    check_env(gymnasium.make("xface/Search-v0", scenario="C", seed=0).unwrapped, skip_render_check=False)
+    check_env(
+        gymnasium.make("xface/Search-v0", scenario="C", seed=0).unwrapped, skip_render_check=False
+    )
 
 
 def test_check_env_through_the_registry():

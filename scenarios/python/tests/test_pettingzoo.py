@@ -14,6 +14,7 @@ from pettingzoo.test import (
 )
 
 import xface
+from conftest import ROOT, need
 
 
 def test_parallel_api():
@@ -90,8 +91,10 @@ def test_the_same_seed_is_the_same_mission():
         return out
 
     first, second, other = play(7), play(7), play(8)
-    assert all(np.array_equal(x[0], y[0]) and x[1] == y[1] for x, y in zip(first, second))
-    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(first, other))
+    assert all(
+        np.array_equal(x[0], y[0]) and x[1] == y[1] for x, y in zip(first, second, strict=True)
+    )
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(first, other, strict=True))
 
 
 def test_a_policy_through_the_env_plays_the_evaluated_mission():
@@ -152,20 +155,32 @@ def test_a_bad_scenario_file_raises_with_its_line(tmp_path):
     with pytest.raises(ValueError, match="bad.toml"):
         xface.parallel_env(bad)
     ranged = tmp_path / "ranged.toml"
-    src = (xface_root() / "scenarios/eval/A.toml").read_text()
+    src = (ROOT / "scenarios/eval/A.toml").read_text()
     ranged.write_text(src.replace("responder = 4", "responder = [2, 4]"))
     with pytest.raises(ValueError, match="fixed agent counts"):
         xface.parallel_env(ranged)
 
 
 def test_an_imported_real_map_is_a_scenario():
-    env = xface.parallel_env(xface_root() / "deploy/field/alofi.toml", max_cycles=20)
+    env = xface.parallel_env(ROOT / "deploy/field/alofi.toml", max_cycles=20)
     obs, _ = env.reset(seed=1)
     assert env.possible_agents[:1] == ["responder_0"] and "drone_4" in env.possible_agents
     parallel_api_test(env, num_cycles=20)
 
 
-def xface_root():
-    from conftest import ROOT
-
-    return ROOT
+def test_supersuit_vector_envs_take_it():
+    """SuperSuit's Markov vector env and its concatenation (which cloudpickles the env)."""
+    ss = need("supersuit")
+    env = xface.parallel_env("A", max_cycles=50)
+    vec = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="gymnasium"
+    )
+    obs, _ = vec.reset(seed=0)
+    agents = 2 * len(env.possible_agents)
+    assert obs["observation"].shape == (agents, env._core.obs_len)
+    truncated_at = None
+    for t in range(60):
+        obs, rewards, terms, truncs, _ = vec.step(np.full(agents, 4))
+        if truncs.all() and truncated_at is None:
+            truncated_at = t + 1
+    assert truncated_at == 50 and rewards.shape == (agents,)

@@ -42,14 +42,35 @@ def test_evaluate_gives_xface_evals_figures(xface_eval, policy):
     model = str(ROOT / "agent-client/models/default.xfm")
     arg = f"ddqn:{model}" if policy == "ddqn:default" else policy
     out = subprocess.run(
-        [xface_eval, "--scenario", str(ROOT / "scenarios/eval/B.toml"), "--policy", arg,
-         "--runs", str(runs), "--seed", str(seed), "--json"],
-        check=True, capture_output=True, text=True, timeout=600,
+        [
+            xface_eval,
+            "--scenario",
+            str(ROOT / "scenarios/eval/B.toml"),
+            "--policy",
+            arg,
+            "--runs",
+            str(runs),
+            "--seed",
+            str(seed),
+            "--json",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     want = json.loads(out.stdout)
     got = xface.evaluate(policy, "B", runs=runs, seed=seed)
     assert got["runs"] == want["runs"]
-    for key in ("audc", "audc_2h", "ttfd_h", "t90_h", "survivors_found", "false_confirmations", "coverage"):
+    for key in (
+        "audc",
+        "audc_2h",
+        "ttfd_h",
+        "t90_h",
+        "survivors_found",
+        "false_confirmations",
+        "coverage",
+    ):
         assert got[key] == want[key], key
     assert got["agent_steps"] == want["agent_steps"]
     assert got["policy"] == policy and got["scenario"] == "B"

@@ -84,6 +84,8 @@ def test_lists_are_taken_as_arrays():
 def test_bad_sizes_raise():
     with pytest.raises(ValueError):
         xface.VecWorld(0, "A")
+    with pytest.raises(ValueError, match="n_envs"):
+        xface.VecWorld(1 << 17, "A")
     with pytest.raises(TypeError):
         xface.VecWorld(2.5, "A")
     with pytest.raises(ValueError, match="unknown scenario"):

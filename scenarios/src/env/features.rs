@@ -36,6 +36,7 @@ pub(crate) struct Features {
     coarse: usize,
     dims: Dims,
     padded_width: usize,
+    padded_height: usize,
     /// `(height + 2 half) x (width + 2 half) x CHANNELS`, border blocked, `round(255 v)`.
     plane: Vec<u8>,
     occupancy: Vec<u8>,
@@ -58,6 +59,7 @@ impl Features {
             coarse,
             dims: Dims::new(0, 0),
             padded_width: 0,
+            padded_height: 0,
             plane: Vec::new(),
             occupancy: Vec::new(),
             inv_prior: 1.0,
@@ -88,6 +90,7 @@ impl Features {
         let (w, h) = (usize::from(dims.width), usize::from(dims.height));
         self.padded_width = w + 2 * self.half;
         let padded_height = h + 2 * self.half;
+        self.padded_height = padded_height;
         self.plane.clear();
         self.plane
             .resize(self.padded_width * padded_height * CHANNELS, 0);
@@ -174,8 +177,7 @@ impl Features {
     pub(crate) fn blocked_at(&self, x: i32, y: i32) -> bool {
         let h = self.half as i32;
         let (px, py) = (x + h, y + h);
-        let pw = self.padded_width as i32;
-        let ph = (self.plane.len() / CHANNELS) as i32 / pw.max(1);
+        let (pw, ph) = (self.padded_width as i32, self.padded_height as i32);
         if px < 0 || py < 0 || px >= pw || py >= ph {
             return true;
         }

@@ -13,7 +13,8 @@ from pettingzoo import ParallelEnv
 from . import _core
 from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg
 
-def _rebuild(kwargs: dict[str, Any]) -> "SearchParallelEnv":
+
+def _rebuild(kwargs: dict[str, Any]) -> SearchParallelEnv:
     return SearchParallelEnv(**kwargs)
 
 

@@ -48,7 +48,7 @@ def policy(name: str) -> Policy:
     return Policy(name)
 
 
-def as_core(p: "str | Policy") -> Any:
+def as_core(p: str | Policy) -> Any:
     if isinstance(p, Policy):
         return p._core
     if isinstance(p, str):

@@ -74,7 +74,13 @@ class VecWorld:
         self._reset_done = False
 
     def _buffers(self):
-        return (self.observations, self.action_masks, self.rewards, self.terminals, self.truncations)
+        return (
+            self.observations,
+            self.action_masks,
+            self.rewards,
+            self.terminals,
+            self.truncations,
+        )
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Starts every mission afresh; returns ``observations``."""

@@ -51,7 +51,12 @@ def bench_parallel(scenario: str, seconds: float, seed: int) -> tuple[float, int
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     plans = [
-        {a: int(x) for a, x in zip(env.possible_agents, rng.integers(0, 5, len(env.possible_agents)))}
+        {
+            a: int(x)
+            for a, x in zip(
+                env.possible_agents, rng.integers(0, 5, len(env.possible_agents)), strict=False
+            )
+        }
         for _ in range(PLANS)
     ]
     steps, started = 0, time.perf_counter()
@@ -86,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-envs", type=int, default=1024)
     ap.add_argument("--seconds", type=float, default=3.0, help="per measurement")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--parallel-scenario", default=None,
-                    help="also time the ParallelEnv on this scenario (e.g. D: 8 agents)")
+    ap.add_argument(
+        "--parallel-scenario",
+        default=None,
+        help="also time the ParallelEnv on this scenario (e.g. D: 8 agents)",
+    )
     args = ap.parse_args(argv)
     if args.n_envs < 1 or args.seconds <= 0:
         ap.error("--n-envs must be at least 1 and --seconds positive")
@@ -96,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     log(f"VecWorld, {args.n_envs} missions of {args.scenario} ...")
     out["vec_agent_steps_per_s"] = bench_vec(args.scenario, args.n_envs, args.seconds, args.seed)
     log("the same in Rust ...")
-    out["native_agent_steps_per_s"] = bench_native(args.scenario, args.n_envs, args.seconds, args.seed)
+    out["native_agent_steps_per_s"] = bench_native(
+        args.scenario, args.n_envs, args.seconds, args.seed
+    )
     log("ParallelEnv ...")
     out["parallel_env_steps_per_s"], agents = bench_parallel(args.scenario, args.seconds, args.seed)
     log("gym_env with greedy companions ...")
