@@ -17,7 +17,10 @@ python3 -m venv "$WORK/venv"
 PY="$WORK/venv/bin/python"
 echo "-- tools into a fresh venv"
 timeout 900 "$PY" -m pip install -q --disable-pip-version-check \
-  maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pettingzoo==1.28.0 pytest==9.2.0 supersuit==3.11.0
+  maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pettingzoo==1.28.0 pytest==9.2.0 supersuit==3.11.0 ruff==0.17.8
+echo "-- ruff (lint and format)"
+"$WORK/venv/bin/ruff" check "$HERE"
+"$WORK/venv/bin/ruff" format --check "$HERE"
 echo "-- maturin build --profile $PROFILE"
 (cd "$HERE" && "$WORK/venv/bin/maturin" build --locked --profile "$PROFILE" -o "$WORK/dist")
 "$PY" -m pip install -q --disable-pip-version-check --no-index --find-links "$WORK/dist" xface

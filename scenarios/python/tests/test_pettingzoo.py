@@ -11,6 +11,8 @@ from pettingzoo.test import (
     parallel_api_test,
     parallel_seed_test,
     render_test,
+    seed_test,
+    state_test,
 )
 
 import xface
@@ -39,6 +41,14 @@ def test_render():
 
 def test_aec_api():
     api_test(xface.env("A", seed=1), num_cycles=300)
+
+
+def test_aec_seed():
+    seed_test(lambda: xface.env("A"), num_cycles=300)
+
+
+def test_state():
+    state_test(xface.env("A", seed=2), xface.parallel_env("A", seed=2), num_cycles=20)
 
 
 def test_agents_and_spaces_are_as_documented():
@@ -184,3 +194,20 @@ def test_supersuit_vector_envs_take_it():
         if truncs.all() and truncated_at is None:
             truncated_at = t + 1
     assert truncated_at == 50 and rewards.shape == (agents,)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        ({"window": -1}, ValueError),
+        ({"window": 33}, ValueError),
+        ({"window": 2.0}, TypeError),
+        ({"coarse": 0}, ValueError),
+        ({"seed": -3}, ValueError),
+        ({"seed": "7"}, TypeError),
+        ({"reward": {"confirm": "high"}}, TypeError),
+    ],
+)
+def test_bad_keywords_raise(kwargs, error):
+    with pytest.raises(error):
+        xface.parallel_env("A", **kwargs)

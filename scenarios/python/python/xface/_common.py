@@ -43,3 +43,18 @@ def max_cycles_arg(max_cycles: Any) -> int | None:
     if not 1 <= int(max_cycles) < 2**32:
         raise ValueError(f"max_cycles must be at least 1, got {max_cycles}")
     return int(max_cycles)
+
+
+def int_arg(name: str, value: Any, low: int, high: int) -> int:
+    """An int keyword in ``[low, high]``: a TypeError for a non-int, a ValueError out of range
+    (rather than the OverflowError of the native conversion)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if not low <= int(value) <= high:
+        raise ValueError(f"{name} must be {low} to {high}, got {value}")
+    return int(value)
+
+
+def shape_args(window: Any, coarse: Any) -> tuple[int, int]:
+    """The observation's ``window`` (odd, checked natively) and ``coarse`` keywords."""
+    return int_arg("window", window, 1, 31), int_arg("coarse", coarse, 1, 16)

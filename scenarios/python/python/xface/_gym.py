@@ -12,7 +12,7 @@ from gymnasium import spaces
 from gymnasium.logger import warn
 
 from . import _core
-from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg
+from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg, shape_args
 from ._policy import Policy, as_core
 
 
@@ -50,6 +50,7 @@ class SearchGymEnv(gymnasium.Env):
             reward=reward,
         )
         self.render_mode = render_mode_arg(render_mode)
+        window, coarse = shape_args(window, coarse)
         self._core = _core.Solo(
             scenario_arg(scenario),
             as_core(companions),

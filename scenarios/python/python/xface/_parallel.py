@@ -11,7 +11,7 @@ from gymnasium.logger import warn
 from pettingzoo import ParallelEnv
 
 from . import _core
-from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg
+from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg, shape_args
 
 
 def _rebuild(kwargs: dict[str, Any]) -> SearchParallelEnv:
@@ -59,6 +59,7 @@ class SearchParallelEnv(ParallelEnv):
         self.render_mode = render_mode_arg(render_mode)
         self._seed = seed_arg(seed) or 0
         self._max_cycles = max_cycles_arg(max_cycles)
+        window, coarse = shape_args(window, coarse)
         self._build = dict(
             scenario=scenario_arg(scenario), window=window, coarse=coarse, reward=reward
         )

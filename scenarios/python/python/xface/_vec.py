@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _core
-from ._common import max_cycles_arg, scenario_arg, seed_arg
+from ._common import max_cycles_arg, scenario_arg, seed_arg, shape_args
 
 
 class VecWorld:
@@ -51,6 +51,7 @@ class VecWorld:
             max_cycles=max_cycles,
             reward=reward,
         )
+        window, coarse = shape_args(window, coarse)
         self._core = _core.VecCore(
             int(n_envs),
             scenario_arg(scenario),
