@@ -161,9 +161,6 @@ pub struct SearchEnv {
     worn: Vec<u32>,
     scanned: Vec<u32>,
     heat_before: Vec<(usize, f64)>,
-    /// Per cell, the last tick stamp that recorded its heat before.
-    touched: Vec<u32>,
-    stamp: u32,
     scales: Scales,
 }
 
@@ -220,8 +217,6 @@ impl SearchEnv {
             worn: vec![0; n],
             scanned: vec![0; n],
             heat_before: Vec::with_capacity(64),
-            touched: Vec::new(),
-            stamp: 0,
             scales: Scales::default(),
         };
         env.rebuild_features();
@@ -270,9 +265,6 @@ impl SearchEnv {
     fn rebuild_features(&mut self) {
         let prior = self.world.scenario().prior();
         self.scales = Scales::of(&self.world);
-        self.touched.clear();
-        self.touched.resize(self.world.map().dims.cells(), 0);
-        self.stamp = 0;
         self.features.rebuild(
             &self.team.picture,
             prior,
@@ -315,14 +307,10 @@ impl SearchEnv {
             *d = a.needs_action();
         }
         self.world.step(&self.actions);
-        self.stamp = self.stamp.wrapping_add(1);
-        if self.stamp == 0 {
-            self.touched.fill(0);
-            self.stamp = 1;
-        }
         // The scan terms, judged on the picture before this tick's scans are folded in.
         let pic = &self.team.picture;
         self.heat_before.clear();
+        let (mut scanners, mut last) = (0, usize::MAX);
         for e in self.world.events() {
             if let Event::Scan {
                 agent,
@@ -330,12 +318,13 @@ impl SearchEnv {
                 detected,
             } = *e
             {
-                let k = pic.dims.index(cell);
-                // Two scans of one cell in a tick: its heat before the tick, once.
-                if self.touched[k] != self.stamp {
-                    self.touched[k] = self.stamp;
-                    self.heat_before.push((k, pic.heat[k]));
+                // One scan lists each cell once; its readings come together.
+                if agent != last {
+                    scanners += 1;
+                    last = agent;
                 }
+                let k = pic.dims.index(cell);
+                self.heat_before.push((k, pic.heat[k]));
                 if pic.confirmed[k] {
                     continue;
                 }
@@ -347,6 +336,12 @@ impl SearchEnv {
                     rewards[agent] += w.detect;
                 }
             }
+        }
+        if scanners > 1 {
+            // Two scans of one cell in a tick: its heat before the tick, once (both entries
+            // hold the same value, read before any scan was folded in).
+            self.heat_before.sort_unstable_by_key(|&(k, _)| k);
+            self.heat_before.dedup_by_key(|&mut (k, _)| k);
         }
         self.team.absorb(self.world.events(), self.world.agents());
         for &(agent, cell) in self.team.confirmed_now() {
