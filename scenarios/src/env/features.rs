@@ -44,7 +44,10 @@ pub(crate) struct Features {
     /// Per coarse block: the sum of heat over its free cells, and their count.
     block_heat: Vec<f64>,
     block_free: Vec<u32>,
-    block_of: Vec<u32>,
+    /// The block column of each map column, and the block row (times `coarse`) of each map
+    /// row: two short tables instead of one entry per cell.
+    block_column: Vec<u16>,
+    block_row: Vec<u16>,
     coarse_values: Vec<f32>,
     /// Blocks whose heat changed since the last [`Features::refresh_coarse`].
     dirty_blocks: Vec<u32>,
@@ -65,7 +68,8 @@ impl Features {
             inv_prior: 1.0,
             block_heat: Vec::new(),
             block_free: Vec::new(),
-            block_of: Vec::new(),
+            block_column: Vec::new(),
+            block_row: Vec::new(),
             coarse_values: vec![0.0; coarse * coarse],
             dirty_blocks: Vec::with_capacity(coarse * coarse),
             block_dirty: vec![false; coarse * coarse],
@@ -104,13 +108,14 @@ impl Features {
         self.block_heat.resize(g * g, 0.0);
         self.block_free.clear();
         self.block_free.resize(g * g, 0);
-        self.block_of.clear();
+        self.block_column.clear();
+        self.block_column
+            .extend((0..w).map(|x| (x * g / w.max(1)) as u16));
+        self.block_row.clear();
+        self.block_row
+            .extend((0..h).map(|y| (y * g / h.max(1) * g) as u16));
         for i in 0..dims.cells() {
-            let c = dims.cell(i);
-            let bx = usize::from(c.x) * g / w.max(1);
-            let by = usize::from(c.y) * g / h.max(1);
-            let b = by * g + bx;
-            self.block_of.push(b as u32);
+            let b = self.block_of(dims.cell(i));
             if !picture.obstacles[i] {
                 self.block_free[b] += 1;
                 self.block_heat[b] += picture.heat[i];
@@ -123,6 +128,10 @@ impl Features {
         self.dirty_blocks.clear();
         self.dirty_blocks.extend(0..(g * g) as u32);
         self.block_dirty.fill(true);
+    }
+
+    fn block_of(&self, cell: Cell) -> usize {
+        usize::from(self.block_row[usize::from(cell.y)] + self.block_column[usize::from(cell.x)])
     }
 
     fn slot(&self, cell: Cell) -> usize {
@@ -147,7 +156,7 @@ impl Features {
     /// Cell `i`'s heat went from `before` to what the picture holds now (a scan or a
     /// confirmation): its view values and its block's mean follow.
     pub(crate) fn changed(&mut self, picture: &Picture, i: usize, before: f64) {
-        let b = self.block_of[i] as usize;
+        let b = self.block_of(self.dims.cell(i));
         self.block_heat[b] += picture.heat[i] - before;
         if !self.block_dirty[b] {
             self.block_dirty[b] = true;
