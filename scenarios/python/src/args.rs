@@ -45,8 +45,20 @@ pub(crate) fn load_scenario(scenario: &str) -> PyResult<(Arc<WorldFile>, String)
     Ok((Arc::new(file), scenario.to_owned()))
 }
 
+/// The scenario and the environment settings of a constructor's keywords.
+pub(crate) fn setup(
+    scenario: &str,
+    window: u16,
+    coarse: u16,
+    max_cycles: Option<u32>,
+    reward: Option<HashMap<String, f32>>,
+) -> PyResult<(Arc<WorldFile>, String, EnvConfig)> {
+    let (file, label) = load_scenario(scenario)?;
+    Ok((file, label, config(window, coarse, max_cycles, reward)?))
+}
+
 /// The environment settings from the Python keywords.
-pub(crate) fn config(
+fn config(
     window: u16,
     coarse: u16,
     max_cycles: Option<u32>,

@@ -10,7 +10,7 @@ use pyo3::types::{PyBool, PyDict, PyString};
 use xface_protocol::picture::grid::Action;
 use xface_scenarios::env::SearchEnv;
 
-use crate::args::{config, env_error, load_scenario, lock, metrics_dict, read_actions};
+use crate::args::{env_error, lock, metrics_dict, read_actions, setup};
 use crate::policy::Policy;
 
 /// One mission with every agent acting: the core of `xface.parallel_env`.
@@ -63,8 +63,7 @@ impl Env {
         max_cycles: Option<u32>,
         reward: Option<HashMap<String, f32>>,
     ) -> PyResult<Self> {
-        let (file, label) = load_scenario(scenario)?;
-        let config = config(window, coarse, max_cycles, reward)?;
+        let (file, label, config) = setup(scenario, window, coarse, max_cycles, reward)?;
         let env = SearchEnv::new(file, &label, config, seed).map_err(env_error)?;
         let n = env.n_agents();
         let names = env

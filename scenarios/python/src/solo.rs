@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use xface_protocol::picture::grid::Action;
 use xface_scenarios::env::SoloEnv;
 
-use crate::args::{config, env_error, load_scenario, lock, metrics_dict, value_error};
+use crate::args::{env_error, lock, metrics_dict, setup, value_error};
 use crate::policy::Policy;
 
 /// One learner (agent 0) among companions: the core of `xface.gym_env`.
@@ -32,8 +32,7 @@ impl Solo {
         max_cycles: Option<u32>,
         reward: Option<HashMap<String, f32>>,
     ) -> PyResult<Self> {
-        let (file, label) = load_scenario(scenario)?;
-        let config = config(window, coarse, max_cycles, reward)?;
+        let (file, label, config) = setup(scenario, window, coarse, max_cycles, reward)?;
         let solo =
             SoloEnv::new(file, &label, config, seed, companions.acting()?).map_err(env_error)?;
         Ok(Self {

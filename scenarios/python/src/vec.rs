@@ -11,7 +11,7 @@ use rand::RngExt;
 use xface_protocol::seed::{self, Stream};
 use xface_scenarios::env::{Buffers, EnvConfig, EnvError, OwnedBuffers, VecEnv};
 
-use crate::args::{config, env_error, load_scenario, read_actions, value_error};
+use crate::args::{env_error, load_scenario, read_actions, setup, value_error};
 
 /// The most missions one `VecWorld` holds, and the most cells in all of them: a mission
 /// holds about 60 bytes a cell, so the caps keep a typo from asking for terabytes.
@@ -73,8 +73,7 @@ impl VecCore {
                 "n_envs must be 1 to {MAX_ENVS}, got {n_envs}"
             )));
         }
-        let (file, label) = load_scenario(scenario)?;
-        let config = config(window, coarse, max_cycles, reward)?;
+        let (file, label, config) = setup(scenario, window, coarse, max_cycles, reward)?;
         let cells =
             file.scenario.width.bounds().1 as usize * file.scenario.height.bounds().1 as usize;
         if n_envs.saturating_mul(cells) > MAX_CELLS {

@@ -35,7 +35,7 @@
 //! `confirm` per cell the team confirms from the agent's scan, `detect` per positive reading of
 //! the agent's scan on an unconfirmed cell, `expected` times the scan's expected detections on
 //! the picture before it (the footprint's sum of `P · pd`), minus `revisit` times the share of
-//! the footprint already scanned 4 times or more, minus `time` per tick while the battery
+//! the footprint already scanned 3 times or more, minus `time` per tick while the battery
 //! lasts, minus `bump` per move that left the agent in place. The scan terms are paid on the
 //! tick the scan completes.
 //!

@@ -331,7 +331,8 @@ impl SearchEnv {
                 let pd = self.team.detection_prob(&self.world.agents()[agent]);
                 self.expected[agent] += (pic.heat[k] * pd) as f32;
                 self.scanned[agent] += 1;
-                self.worn[agent] += u32::from(pic.scans[k] >= 4);
+                // Three scans or more, as the shipped learner counts worn ground.
+                self.worn[agent] += u32::from(pic.scans[k] >= 3);
                 if detected {
                     rewards[agent] += w.detect;
                 }

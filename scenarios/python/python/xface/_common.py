@@ -6,6 +6,7 @@ import os
 from typing import Any
 
 import numpy as np
+from gymnasium.logger import warn
 
 RENDER_MODES = ("human", "rgb_array", "ansi")
 
@@ -58,3 +59,17 @@ def int_arg(name: str, value: Any, low: int, high: int) -> int:
 def shape_args(window: Any, coarse: Any) -> tuple[int, int]:
     """The observation's ``window`` (odd, checked natively) and ``coarse`` keywords."""
     return int_arg("window", window, 1, 31), int_arg("coarse", coarse, 1, 16)
+
+
+def render(core: Any, render_mode: str | None, maker: str) -> Any:
+    """``render()`` of an env whose native core is ``core`` (made by ``xface.{maker}``)."""
+    if render_mode is None:
+        warn(f"render() called without a render_mode (xface.{maker}(render_mode=...))")
+        return None
+    if render_mode == "rgb_array":
+        return core.render_rgb()
+    if render_mode == "human":
+        # Headless: the picture as text on the terminal.
+        print(core.render_ansi(), flush=True)
+        return None
+    return core.render_ansi()

@@ -9,10 +9,9 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
-from gymnasium.logger import warn
 
 from . import _core
-from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg, shape_args
+from ._common import max_cycles_arg, render, render_mode_arg, scenario_arg, seed_arg, shape_args
 from ._policy import Policy, as_core
 
 
@@ -98,16 +97,7 @@ class SearchGymEnv(gymnasium.Env):
         return self._core.metrics()
 
     def render(self):
-        if self.render_mode is None:
-            warn("render() called without a render_mode (xface.gym_env(render_mode=...))")
-            return None
-        if self.render_mode == "rgb_array":
-            return self._core.render_rgb()
-        if self.render_mode == "human":
-            # Headless: the picture as text on the terminal.
-            print(self._core.render_ansi(), flush=True)
-            return None
-        return self._core.render_ansi()
+        return render(self._core, self.render_mode, "gym_env")
 
     def __reduce__(self):
         return (_rebuild, (dict(self._kwargs),))

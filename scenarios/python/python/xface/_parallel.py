@@ -7,11 +7,10 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.logger import warn
 from pettingzoo import ParallelEnv
 
 from . import _core
-from ._common import max_cycles_arg, render_mode_arg, scenario_arg, seed_arg, shape_args
+from ._common import max_cycles_arg, render, render_mode_arg, scenario_arg, seed_arg, shape_args
 
 
 def _rebuild(kwargs: dict[str, Any]) -> SearchParallelEnv:
@@ -146,16 +145,7 @@ class SearchParallelEnv(ParallelEnv):
         return self._core.observations().reshape(-1)
 
     def render(self):
-        if self.render_mode is None:
-            warn("render() called without a render_mode (xface.parallel_env(render_mode=...))")
-            return None
-        if self.render_mode == "rgb_array":
-            return self._core.render_rgb()
-        if self.render_mode == "human":
-            # Headless: the picture as text on the terminal.
-            print(self._core.render_ansi(), flush=True)
-            return None
-        return self._core.render_ansi()
+        return render(self._core, self.render_mode, "parallel_env")
 
     def close(self) -> None:
         pass
