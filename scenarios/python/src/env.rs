@@ -10,7 +10,7 @@ use pyo3::types::{PyBool, PyDict, PyString};
 use xface_protocol::picture::grid::Action;
 use xface_scenarios::env::SearchEnv;
 
-use crate::args::{env_error, lock, metrics_dict, read_actions, setup};
+use crate::args::{env_error, lock, metrics_dict, setup};
 use crate::policy::Policy;
 
 /// One mission with every agent acting: the core of `xface.parallel_env`.
@@ -94,28 +94,6 @@ impl Env {
         self.env.set_max_cycles(max_cycles).map_err(env_error)
     }
 
-    /// Steps with an integer array of one action per agent; returns the rewards and whether
-    /// the episode terminated or was truncated.
-    fn step<'py>(
-        &mut self,
-        py: Python<'py>,
-        actions: &Bound<'py, PyAny>,
-    ) -> PyResult<(Bound<'py, PyArray1<f32>>, bool, bool)> {
-        read_actions(actions, &[self.env.n_agents()], &mut self.actions)?;
-        let end = self
-            .env
-            .step(&self.actions, &mut self.rewards)
-            .map_err(env_error)?;
-        for (_, p) in lock(&self.followers).iter_mut() {
-            p.absorb(self.env.events());
-        }
-        Ok((
-            PyArray1::from_slice(py, &self.rewards),
-            end.terminated,
-            end.truncated,
-        ))
-    }
-
     /// Steps with a dict of actions by agent name (a missing agent scans); returns the
     /// rewards and whether the episode terminated or was truncated. The ParallelEnv's step:
     /// checked here, as Python would check it, at a fraction of the cost.
@@ -180,16 +158,6 @@ impl Env {
             self.env.write_observation(i, o);
         }
         out.into_pyarray(py).reshape([self.env.n_agents(), len])
-    }
-
-    /// Every agent's action mask, `(n_agents, 5)` int8, a fresh array.
-    fn action_masks<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i8>>> {
-        let mut out = vec![0i8; Action::COUNT * self.env.n_agents()];
-        for (i, m) in out.chunks_exact_mut(Action::COUNT).enumerate() {
-            self.env.write_mask(i, m);
-        }
-        out.into_pyarray(py)
-            .reshape([self.env.n_agents(), Action::COUNT])
     }
 
     /// What `policy` does now for every agent (Scan for agents that cannot act).
@@ -262,5 +230,17 @@ impl Env {
     #[getter]
     fn scenario_name(&self) -> String {
         self.env.scenario().name.clone()
+    }
+}
+
+impl Env {
+    /// Every agent's action mask, `(n_agents, 5)` int8, a fresh array.
+    fn action_masks<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i8>>> {
+        let mut out = vec![0i8; Action::COUNT * self.env.n_agents()];
+        for (i, m) in out.chunks_exact_mut(Action::COUNT).enumerate() {
+            self.env.write_mask(i, m);
+        }
+        out.into_pyarray(py)
+            .reshape([self.env.n_agents(), Action::COUNT])
     }
 }

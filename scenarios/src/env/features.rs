@@ -115,12 +115,13 @@ impl Features {
         self.block_row
             .extend((0..h).map(|y| (y * g / h.max(1) * g) as u16));
         for i in 0..dims.cells() {
-            let b = self.block_of(dims.cell(i));
+            let cell = dims.cell(i);
+            let b = self.block_of(cell);
             if !picture.obstacles[i] {
                 self.block_free[b] += 1;
                 self.block_heat[b] += picture.heat[i];
             }
-            self.write_cell(picture, i);
+            self.write_cell(picture, i, cell);
         }
         for a in agents {
             self.enter(a);
@@ -139,8 +140,9 @@ impl Features {
             * CHANNELS
     }
 
-    fn write_cell(&mut self, picture: &Picture, i: usize) {
-        let s = self.slot(self.dims.cell(i));
+    /// Writes cell `cell` (index `i`) of the planes from the picture.
+    fn write_cell(&mut self, picture: &Picture, i: usize, cell: Cell) {
+        let s = self.slot(cell);
         let occupied = self.occupancy[i] > 0;
         let v = &mut self.plane[s..s + CHANNELS];
         if picture.obstacles[i] {
@@ -155,14 +157,15 @@ impl Features {
 
     /// Cell `i`'s heat went from `before` to what the picture holds now (a scan or a
     /// confirmation): its view values and its block's mean follow.
-    pub(crate) fn changed(&mut self, picture: &Picture, i: usize, before: f64) {
-        let b = self.block_of(self.dims.cell(i));
+    pub(crate) fn changed(&mut self, picture: &Picture, cell: Cell, before: f64) {
+        let i = self.dims.index(cell);
+        let b = self.block_of(cell);
         self.block_heat[b] += picture.heat[i] - before;
         if !self.block_dirty[b] {
             self.block_dirty[b] = true;
             self.dirty_blocks.push(b as u32);
         }
-        self.write_cell(picture, i);
+        self.write_cell(picture, i, cell);
     }
 
     fn set_occupancy(&mut self, cell: Cell, count: u8) {

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use thiserror::Error;
-use xface_protocol::picture::grid::{Action, Cell, Direction, Footprint};
+use xface_protocol::picture::grid::{Action, Cell, Direction};
 use xface_protocol::picture::map::Map;
 use xface_protocol::scenario::Scenario;
 use xface_protocol::seed;
@@ -160,7 +160,8 @@ pub struct SearchEnv {
     expected: Vec<f32>,
     worn: Vec<u32>,
     scanned: Vec<u32>,
-    heat_before: Vec<(usize, f64)>,
+    /// The cells this tick's scans read, each with its heat before them.
+    heat_before: Vec<(Cell, f64)>,
     scales: Scales,
 }
 
@@ -324,7 +325,7 @@ impl SearchEnv {
                     last = agent;
                 }
                 let k = pic.dims.index(cell);
-                self.heat_before.push((k, pic.heat[k]));
+                self.heat_before.push((cell, pic.heat[k]));
                 if pic.confirmed[k] {
                     continue;
                 }
@@ -341,8 +342,8 @@ impl SearchEnv {
         if scanners > 1 {
             // Two scans of one cell in a tick: its heat before the tick, once (both entries
             // hold the same value, read before any scan was folded in).
-            self.heat_before.sort_unstable_by_key(|&(k, _)| k);
-            self.heat_before.dedup_by_key(|&mut (k, _)| k);
+            self.heat_before.sort_unstable_by_key(|&(c, _)| c);
+            self.heat_before.dedup_by_key(|&mut (c, _)| c);
         }
         self.team.absorb(self.world.events(), self.world.agents());
         for &(agent, cell) in self.team.confirmed_now() {
@@ -364,8 +365,8 @@ impl SearchEnv {
             }
         }
         let pic = &self.team.picture;
-        for &(k, before) in &self.heat_before {
-            self.features.changed(pic, k, before);
+        for &(cell, before) in &self.heat_before {
+            self.features.changed(pic, cell, before);
         }
         self.features.refresh_coarse();
         self.cycles += 1;
@@ -505,10 +506,5 @@ impl SearchEnv {
             .enumerate()
             .map(|(i, a)| format!("{}_{i}", a.kind.as_str()))
             .collect()
-    }
-
-    /// Footprint cells of a scan (for documentation and tests).
-    pub fn footprint(&self) -> &Footprint {
-        self.world.footprint()
     }
 }

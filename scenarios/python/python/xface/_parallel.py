@@ -59,10 +59,14 @@ class SearchParallelEnv(ParallelEnv):
         self._seed = seed_arg(seed) or 0
         self._max_cycles = max_cycles_arg(max_cycles)
         window, coarse = shape_args(window, coarse)
-        self._build = dict(
-            scenario=scenario_arg(scenario), window=window, coarse=coarse, reward=reward
+        self._core = _core.Env(
+            scenario_arg(scenario),
+            seed=self._seed,
+            window=window,
+            coarse=coarse,
+            max_cycles=self._max_cycles,
+            reward=reward,
         )
-        self._core = self._make_core()
         self.possible_agents = list(self._core.agent_names)
         self.agents: list[str] = []
         n = self._core.obs_len
@@ -80,17 +84,6 @@ class SearchParallelEnv(ParallelEnv):
         self.action_spaces = {a: spaces.Discrete(5) for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (n * len(self.possible_agents),), np.float32)
         self._started = False
-
-    def _make_core(self) -> _core.Env:
-        b = self._build
-        return _core.Env(
-            b["scenario"],
-            seed=self._seed,
-            window=b["window"],
-            coarse=b["coarse"],
-            max_cycles=self._max_cycles,
-            reward=b["reward"],
-        )
 
     @property
     def max_cycles(self) -> int | None:
